@@ -1,0 +1,63 @@
+# anchorsweep: `make sweep` and `make test` are the contract; both create .venv when it is missing.
+PY      ?= python3
+VENV    := .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.installed
+SWEEP   ?= sweeps/default.yaml
+N       ?= 100
+TRIALS  ?= 40
+TASK    ?= stack
+
+.PHONY: sweep test test-fast smoke ui search optuna-ui plan report bench bench-sim bench-train bench-sweep bench-gpu lint format clean
+
+# torch==2.13.0 first: on the CPU machines it is a local CPU build, which spares a multi-GB CUDA download.
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q torch==2.13.0 || $(BIN)/pip install -q 'torch>=2.13,<2.15'
+	$(BIN)/pip install -q -e '.[dev]'
+	touch $@
+
+sweep: $(STAMP)
+	$(BIN)/python -m orchestrator sweep $(SWEEP)
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow"
+
+smoke: $(STAMP)
+	$(BIN)/python -m orchestrator sweep sweeps/smoke.yaml
+
+ui: $(STAMP)
+	$(BIN)/python -m orchestrator ui
+
+search: $(STAMP)
+	$(BIN)/python -m orchestrator search --N $(N) --trials $(TRIALS) --task $(TASK)
+
+optuna-ui: $(STAMP)
+	$(BIN)/python -m orchestrator optuna-ui
+
+plan: $(STAMP)
+	$(BIN)/python -m orchestrator plan --N $(N) $(if $(FROM),--from $(FROM),)
+
+bench-sim: $(STAMP)
+	$(BIN)/python -m bench.bench_sim
+
+bench-train: $(STAMP)
+	$(BIN)/python -m bench.bench_train
+
+bench-sweep: $(STAMP)
+	$(BIN)/python -m bench.bench_sweep
+
+bench: bench-sim bench-train bench-sweep
+
+lint: $(STAMP)
+	$(BIN)/ruff check . && $(BIN)/ruff format --check .
+
+format: $(STAMP)
+	$(BIN)/ruff format . && $(BIN)/ruff check --fix .
+
+clean:
+	rm -rf $(VENV) .pytest_cache

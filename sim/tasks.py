@@ -1,0 +1,111 @@
+"""The task registry: each task's fixtures, object, target and physical success test.
+
+Kept free of Warp and torch imports at module level so that specs can validate task names cheaply.
+Positions in metres; the table top is z = 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+
+@dataclass(frozen=True)
+class Task:
+    """One tabletop task. The object starts at the condition p = (x, y[, yaw]) on the table."""
+
+    name: str
+    kind: Literal["pick_place", "push"]
+    object_half: tuple[float, float, float]
+    """Half-sizes (m) of the box object."""
+    target: tuple[float, float]
+    """(x, y) of the target block, pad or goal zone centre."""
+    place_z: float
+    """Object centre height (m) when the task is done."""
+    success_radius: float
+    """Largest xy distance (m) of the object centre from the target that counts as success."""
+    episode_s: float
+    """Episode length (s) before time-out."""
+    fixtures: str
+    """MJCF of the static fixtures (world-attached geoms)."""
+    hold_s: float = 0.5
+    """The success condition must hold this long (s) with the object released."""
+
+    @property
+    def object_xml(self) -> str:
+        hx, hy, hz = self.object_half
+        return (
+            f'<body name="object" pos="0.5 0 {hz}"><freejoint name="object_free"/>'
+            f'<geom name="object_geom" class="object" type="box" size="{hx} {hy} {hz}" '
+            f'rgba="0.8 0.2 0.2 1" density="600"/></body>'
+        )
+
+    @property
+    def object_qpos(self) -> tuple[float, ...]:
+        return (0.5, 0.0, self.object_half[2], 1.0, 0.0, 0.0, 0.0)
+
+
+TASKS: dict[str, Task] = {}
+
+
+def register(task: Task) -> Task:
+    if task.name in TASKS:
+        raise ValueError(f"task: {task.name!r} is registered twice")
+    TASKS[task.name] = task
+    return task
+
+
+register(
+    Task(
+        name="stack",
+        kind="pick_place",
+        object_half=(0.02, 0.02, 0.02),
+        target=(0.52, 0.27),
+        place_z=0.04 + 0.02,
+        success_radius=0.02,
+        episode_s=8.0,
+        fixtures=(
+            '<geom name="target" class="fixture" type="box" size="0.025 0.025 0.02" '
+            'pos="0.52 0.27 0.02" rgba="0.2 0.5 0.8 1"/>'
+        ),
+    )
+)
+register(
+    Task(
+        name="place",
+        kind="pick_place",
+        object_half=(0.018, 0.018, 0.03),
+        target=(0.52, -0.27),
+        place_z=0.006 + 0.03,
+        success_radius=0.04,
+        episode_s=8.0,
+        fixtures=(
+            '<geom name="target" class="fixture" type="box" size="0.06 0.06 0.003" '
+            'pos="0.52 -0.27 0.003" rgba="0.2 0.7 0.3 1"/>'
+        ),
+    )
+)
+register(
+    Task(
+        name="push",
+        kind="push",
+        object_half=(0.025, 0.025, 0.02),
+        target=(0.70, 0.0),
+        place_z=0.02,
+        success_radius=0.04,
+        episode_s=8.0,
+        hold_s=0.25,
+        fixtures=(
+            '<geom name="target" class="marker" type="cylinder" size="0.04 0.0005" '
+            'pos="0.70 0 0.0005" rgba="0.9 0.8 0.1 0.6"/>'
+        ),
+    )
+)
+
+TASK_NAMES = tuple(TASKS)
+
+
+def get_task(name: str) -> Task:
+    if name not in TASKS:
+        raise ValueError(f"task: unknown task {name!r}; use one of {', '.join(TASK_NAMES)}")
+    return TASKS[name]

@@ -1,0 +1,184 @@
+"""TrialSpec and TrialResult: the frozen, validated record of one trial's inputs and outputs.
+
+Names follow DESIGN §2: N, K, N_A, N_probe, N_bd, k. MLflow forbids '@' in names, so the
+success rates S@1, S@2, S@3 are spelled S_1, S_2, S_3 in every machine-readable key.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from sim.layouts import LAYOUTS
+from sim.tasks import TASK_NAMES
+
+Method = Literal["diverse", "anchor", "aca", "aca_random", "aca_fullft"]
+REGION_KEYS = ("S_1", "S_2", "S_3")
+"""Success-rate keys for the nested regions covering 25 %, 50 % and 90 % of P."""
+
+STAGE2_METHODS = ("aca", "aca_random", "aca_fullft")
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class TrainSettings(_Frozen):
+    """Flow-matching policy and its two training stages (policies/ reads these)."""
+
+    horizon: int = Field(16, ge=1, description="H: actions per predicted chunk")
+    hidden: int = Field(256, ge=8, description="width of the MLP velocity field")
+    depth: int = Field(3, ge=1, description="hidden layers of the velocity field")
+    stage1_steps: int = Field(2000, ge=1, description="Stage-1 optimizer steps")
+    stage1_lr: float = Field(1e-3, gt=0, description="Stage-1 peak learning rate")
+    warmup_steps: int = Field(100, ge=0, description="Stage-1 linear warm-up steps")
+    stage2_steps: int = Field(1000, ge=1, description="Stage-2 optimizer steps")
+    stage2_lr: float = Field(5e-4, gt=0, description="Stage-2 peak learning rate")
+    batch_size: int = Field(64, ge=1)
+    flow_steps: int = Field(10, ge=1, description="Euler steps when sampling a chunk")
+
+
+class LoraSettings(_Frozen):
+    rank: int = Field(32, ge=1)
+    alpha: float = Field(32.0, gt=0)
+
+
+class EvalSettings(_Frozen):
+    episodes_per_region: int | None = Field(
+        None, ge=1, description="None: 200 on a GPU, 16 on a CPU (stated in the result)"
+    )
+    actions_per_chunk: int = Field(8, ge=1, description="actions executed per predicted chunk")
+
+
+class SurrogateSettings(_Frozen):
+    """The analytic surrogate trial (DESIGN §8 theory check)."""
+
+    L: float = Field(1.0, gt=0, description="Lipschitz constant of the target f*")
+    estimator: Literal["nearest", "kernel"] = "nearest"
+    threshold: float = Field(0.25, gt=0, description="error below which a point counts as a success")
+    n_eval: int = Field(2048, ge=16, description="dense evaluation points")
+
+
+class TrialSpec(_Frozen):
+    """Every input of one trial. Budget fields left out are filled from N and the method."""
+
+    kind: Literal["sim", "surrogate"] = "sim"
+    task: str = "stack"
+    method: Method = "aca"
+    N: int = Field(..., ge=1, description="total demonstration budget")
+    K: int = Field(..., ge=0, description="distinct anchor conditions (0: diverse)")
+    layout: str = "center_rect"
+    N_A: int = Field(..., ge=0)
+    N_probe: int = Field(..., ge=0)
+    N_bd: int = Field(..., ge=0)
+    k: int = Field(..., ge=0, description="mined boundary conditions")
+    d: int = Field(2, ge=1, le=3, description="condition dimension (2: x, y; 3 adds yaw)")
+    allocation: Literal["uniform", "noise_aware"] = "uniform"
+    radius: float = Field(0.1, gt=0, le=1, description="expansion radius, in units of P's side")
+    sigma: float = Field(1.0, ge=0, description="expert noise scale (surrogate: noise std)")
+    seed: int = Field(0, ge=0)
+    train: TrainSettings = TrainSettings()
+    lora: LoraSettings = LoraSettings()
+    eval: EvalSettings = EvalSettings()
+    surrogate: SurrogateSettings = SurrogateSettings()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _fill_budget(cls, values: Any) -> Any:
+        """Derives the split when omitted: Stage-1 methods spend all N on anchors; ACA keeps
+        20 % for probes and 10 % for boundary expansion, and mines k = N_probe // 3."""
+        if not isinstance(values, dict) or "N" not in values:
+            return values
+        v = dict(values)
+        n, method = int(v["N"]), v.get("method", "aca")
+        if method == "diverse":
+            v.setdefault("K", 0)
+        if method in ("diverse", "anchor"):
+            for key, default in (("N_A", n), ("N_probe", 0), ("N_bd", 0), ("k", 0)):
+                v.setdefault(key, default)
+            return v
+        if "N_A" in v and "N_probe" not in v and "N_bd" not in v:
+            rest = n - int(v["N_A"])
+            v["N_probe"], v["N_bd"] = rest - rest // 3, rest // 3
+        v.setdefault("N_probe", max(1, round(0.2 * n)))
+        v.setdefault("N_bd", max(0, round(0.1 * n)))
+        v.setdefault("N_A", n - int(v["N_probe"]) - int(v["N_bd"]))
+        v.setdefault("k", max(1, int(v["N_probe"]) // 3))
+        return v
+
+    @model_validator(mode="after")
+    def _check(self) -> TrialSpec:
+        tasks = ("surrogate",) if self.kind == "surrogate" else TASK_NAMES
+        if self.task not in tasks:
+            raise ValueError(f"task: unknown task {self.task!r}; use one of {', '.join(tasks)}")
+        if self.layout not in LAYOUTS:
+            raise ValueError(f"layout: unknown layout {self.layout!r}; use one of {', '.join(LAYOUTS)}")
+        if self.N_A + self.N_probe + self.N_bd != self.N:
+            raise ValueError(
+                f"N_A + N_probe + N_bd = {self.N_A}+{self.N_probe}+{self.N_bd} must equal N = {self.N}"
+            )
+        if self.K > self.N_A:
+            raise ValueError(f"K: K = {self.K} exceeds N_A = {self.N_A}; use K <= N_A (or K = 0)")
+        if self.method == "diverse" and self.K != 0:
+            raise ValueError("K: method 'diverse' has no anchors; set K = 0 or use method 'anchor'")
+        if self.method in STAGE2_METHODS:
+            if not 1 <= self.k <= self.N_probe:
+                raise ValueError(
+                    f"k: k = {self.k} must be in 1..N_probe = {self.N_probe} for method {self.method!r}"
+                )
+            if self.N_A < 1:
+                raise ValueError(f"N_A: method {self.method!r} needs N_A >= 1 for Stage 1")
+        elif self.N_probe or self.N_bd or self.k:
+            raise ValueError(
+                f"N_probe/N_bd/k: method {self.method!r} is Stage 1 only; set them to 0 or use 'aca'"
+            )
+        if self.kind == "sim" and self.d not in (2, 3):
+            raise ValueError(f"d: sim conditions are (x, y) or (x, y, yaw); d = {self.d} is not 2 or 3")
+        return self
+
+    @property
+    def trial_id(self) -> str:
+        """Stable 12-hex content hash of every field (the MLflow run name)."""
+        blob = json.dumps(self.model_dump(mode="json"), sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+    @property
+    def has_stage2(self) -> bool:
+        return self.method in STAGE2_METHODS
+
+    def flat_params(self) -> dict[str, Any]:
+        """Every field as one flat mapping, nested settings as 'train.stage1_steps' etc."""
+        out: dict[str, Any] = {}
+        for key, value in self.model_dump(mode="json").items():
+            if isinstance(value, dict):
+                out.update({f"{key}.{k}": v for k, v in value.items()})
+            else:
+                out[key] = value
+        return out
+
+
+@dataclass(frozen=True)
+class TrialResult:
+    """What a worker returns for one trial; MLflow is an output of it, never its channel.
+
+    metrics: S_1..S_3 and S_mean with Wilson bounds (S_1_lo, S_1_hi, ...).
+    curves: per-step training losses (name -> list).
+    artifacts: small arrays, e.g. anchors (K, d), probe_points (N_probe, d), deviation (N_probe,).
+    """
+
+    spec: TrialSpec
+    metrics: dict[str, float]
+    device: str
+    episodes_per_region: int
+    curves: dict[str, list[float]] = field(default_factory=dict)
+    timings: dict[str, float] = field(default_factory=dict)
+    artifacts: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def trial_id(self) -> str:
+        return self.spec.trial_id
