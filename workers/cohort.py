@@ -1,0 +1,56 @@
+"""The worker entry point: run a cohort of trials of one kind together on one device.
+
+The orchestrator calls `run_cohort` inside a Ray task; `run_naive` is the one-trial,
+one-episode-at-a-time baseline the sweep benchmark compares against.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+from workers.spec import TrialResult, TrialSpec
+
+
+def pick_device(device: str | None = None) -> str:
+    """'cuda' when a GPU is visible (and not overridden), else 'cpu'."""
+    if device is not None:
+        return device
+    return "cuda" if torch.cuda.is_available() else "cpu"
+
+
+def cohort_capacity(kind: str, device: str) -> int:
+    """How many trials one cohort task holds on this device."""
+    if kind == "surrogate":
+        return 64
+    return 64 if device.startswith("cuda") else 4
+
+
+def run_cohort(specs: Sequence[TrialSpec], device: str | None = None) -> list[TrialResult]:
+    """Runs every spec (all of one kind) and returns their results in the same order."""
+    if not specs:
+        return []
+    kinds = {s.kind for s in specs}
+    if len(kinds) != 1:
+        raise ValueError(f"kind: a cohort holds one kind of trial, got {sorted(kinds)}")
+    device = pick_device(device)
+    if kinds == {"surrogate"}:
+        from workers.surrogate import run_surrogate_cohort
+
+        return run_surrogate_cohort(list(specs))
+    from workers.sim_cohort import run_sim_cohort
+
+    return run_sim_cohort(list(specs), device=device)
+
+
+def run_naive(spec: TrialSpec, device: str | None = None) -> TrialResult:
+    """One trial alone, every episode simulated one at a time (the benchmark's baseline)."""
+    device = pick_device(device)
+    if spec.kind == "surrogate":
+        from workers.surrogate import run_surrogate_cohort
+
+        return run_surrogate_cohort([spec])[0]
+    from workers.sim_cohort import run_sim_cohort
+
+    return run_sim_cohort([spec], device=device, naive=True)[0]
