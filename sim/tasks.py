@@ -90,14 +90,14 @@ register(
         name="push",
         kind="push",
         object_half=(0.025, 0.025, 0.02),
-        target=(0.70, 0.0),
+        target=(0.55, 0.26),
         place_z=0.02,
-        success_radius=0.04,
-        episode_s=8.0,
+        success_radius=0.05,
+        episode_s=10.0,
         hold_s=0.25,
         fixtures=(
-            '<geom name="target" class="marker" type="cylinder" size="0.04 0.0005" '
-            'pos="0.70 0 0.0005" rgba="0.9 0.8 0.1 0.6"/>'
+            '<geom name="target" class="marker" type="cylinder" size="0.05 0.0005" '
+            'pos="0.55 0.26 0.0005" rgba="0.9 0.8 0.1 0.6"/>'
         ),
     )
 )

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-X_RANGE = (0.42, 0.62)
+X_RANGE = (0.45, 0.65)
 """Object x (m): the expert reaches every point of this band (tested)."""
 Y_RANGE = (-0.15, 0.15)
 YAW_RANGE = (-np.pi / 4, np.pi / 4)

@@ -60,7 +60,9 @@ class SurrogateSettings(_Frozen):
 
     L: float = Field(1.0, gt=0, description="Lipschitz constant of the target f*")
     estimator: Literal["nearest", "kernel"] = "nearest"
-    threshold: float = Field(0.25, gt=0, description="error below which a point counts as a success")
+    threshold: float = Field(
+        0.25, gt=0, description="error below which a point counts as a success"
+    )
     n_eval: int = Field(2048, ge=16, description="dense evaluation points")
 
 
@@ -80,7 +82,7 @@ class TrialSpec(_Frozen):
     d: int = Field(2, ge=1, le=3, description="condition dimension (2: x, y; 3 adds yaw)")
     allocation: Literal["uniform", "noise_aware"] = "uniform"
     radius: float = Field(0.1, gt=0, le=1, description="expansion radius, in units of P's side")
-    sigma: float = Field(1.0, ge=0, description="expert noise scale (surrogate: noise std)")
+    sigma: float = Field(0.5, ge=0, description="expert noise scale (surrogate: noise std)")
     seed: int = Field(0, ge=0)
     train: TrainSettings = TrainSettings()
     lora: LoraSettings = LoraSettings()
@@ -117,7 +119,9 @@ class TrialSpec(_Frozen):
         if self.task not in tasks:
             raise ValueError(f"task: unknown task {self.task!r}; use one of {', '.join(tasks)}")
         if self.layout not in LAYOUTS:
-            raise ValueError(f"layout: unknown layout {self.layout!r}; use one of {', '.join(LAYOUTS)}")
+            raise ValueError(
+                f"layout: unknown layout {self.layout!r}; use one of {', '.join(LAYOUTS)}"
+            )
         if self.N_A + self.N_probe + self.N_bd != self.N:
             raise ValueError(
                 f"N_A + N_probe + N_bd = {self.N_A}+{self.N_probe}+{self.N_bd} must equal N = {self.N}"
@@ -138,7 +142,9 @@ class TrialSpec(_Frozen):
                 f"N_probe/N_bd/k: method {self.method!r} is Stage 1 only; set them to 0 or use 'aca'"
             )
         if self.kind == "sim" and self.d not in (2, 3):
-            raise ValueError(f"d: sim conditions are (x, y) or (x, y, yaw); d = {self.d} is not 2 or 3")
+            raise ValueError(
+                f"d: sim conditions are (x, y) or (x, y, yaw); d = {self.d} is not 2 or 3"
+            )
         return self
 
     @property

@@ -1,0 +1,277 @@
+"""The batched Panda tabletop environment: W worlds, end-effector delta actions, physical success.
+
+Observation (W, OBS_DIM), float32, one row per world, in this order (OBS_LAYOUT):
+    joint_pos (7)       arm joint angles, rad
+    finger_opening (1)  jaw opening, m (0 closed .. 0.08 open)
+    tcp_pos (3)         TCP position, m (world frame; table top z = 0)
+    tcp_rot6d (6)       TCP orientation, first two columns of its rotation matrix
+    object_pos (3)      object centre, m (optionally with perception noise)
+    object_rot6d (6)    object orientation, as above
+    target_pos (3)      the task's target (block, pad or goal zone) centre, m
+
+Action (W, 7): TCP position delta (3, m, world frame), TCP rotation delta (3, axis-angle, rad,
+world frame), gripper closing command (1, 0 = open .. 1 = closed). The deltas move a desired TCP
+pose (set to the measured one at reset); each control period (20 Hz default) damped-least-squares
+differential IK on MuJoCo Warp's TCP Jacobian turns the gap between desired and measured pose
+into joint position targets within the joint limits, so servo lag does not bend the path.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from sim.model import ARM_JOINTS, FINGER_OPEN, HOME_QPOS, TIMESTEP, compile_xml, scene_xml
+from sim.physics import make_physics
+from sim.rotations import exp_map, log_map, mat_to_rot6d, quat_to_mat, yaw_quat
+from sim.tasks import Task, get_task
+from sim.workspace import check_conditions
+
+OBS_LAYOUT = (
+    ("joint_pos", 7),
+    ("finger_opening", 1),
+    ("tcp_pos", 3),
+    ("tcp_rot6d", 6),
+    ("object_pos", 3),
+    ("object_rot6d", 6),
+    ("target_pos", 3),
+)
+OBS_DIM = sum(n for _, n in OBS_LAYOUT)
+ACTION_DIM = 7
+MAX_DPOS = 0.03
+"""Largest TCP translation per control step (m): 0.6 m/s at 20 Hz."""
+MAX_DROT = 0.25
+"""Largest TCP rotation per control step (rad)."""
+FEEDBACK_GAIN = 0.3
+"""Fraction of the desired-minus-measured TCP pose gap corrected per control period."""
+MAX_LEAD = 0.05
+"""How far (m) the desired TCP position may run ahead of the measured one (no wind-up on contact)."""
+IK_DAMPING = 0.05
+NULLSPACE_GAIN = 0.05
+"""Pull toward the home posture in the Jacobian's null space, so the elbow does not wander."""
+REST_SPEED = 0.05
+"""An object slower than this (m/s) counts as at rest."""
+
+
+def make_model(task: Task):
+    return compile_xml(scene_xml(task.name, task.fixtures, task.object_xml, task.object_qpos))
+
+
+@dataclass(frozen=True)
+class StepResult:
+    obs: torch.Tensor
+    """(W, OBS_DIM)"""
+    success: torch.Tensor
+    """(W,) bool, latched: the task's physical test held for its hold time."""
+    truncated: torch.Tensor
+    """(W,) bool: time-out without success."""
+
+    @property
+    def done(self) -> torch.Tensor:
+        return self.success | self.truncated
+
+
+class TabletopEnv:
+    """W worlds of one task. `reset` places each world's object at its condition p (metres)."""
+
+    def __init__(
+        self,
+        task: str | Task,
+        nworld: int,
+        device: str = "cpu",
+        backend: str | None = None,
+        control_hz: float = 20.0,
+        obs_noise: float = 0.0,
+    ):
+        self.task = get_task(task) if isinstance(task, str) else task
+        if nworld < 1:
+            raise ValueError(f"nworld: {nworld} must be >= 1")
+        self.nworld, self.control_hz, self.obs_noise = nworld, control_hz, obs_noise
+        self.mjm = make_model(self.task)
+        substeps = round(1.0 / (control_hz * TIMESTEP))
+        self.physics = make_physics(self.mjm, nworld, substeps, device, backend)
+        self.device = self.physics.torch_device
+        self.max_steps = round(self.task.episode_s * control_hz)
+        self.hold_steps = math.ceil(self.task.hold_s * control_hz)
+        self._resolve_ids()
+        z = torch.zeros(nworld, device=self.device)
+        self.steps, self.hold = z.long(), z.long()
+        self.success = z.bool()
+        self._noise_gen = torch.Generator(device=self.device)
+        self._obs_offset = torch.zeros(nworld, 3, device=self.device)
+        self.tcp_pos_des = self.tcp_pos.clone()
+        self.tcp_mat_des = self.tcp_mat.clone()
+        self.q_cmd = self.arm_q.clone()
+
+    def _resolve_ids(self):
+        m = self.mjm
+        self._arm_q = torch.tensor(
+            [m.jnt_qposadr[m.joint(j).id] for j in ARM_JOINTS], device=self.device
+        )
+        self._arm_v = torch.tensor(
+            [m.jnt_dofadr[m.joint(j).id] for j in ARM_JOINTS], device=self.device
+        )
+        self._fingers = [m.jnt_qposadr[m.joint(f"finger_joint{i}").id] for i in (1, 2)]
+        self._obj_q = m.jnt_qposadr[m.joint("object_free").id]
+        self._obj_v = m.jnt_dofadr[m.joint("object_free").id]
+        self._tcp = m.site("tcp").id
+        lo = torch.tensor([m.jnt_range[m.joint(j).id][0] for j in ARM_JOINTS], device=self.device)
+        hi = torch.tensor([m.jnt_range[m.joint(j).id][1] for j in ARM_JOINTS], device=self.device)
+        self._q_lo, self._q_hi = lo, hi
+        self._q_home = torch.tensor(HOME_QPOS, device=self.device)
+        t = self.task
+        self.target_pos = torch.tensor([*t.target, t.place_z], device=self.device)
+
+    # --- state views (float32 copies; the expert reads the true state) -----------------------
+    @property
+    def tcp_pos(self) -> torch.Tensor:
+        return self.physics.site_xpos[:, self._tcp].float()
+
+    @property
+    def tcp_mat(self) -> torch.Tensor:
+        return self.physics.site_xmat[:, self._tcp].reshape(-1, 3, 3).float()
+
+    @property
+    def object_pos(self) -> torch.Tensor:
+        return self.physics.qpos[:, self._obj_q : self._obj_q + 3].float()
+
+    @property
+    def object_mat(self) -> torch.Tensor:
+        return quat_to_mat(self.physics.qpos[:, self._obj_q + 3 : self._obj_q + 7].float())
+
+    @property
+    def object_speed(self) -> torch.Tensor:
+        return self.physics.qvel[:, self._obj_v : self._obj_v + 3].float().norm(dim=-1)
+
+    @property
+    def finger_opening(self) -> torch.Tensor:
+        q = self.physics.qpos
+        return (q[:, self._fingers[0]] + q[:, self._fingers[1]]).float()
+
+    @property
+    def arm_q(self) -> torch.Tensor:
+        return self.physics.qpos[:, self._arm_q].float()
+
+    # --- reset / step ------------------------------------------------------------------------
+    def reset(self, conditions, seed: int = 0, world_ids=None) -> torch.Tensor:
+        """Places the object at `conditions` (M, d) metres in worlds `world_ids` (all if None)."""
+        ids = (
+            torch.arange(self.nworld, device=self.device)
+            if world_ids is None
+            else torch.as_tensor(world_ids, device=self.device).long().flatten()
+        )
+        p = check_conditions(np.asarray(conditions, dtype=np.float64))
+        if p.shape[0] != ids.numel():
+            raise ValueError(f"conditions: {p.shape[0]} rows for {ids.numel()} world(s)")
+        p_t = torch.as_tensor(p, device=self.device)
+        yaw = (
+            p_t[:, 2]
+            if p.shape[1] == 3
+            else torch.zeros(len(p_t), device=self.device, dtype=p_t.dtype)
+        )
+        obj = torch.cat(
+            [
+                p_t[:, :2],
+                torch.full_like(yaw[:, None], self.task.object_half[2] + 5e-4),
+                yaw_quat(yaw),
+            ],
+            dim=1,
+        )
+        arm = torch.tensor(
+            [*HOME_QPOS, FINGER_OPEN, FINGER_OPEN], device=self.device, dtype=obj.dtype
+        )
+        self.physics.reset(ids, torch.cat([arm.expand(len(ids), -1), obj], dim=1))
+        self.steps[ids], self.hold[ids], self.success[ids] = 0, 0, False
+        self.tcp_pos_des[ids] = self.tcp_pos[ids]
+        self.tcp_mat_des[ids] = self.tcp_mat[ids]
+        self.q_cmd[ids] = self.arm_q[ids]
+        self._noise_gen.manual_seed(int(seed))
+        noise = torch.randn(len(ids), 3, generator=self._noise_gen, device=self.device)
+        self._obs_offset[ids] = self.obs_noise * noise
+        return self.observe()
+
+    def observe(self) -> torch.Tensor:
+        """(W, OBS_DIM) float32, see OBS_LAYOUT."""
+        w = self.nworld
+        return torch.cat(
+            [
+                self.arm_q,
+                self.finger_opening[:, None],
+                self.tcp_pos,
+                mat_to_rot6d(self.tcp_mat),
+                self.object_pos + self._obs_offset,
+                mat_to_rot6d(self.object_mat),
+                self.target_pos.expand(w, 3),
+            ],
+            dim=1,
+        )
+
+    def _check_actions(self, actions) -> torch.Tensor:
+        a = torch.as_tensor(actions, device=self.device)
+        if a.shape != (self.nworld, ACTION_DIM):
+            raise ValueError(
+                f"actions: shape {tuple(a.shape)} is not ({self.nworld}, {ACTION_DIM})"
+            )
+        if not a.is_floating_point():
+            raise ValueError(f"actions: dtype {a.dtype} is not floating point")
+        # One small host read per control step (not per substep) keeps NaN out of the physics.
+        if not bool(torch.isfinite(a).all()):
+            raise ValueError("actions: contains NaN or inf; every action must be finite")
+        return a.float()
+
+    def _ik(self, a: torch.Tensor) -> torch.Tensor:
+        """Joint targets (W, 7) by damped least squares: the action's delta is fed forward onto
+        the previous joint target, and a fraction of the gap between the desired and measured TCP
+        pose is fed back. Feeding back the whole gap each period oscillates: the servos lag by
+        about one period (their kv / kp is ~60 ms)."""
+        dpos = a[:, :3].clamp(-MAX_DPOS, MAX_DPOS)
+        drot = a[:, 3:6]
+        drot = drot * (MAX_DROT / drot.norm(dim=-1, keepdim=True).clamp_min(MAX_DROT))
+        pos = self.tcp_pos
+        self.tcp_pos_des = pos + (self.tcp_pos_des + dpos - pos).clamp(-MAX_LEAD, MAX_LEAD)
+        self.tcp_mat_des = exp_map(drot) @ self.tcp_mat_des
+        rot_err = log_map(self.tcp_mat_des @ self.tcp_mat.transpose(1, 2))
+        gap = torch.cat([self.tcp_pos_des - pos, rot_err], dim=1)
+        err = (torch.cat([dpos, drot], dim=1) + FEEDBACK_GAIN * gap)[:, :, None]
+        jac = torch.cat([self.physics.jacp, self.physics.jacr], dim=1)[:, :, self._arm_v].float()
+        eye6 = torch.eye(6, device=self.device).expand(len(jac), 6, 6)
+        pinv = jac.transpose(1, 2) @ torch.linalg.solve(
+            jac @ jac.transpose(1, 2) + IK_DAMPING**2 * eye6, eye6
+        )
+        null = torch.eye(7, device=self.device) - pinv @ jac
+        pull = NULLSPACE_GAIN * (self._q_home - self.arm_q)
+        dq = (pinv @ err + null @ pull[:, :, None]).squeeze(-1)
+        self.q_cmd = torch.minimum(torch.maximum(self.q_cmd + dq, self._q_lo), self._q_hi)
+        return self.q_cmd
+
+    def step(self, actions) -> StepResult:
+        """Applies (W, 7) actions for one control period and returns the new observation."""
+        a = self._check_actions(actions)
+        ctrl = self.physics.ctrl
+        ctrl[:, :7] = self._ik(a).to(ctrl.dtype)
+        ctrl[:, 7] = (FINGER_OPEN * (1.0 - a[:, 6].clamp(0.0, 1.0))).to(ctrl.dtype)
+        self.physics.step()
+        ok = self._task_condition()
+        self.hold = torch.where(ok, self.hold + 1, torch.zeros_like(self.hold))
+        self.success |= self.hold >= self.hold_steps
+        self.steps += 1
+        truncated = (self.steps >= self.max_steps) & ~self.success
+        return StepResult(self.observe(), self.success.clone(), truncated)
+
+    def _task_condition(self) -> torch.Tensor:
+        """(W,) bool: the task's physical success test on the current state."""
+        t = self.task
+        obj = self.object_pos
+        near = (obj[:, :2] - self.target_pos[:2]).norm(dim=-1) < t.success_radius
+        still = self.object_speed < REST_SPEED
+        if t.kind == "push":
+            return near & still
+        on_target = (obj[:, 2] - t.place_z).abs() < 0.01
+        released = self.finger_opening > 2 * max(t.object_half[:2]) + 0.01
+        return near & still & on_target & released
+
+    def check_overflow(self):
+        self.physics.check_overflow()

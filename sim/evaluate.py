@@ -1,0 +1,91 @@
+"""Closed-loop evaluation of a batched policy, per condition or per region S@1..S@3."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from sim.env import TabletopEnv
+from sim.regions import sample_region
+from sim.workspace import check_conditions, to_world
+
+PolicyFn = Callable[[torch.Tensor], torch.Tensor]
+"""obs (W, OBS_DIM) -> action chunks (W, H, 7)."""
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score 95 % interval for a binomial rate."""
+    if n == 0:
+        return 0.0, 1.0
+    p = successes / n
+    denom = 1 + z**2 / n
+    centre = (p + z**2 / (2 * n)) / denom
+    half = z * np.sqrt(p * (1 - p) / n + z**2 / (4 * n**2)) / denom
+    return float(max(0.0, centre - half)), float(min(1.0, centre + half))
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    success: np.ndarray
+    """(M,) bool per episode."""
+    rate: float
+    ci: tuple[float, float]
+    """Wilson 95 % interval."""
+
+
+def region_conditions(region: int, n: int, d: int, seed: int) -> np.ndarray:
+    """(n, d) conditions in metres drawn uniformly in region S@region."""
+    return to_world(sample_region(region, n, d, np.random.default_rng(seed)))
+
+
+def rollout_policy(
+    env: TabletopEnv, policy: PolicyFn, conditions: np.ndarray, actions_per_chunk: int, seed: int
+) -> np.ndarray:
+    """Runs every world closed loop from its condition; returns (W,) bool success."""
+    if actions_per_chunk < 1:
+        raise ValueError(f"actions_per_chunk: {actions_per_chunk} must be >= 1")
+    obs = env.reset(conditions, seed=seed)
+    done = torch.zeros(env.nworld, dtype=torch.bool, device=env.device)
+    for t in range(env.max_steps):
+        if t % actions_per_chunk == 0:
+            chunk = policy(obs)
+            if chunk.ndim != 3 or chunk.shape[0] != env.nworld or chunk.shape[2] != 7:
+                raise ValueError(
+                    f"policy: returned shape {tuple(chunk.shape)}, expected ({env.nworld}, H, 7)"
+                )
+        r = env.step(chunk[:, t % actions_per_chunk % chunk.shape[1]])
+        obs, done = r.obs, done | r.done
+        if bool(done.all()):
+            break
+    env.check_overflow()
+    return r.success.cpu().numpy()
+
+
+def evaluate(
+    policy: PolicyFn,
+    task: str,
+    conditions: np.ndarray | None = None,
+    region: int | None = None,
+    n_episodes: int | None = None,
+    seed: int = 0,
+    actions_per_chunk: int = 8,
+    d: int = 2,
+    device: str = "cpu",
+    backend: str | None = None,
+) -> EvalResult:
+    """Closed-loop episodes in one batch, at `conditions` (M, d) or `n_episodes` drawn in `region`."""
+    if (conditions is None) == (region is None):
+        raise ValueError("conditions/region: give exactly one of them")
+    if conditions is None:
+        if not n_episodes or n_episodes < 1:
+            raise ValueError(f"n_episodes: {n_episodes} must be >= 1 with a region")
+        conditions = region_conditions(region, n_episodes, d, seed)
+    conditions = check_conditions(conditions)
+    env = TabletopEnv(task, len(conditions), device=device, backend=backend)
+    success = rollout_policy(env, policy, conditions, actions_per_chunk, seed)
+    return EvalResult(
+        success, float(success.mean()), wilson_interval(int(success.sum()), len(success))
+    )

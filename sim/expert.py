@@ -1,0 +1,199 @@
+"""The scripted expert, the teleoperator stand-in: a batched end-effector state machine.
+
+Noise model, every term scaled by the one knob sigma (sigma = 0: the noise-free expert):
+- per-demo waypoint offsets: grasp point xy ~ N(0, (3 mm sigma)^2), grasp height ~ N(0, (2 mm sigma)^2),
+  approach height ~ N(0, (1 cm sigma)^2), place point xy ~ N(0, (3 mm sigma)^2);
+- per-demo speed: every speed limit times exp(N(0, (0.15 sigma)^2));
+- per-step action noise, temporally correlated: an AR(1) process (rho = 0.9) with stationary
+  std 2 mm sigma on the position deltas and 0.01 rad sigma on the rotation deltas;
+- reset jitter (applied by sim.collect, not here): a repeated nominal condition is re-placed with
+  xy ~ N(0, (5 mm sigma)^2) and, for d = 3, yaw ~ N(0, (0.05 rad sigma)^2).
+The expert reads the true state (privileged), not the possibly noisy observation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from sim.env import TabletopEnv
+from sim.rotations import log_map, rot_z
+
+CRUISE_Z = 0.14
+"""TCP height (m) for transport over the table."""
+SPEED = 0.25
+"""Nominal cruise speed (m/s)."""
+FINE_SPEED = 0.12
+"""Nominal speed (m/s) near contact."""
+PUSH_SPEED = 0.1
+"""Nominal speed (m/s) while pushing: slow enough that the object does not slide on."""
+PUSH_Z = 0.013
+"""TCP height (m) while pushing: the pads meet the object below its centre, so it does not tip."""
+LATERAL_GAIN = 0.5
+AR_RHO = 0.9
+
+
+@dataclass(frozen=True)
+class NoiseScales:
+    """Per-sigma magnitudes of the noise model (see the module docstring)."""
+
+    grasp_xy: float = 0.003
+    grasp_z: float = 0.002
+    approach_z: float = 0.01
+    place_xy: float = 0.003
+    log_speed: float = 0.15
+    step_pos: float = 0.002
+    step_rot: float = 0.01
+    reset_xy: float = 0.005
+    reset_yaw: float = 0.05
+
+
+NOISE = NoiseScales()
+
+
+def _down_mat(yaw: torch.Tensor) -> torch.Tensor:
+    """(W,) -> (W, 3, 3): the home TCP orientation (pointing down) turned by yaw about z."""
+    home = torch.tensor([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]], device=yaw.device)
+    return rot_z(yaw) @ home
+
+
+def _wrap_quarter(yaw: torch.Tensor) -> torch.Tensor:
+    """Nearest equivalent yaw in [-pi/4, pi/4): the jaw and the box are symmetric under pi/2 turns."""
+    return torch.remainder(yaw + math.pi / 4, math.pi / 2) - math.pi / 4
+
+
+class ScriptedExpert:
+    """Batched state machine for every world of `env`; `act()` returns (W, 7) actions."""
+
+    def __init__(self, env: TabletopEnv, sigma: float, seed: int):
+        if sigma < 0 or not math.isfinite(sigma):
+            raise ValueError(f"sigma: {sigma} must be a finite number >= 0")
+        self.env, self.sigma = env, float(sigma)
+        w, dev = env.nworld, env.device
+        g = torch.Generator(device=dev).manual_seed(int(seed))
+        self._gen = g
+
+        def n(*shape, scale):
+            return self.sigma * scale * torch.randn(*shape, generator=g, device=dev)
+
+        self.grasp_off = torch.cat([n(w, 2, scale=NOISE.grasp_xy), n(w, 1, scale=NOISE.grasp_z)], 1)
+        self.approach_dz = n(w, scale=NOISE.approach_z)
+        self.place_off = n(w, 2, scale=NOISE.place_xy)
+        self.speed = torch.exp(n(w, scale=NOISE.log_speed))
+        self.ar = torch.zeros(w, 6, device=dev)
+        self.phase = torch.zeros(w, dtype=torch.long, device=dev)
+        self.timer = torch.zeros(w, dtype=torch.long, device=dev)
+        obj_yaw = self._object_yaw()
+        self.grip_yaw = _wrap_quarter(obj_yaw)
+        self.push_dir = torch.zeros(w, 2, device=dev)
+
+    def _object_yaw(self) -> torch.Tensor:
+        r = self.env.object_mat
+        return torch.atan2(r[:, 1, 0], r[:, 0, 0])
+
+    def _noise(self) -> torch.Tensor:
+        """(W, 6) AR(1) step noise with the stated stationary std."""
+        scale = torch.tensor([NOISE.step_pos] * 3 + [NOISE.step_rot] * 3, device=self.env.device)
+        eps = torch.randn(self.ar.shape, generator=self._gen, device=self.env.device)
+        self.ar = AR_RHO * self.ar + math.sqrt(1 - AR_RHO**2) * eps
+        return self.sigma * scale * self.ar
+
+    def act(self) -> torch.Tensor:
+        env = self.env
+        if env.task.kind == "push":
+            goal, grip, speed, yaw, reached = self._push_waypoint()
+        else:
+            goal, grip, speed, yaw, reached = self._pick_place_waypoint()
+        self.timer = torch.where(reached, torch.zeros_like(self.timer), self.timer + 1)
+        self.phase = self.phase + reached.long()
+        # Deltas are taken from the commanded pose, like a teleoperator moving a target marker:
+        # stepping from the lagging measured pose would wind the command up and overshoot.
+        delta = goal - env.tcp_pos_des
+        limit = (speed * self.speed / env.control_hz)[:, None]
+        dpos = delta * (limit / delta.norm(dim=-1, keepdim=True).clamp_min(1e-9)).clamp(max=1.0)
+        drot = log_map(_down_mat(yaw) @ env.tcp_mat_des.transpose(1, 2))
+        act = torch.cat([dpos, drot], dim=1) + self._noise()
+        return torch.cat([act, grip[:, None]], dim=1)
+
+    def _pick_place_waypoint(self):
+        """Phases: 0 above object, 1 descend, 2 close, 3 lift, 4 above target, 5 lower, 6 open, 7 up."""
+        env, ph = self.env, self.phase
+        obj, tcp = env.object_pos, env.tcp_pos
+        task = env.task
+        grasp = obj + self.grasp_off
+        target = (
+            torch.tensor([*task.target, task.place_z], device=env.device).expand_as(obj).clone()
+        )
+        target[:, :2] += self.place_off
+        cruise = torch.full_like(obj[:, 2], CRUISE_Z) + self.approach_dz
+        goal = torch.stack(
+            [
+                torch.stack([grasp[:, 0], grasp[:, 1], grasp[:, 2] + 0.08 + self.approach_dz], 1),
+                grasp,
+                grasp,
+                torch.stack([tcp[:, 0], tcp[:, 1], cruise], 1),
+                torch.stack([target[:, 0], target[:, 1], cruise], 1),
+                target + torch.tensor([0.0, 0.0, 0.004], device=env.device),
+                tcp,
+                torch.stack([tcp[:, 0], tcp[:, 1], cruise], 1),
+            ],
+            dim=1,
+        )[torch.arange(env.nworld, device=env.device), ph.clamp(max=7)]
+        dist = (goal - tcp).norm(dim=-1)
+        tol = torch.tensor([0.01, 0.004, 0.0, 0.02, 0.012, 0.004, 0.0, 0.0], device=env.device)[
+            ph.clamp(max=7)
+        ]
+        wait = torch.tensor([0, 0, 8, 0, 0, 0, 6, 0], device=env.device)[ph.clamp(max=7)]
+        timeout = torch.tensor([60, 30, 8, 30, 60, 30, 6, 10**6], device=env.device)[
+            ph.clamp(max=7)
+        ]
+        reached = ((dist < tol) & (self.timer >= wait)) | (self.timer >= timeout)
+        reached &= ph < 7
+        grip = ((ph >= 2) & (ph <= 5)).float()
+        fine = (ph == 1) | (ph == 5)
+        speed = torch.where(fine, FINE_SPEED, SPEED)
+        return goal, grip, speed, self.grip_yaw, reached
+
+    def _push_waypoint(self):
+        """Phases: 0 above the stand-off point, 1 descend, 2 push along object->goal, 3 retreat."""
+        env, ph = self.env, self.phase
+        obj, tcp = env.object_pos, env.tcp_pos
+        task = env.task
+        goal_xy = torch.tensor(task.target, device=env.device) + self.place_off
+        to_goal = goal_xy - obj[:, :2]
+        dist_goal = to_goal.norm(dim=-1)
+        direction = to_goal / dist_goal[:, None].clamp_min(1e-6)
+        standoff = obj[:, :2] - direction * (task.object_half[0] + 0.035)
+        # Steer: meet the object off-centre on the side that turns it back onto the push line.
+        normal = torch.stack([-self.push_dir[:, 1], self.push_dir[:, 0]], dim=-1)
+        off_line = ((obj[:, :2] - goal_xy) * normal).sum(-1, keepdim=True)
+        steer = (LATERAL_GAIN * off_line).clamp(-0.01, 0.01) * normal
+        contact = obj[:, :2] - direction * (task.object_half[0] + 0.006) + steer
+        push_to = contact + direction * dist_goal[:, None].clamp(max=0.03)
+        z_push = torch.full_like(obj[:, 2], PUSH_Z) + self.grasp_off[:, 2]
+        z_high = torch.full_like(obj[:, 2], 0.10) + self.approach_dz
+        goal = torch.stack(
+            [
+                torch.cat([standoff, z_high[:, None]], 1),
+                torch.cat([standoff, z_push[:, None]], 1),
+                torch.cat([push_to, z_push[:, None]], 1),
+                torch.cat([tcp[:, :2] - direction * 0.05, z_high[:, None]], 1),
+            ],
+            dim=1,
+        )[torch.arange(env.nworld, device=env.device), ph.clamp(max=3)]
+        dist = (goal - tcp).norm(dim=-1)
+        tol = torch.tensor([0.01, 0.005, 0.0, 0.0], device=env.device)[ph.clamp(max=3)]
+        # Stop pushing near the goal, or once the object has passed it along the push line.
+        passed = (to_goal * self.push_dir).sum(-1) < 0.005
+        reached = torch.where(ph == 2, (dist_goal < 0.015) | passed, dist < tol) | (
+            self.timer >= 120
+        )
+        entering = (ph == 1) & reached
+        self.push_dir = torch.where(entering[:, None], direction, self.push_dir)
+        reached &= ph < 3
+        # The jaw's wide face (along the finger slide axis) must face the push direction.
+        yaw = _wrap_quarter(torch.atan2(-direction[:, 0], direction[:, 1]))
+        speed = torch.where(ph == 2, PUSH_SPEED, SPEED)
+        return goal, torch.ones_like(dist), speed, yaw, reached

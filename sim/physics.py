@@ -1,0 +1,218 @@
+"""Batched physics backends behind one small interface, with torch views of their state.
+
+`WarpPhysics` (the default, and the only one on CUDA) owns a MuJoCo Warp model and W worlds:
+put_model / put_data once, the substep loop plus the TCP Jacobian captured in one CUDA graph and
+replayed, state exposed as zero-copy torch views of the Warp arrays.
+
+`MujocoPhysics` runs the same worlds in C MuJoCo, one MjData per world stepped by a small
+thread pool (mj_step releases the GIL). On a CPU machine it is much faster than Warp's CPU
+device, whose per-kernel launch cost dominates at the tens of worlds tests and small sweeps use.
+Both expose: qpos (W, nq), qvel (W, nv), ctrl (W, nu), site_xpos (W, nsite, 3),
+site_xmat (W, nsite, 9 or 3x3), jacp / jacr (W, 3, nv) of the TCP, and step / forward / reset.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+
+import mujoco
+import mujoco_warp as mjw
+import numpy as np
+import torch
+import warp as wp
+
+from sim.model import HOME_QPOS
+
+NCONMAX = 48
+"""Contacts per world: pads-object, pads-table and object-table/fixture boxes give at most ~30."""
+NJMAX = 4 * NCONMAX + 16
+"""Constraint rows per world: 4 per pyramidal condim-3 contact, plus equality and limits."""
+
+
+@wp.kernel
+def _tcp_point(
+    # Data in:
+    site_xpos_in: wp.array2d[wp.vec3],
+    # In:
+    site: int,
+    body: int,
+    # Out:
+    point_out: wp.array[wp.vec3],
+    body_out: wp.array[int],
+):
+    worldid = wp.tid()
+    point_out[worldid] = site_xpos_in[worldid, site]
+    body_out[worldid] = body
+
+
+class WarpPhysics:
+    """W worlds of one MjModel in MuJoCo Warp on `device` ('cpu' or 'cuda[:i]')."""
+
+    name = "warp"
+
+    def __init__(self, mjm: mujoco.MjModel, nworld: int, substeps: int, device: str = "cpu"):
+        self.mjm, self.nworld, self.substeps = mjm, nworld, substeps
+        self.wp_device = wp.get_device("cpu" if device == "cpu" else device)
+        self.torch_device = torch.device("cpu" if device == "cpu" else device)
+        mjd = mujoco.MjData(mjm)
+        mujoco.mj_resetDataKeyframe(mjm, mjd, 0)
+        mujoco.mj_forward(mjm, mjd)
+        self._tcp_site = mjm.site("tcp").id
+        self._hand_body = mjm.body("hand").id
+        with wp.ScopedDevice(self.wp_device):
+            self.m = mjw.put_model(mjm)
+            self.d = mjw.put_data(mjm, mjd, nworld=nworld, nconmax=NCONMAX, njmax=NJMAX)
+            self._point = wp.zeros(nworld, dtype=wp.vec3)
+            self._body = wp.zeros(nworld, dtype=int)
+            self._jacp = wp.zeros((nworld, 3, mjm.nv), dtype=float)
+            self._jacr = wp.zeros((nworld, 3, mjm.nv), dtype=float)
+        t = wp.to_torch
+        self.qpos, self.qvel, self.ctrl = t(self.d.qpos), t(self.d.qvel), t(self.d.ctrl)
+        self.site_xpos, self.site_xmat = t(self.d.site_xpos), t(self.d.site_xmat)
+        self.jacp, self.jacr = t(self._jacp), t(self._jacr)
+        self._graph = None
+        self.forward()
+
+    def _substeps_and_jac(self):
+        for _ in range(self.substeps):
+            mjw.step(self.m, self.d)
+        self._jac()
+
+    def _jac(self):
+        # Kinematics of the last substep: the Jacobian lags the state by one 5 ms step, like the
+        # observations, which keeps both consistent.
+        wp.launch(
+            _tcp_point,
+            dim=self.nworld,
+            inputs=[self.d.site_xpos, self._tcp_site, self._hand_body],
+            outputs=[self._point, self._body],
+        )
+        mjw.jac(self.m, self.d, self._jacp, self._jacr, self._point, self._body)
+
+    def step(self):
+        """Advances every world by `substeps` physics steps with the current ctrl."""
+        with wp.ScopedDevice(self.wp_device):
+            if self.wp_device.is_cuda:
+                if self._graph is None:
+                    with wp.ScopedCapture() as capture:
+                        self._substeps_and_jac()
+                    self._graph = capture.graph
+                wp.capture_launch(self._graph)
+            else:
+                self._substeps_and_jac()
+
+    def forward(self):
+        """Recomputes derived quantities (positions, Jacobian) after the state was written."""
+        with wp.ScopedDevice(self.wp_device):
+            mjw.forward(self.m, self.d)
+            self._jac()
+
+    def reset(self, world_ids: torch.Tensor, qpos: torch.Tensor):
+        """Resets `world_ids` to `qpos` (len(ids), nq) at rest with the home control."""
+        mask = torch.zeros(self.nworld, dtype=torch.bool, device=self.torch_device)
+        mask[world_ids] = True
+        with wp.ScopedDevice(self.wp_device):
+            mjw.reset_data(self.m, self.d, wp.from_torch(mask))
+        self.qpos[world_ids] = qpos.to(self.qpos.dtype)
+        self.qvel[world_ids] = 0.0
+        home = torch.tensor(HOME_QPOS, dtype=self.ctrl.dtype, device=self.torch_device)
+        self.ctrl[world_ids, :7] = home
+        self.ctrl[world_ids, 7] = 0.04
+        self.forward()
+
+    def check_overflow(self):
+        """Raises if any world dropped contacts or constraints since the last reset."""
+        flags = wp.to_torch(self.d.overflow)
+        bad = torch.nonzero(flags).flatten()
+        if bad.numel():
+            raise RuntimeError(
+                f"physics overflow (OverflowType bits {int(flags[bad[0]])}) in {bad.numel()} world(s): "
+                f"raise NCONMAX/NJMAX in sim/physics.py"
+            )
+
+
+class MujocoPhysics:
+    """W worlds of one MjModel in C MuJoCo (CPU only), same interface as WarpPhysics."""
+
+    name = "mujoco"
+
+    def __init__(self, mjm: mujoco.MjModel, nworld: int, substeps: int, device: str = "cpu"):
+        if device != "cpu":
+            raise ValueError(f"device: the 'mujoco' backend runs on the CPU only, not {device!r}")
+        self.mjm, self.nworld, self.substeps = mjm, nworld, substeps
+        self.torch_device = torch.device("cpu")
+        self.datas = [mujoco.MjData(mjm) for _ in range(nworld)]
+        for d in self.datas:
+            mujoco.mj_resetDataKeyframe(mjm, d, 0)
+        self._tcp_site = mjm.site("tcp").id
+        f64 = np.float64
+        self._np = {
+            "qpos": np.zeros((nworld, mjm.nq), f64),
+            "qvel": np.zeros((nworld, mjm.nv), f64),
+            "ctrl": np.zeros((nworld, mjm.nu), f64),
+            "site_xpos": np.zeros((nworld, mjm.nsite, 3), f64),
+            "site_xmat": np.zeros((nworld, mjm.nsite, 9), f64),
+            "jacp": np.zeros((nworld, 3, mjm.nv), f64),
+            "jacr": np.zeros((nworld, 3, mjm.nv), f64),
+        }
+        for key, arr in self._np.items():
+            setattr(self, key, torch.from_numpy(arr))
+        self._pool = ThreadPoolExecutor(max(1, min(nworld, os.cpu_count() or 1)))
+        self._chunks = np.array_split(np.arange(nworld), self._pool._max_workers)
+        self.forward()
+
+    def _pull(self, i: int):
+        d, a = self.datas[i], self._np
+        a["qpos"][i], a["qvel"][i] = d.qpos, d.qvel
+        a["site_xpos"][i], a["site_xmat"][i] = d.site_xpos, d.site_xmat
+        mujoco.mj_jacSite(self.mjm, d, a["jacp"][i], a["jacr"][i], self._tcp_site)
+
+    def _step_chunk(self, ids):
+        for i in ids:
+            self.datas[i].ctrl[:] = self._np["ctrl"][i]
+            mujoco.mj_step(self.mjm, self.datas[i], nstep=self.substeps)
+            self._pull(i)
+
+    def step(self):
+        list(self._pool.map(self._step_chunk, self._chunks))
+
+    def forward(self):
+        for i, d in enumerate(self.datas):
+            d.ctrl[:] = self._np["ctrl"][i]
+            mujoco.mj_forward(self.mjm, d)
+            self._pull(i)
+
+    def reset(self, world_ids: torch.Tensor, qpos: torch.Tensor):
+        for row, i in enumerate(world_ids.tolist()):
+            d = self.datas[i]
+            mujoco.mj_resetData(self.mjm, d)
+            d.qpos[:] = qpos[row].numpy()
+            self._np["ctrl"][i, :7] = HOME_QPOS
+            self._np["ctrl"][i, 7] = 0.04
+        self.forward()
+
+    def check_overflow(self):
+        """C MuJoCo grows its arena as needed; only a full arena drops contacts, and it warns."""
+        for d in self.datas:
+            if d.warning[mujoco.mjtWarning.mjWARN_CONTACTFULL].number:
+                raise RuntimeError("physics overflow: the MuJoCo arena filled; raise <size memory>")
+
+
+BACKENDS = {"warp": WarpPhysics, "mujoco": MujocoPhysics}
+
+
+def default_backend(device: str) -> str:
+    """MuJoCo Warp wherever CUDA is; C MuJoCo on a CPU unless ANCHORSWEEP_BACKEND says warp."""
+    if device != "cpu":
+        return "warp"
+    return os.environ.get("ANCHORSWEEP_BACKEND", "mujoco")
+
+
+def make_physics(mjm: mujoco.MjModel, nworld: int, substeps: int, device: str, backend: str | None):
+    backend = backend or default_backend(device)
+    if backend not in BACKENDS:
+        raise ValueError(
+            f"backend: unknown physics backend {backend!r}; use one of {', '.join(BACKENDS)}"
+        )
+    return BACKENDS[backend](mjm, nworld, substeps, device)
