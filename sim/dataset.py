@@ -100,18 +100,20 @@ def _seed(*parts) -> int:
     return int.from_bytes(hashlib.sha256(repr(parts).encode()).digest()[:8], "little") >> 1
 
 
-def jitter(conditions: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
-    """Re-placement is never exact: nominal conditions plus the expert's reset jitter, kept in P."""
+def jitter(conditions: np.ndarray, sigma: np.ndarray, seeds: np.ndarray) -> np.ndarray:
+    """Re-placement is never exact: nominal conditions (M, d) plus the expert's reset jitter
+    (sigma and seed per row), kept in P."""
     d = conditions.shape[1]
-    scale = np.array([NOISE.reset_xy, NOISE.reset_xy, NOISE.reset_yaw][:d]) * sigma
+    scale = np.array([NOISE.reset_xy, NOISE.reset_xy, NOISE.reset_yaw][:d])
+    noise = np.stack([np.random.default_rng(int(s)).standard_normal(d) for s in seeds]).reshape(-1, d)
     lo, hi = extent(d)
-    return np.clip(conditions + rng.normal(size=conditions.shape) * scale, lo, hi)
+    return np.clip(conditions + noise * scale * np.asarray(sigma)[:, None], lo, hi)
 
 
-def rollout_expert(env: TabletopEnv, placed: np.ndarray, sigma: float, seed: int):
+def rollout_expert(env: TabletopEnv, placed: np.ndarray, sigma: np.ndarray, seeds: np.ndarray):
     """One batched expert episode per world; returns (obs (W,T,D), actions (W,T,7), lengths, success)."""
-    env.reset(placed, seed=seed)
-    expert = ScriptedExpert(env, sigma, seed)
+    env.reset(placed)
+    expert = ScriptedExpert(env, sigma, seeds)
     w, steps = env.nworld, env.max_steps
     obs = torch.zeros(w, steps, OBS_DIM)
     acts = torch.zeros(w, steps, 7)
@@ -134,59 +136,51 @@ def rollout_expert(env: TabletopEnv, placed: np.ndarray, sigma: float, seed: int
 def collect(
     task: str,
     conditions: np.ndarray,
-    sigma: float,
-    seed: int,
+    sigma,
+    seed,
     device: str = "cpu",
     backend: str | None = None,
     max_attempts: int = 5,
-    env: TabletopEnv | None = None,
+    max_worlds: int | None = None,
 ) -> Demos:
-    """Runs all M expert episodes in one batched simulation; failed ones are recollected (up to
-    `max_attempts` in all, each attempt a fresh placement and expert seed) and attempts counted."""
+    """Runs all M expert episodes in one batched simulation (or batches of `max_worlds`).
+
+    sigma and seed are one value or one per episode (M,); episode j's noise and reset jitter
+    depend on (seed[j], j-th occurrence of that seed) only. Failed demonstrations are recollected,
+    each attempt with a fresh placement and expert noise, up to `max_attempts` in all."""
     nominal = check_conditions(conditions)
-    if sigma < 0 or not np.isfinite(sigma):
-        raise ValueError(f"sigma: {sigma} must be a finite number >= 0")
     m = len(nominal)
-    env = (
-        env
-        if env is not None and env.nworld == m
-        else TabletopEnv(task, m, device=device, backend=backend)
-    )
-    out = {k: None for k in ("obs", "actions", "lengths", "placed", "success")}
-    attempts = np.zeros(m, dtype=np.int64)
-    todo = np.arange(m)
+    sigma = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (m,))
+    if not (np.isfinite(sigma).all() and (sigma >= 0).all()):
+        raise ValueError("sigma: every sigma must be a finite number >= 0")
+    seed = np.broadcast_to(np.asarray(seed, dtype=np.int64), (m,))
+    # Number each episode within its seed, so per-episode streams do not depend on the batch.
+    index = np.zeros(m, dtype=np.int64)
+    for s in np.unique(seed):
+        index[seed == s] = np.arange(int((seed == s).sum()))
+    size = min(m, max_worlds or m)
+    env = TabletopEnv(task, size, device=device, backend=backend)
+    obs = np.zeros((m, env.max_steps, OBS_DIM), np.float32)
+    acts = np.zeros((m, env.max_steps, 7), np.float32)
+    lengths, success = np.zeros(m, np.int64), np.zeros(m, bool)
+    placed, attempts = nominal.copy(), np.zeros(m, np.int64)
+    todo, streams = np.arange(m), np.zeros(m, np.int64)
     for attempt in range(max_attempts):
-        rng = np.random.default_rng(_seed("collect", task, seed, attempt))
-        placed = nominal.copy()
-        placed[todo] = jitter(nominal[todo], sigma, rng)
-        obs, acts, lengths, success = rollout_expert(
-            env, placed, sigma, _seed("expert", task, seed, attempt)
-        )
-        if out["obs"] is None:
-            out = {
-                "obs": obs,
-                "actions": acts,
-                "lengths": lengths,
-                "placed": placed,
-                "success": success,
-            }
-        else:
-            for key, val in (
-                ("obs", obs),
-                ("actions", acts),
-                ("lengths", lengths),
-                ("placed", placed),
-                ("success", success),
-            ):
-                out[key][todo] = val[todo]
+        streams[todo] = [_seed(task, int(seed[j]), int(index[j]), attempt) for j in todo]
+        placed[todo] = jitter(nominal[todo], sigma[todo], streams[todo])
+        for start in range(0, len(todo), size):
+            ids = todo[start : start + size]
+            k = len(ids)
+            # A short last batch repeats its last episode to fill the env's worlds.
+            rows = np.concatenate([ids, np.repeat(ids[-1:], size - k)])
+            o, a, n, ok = rollout_expert(env, placed[rows], sigma[rows], streams[rows])
+            obs[ids, : o.shape[1]], acts[ids, : a.shape[1]] = o[:k], a[:k]
+            lengths[ids], success[ids] = n[:k], ok[:k]
         attempts[todo] += 1
-        todo = np.nonzero(~out["success"])[0]
+        todo = np.nonzero(~success)[0]
         if not len(todo):
             break
-    t = int(out["lengths"].max())
-    meta = {"task": task, "sigma": sigma, "seed": seed, "backend": env.physics.name,
-            "control_hz": env.control_hz, "obs_layout": [list(x) for x in OBS_LAYOUT]}  # fmt: skip
-    return Demos(
-        out["obs"][:, :t], out["actions"][:, :t], out["lengths"].astype(np.int64), nominal,
-        out["placed"], out["success"].astype(bool), attempts, meta,
-    )  # fmt: skip
+    t = int(lengths.max())
+    meta = {"task": task, "backend": env.physics.name, "control_hz": env.control_hz,
+            "obs_layout": [list(x) for x in OBS_LAYOUT]}  # fmt: skip
+    return Demos(obs[:, :t], acts[:, :t], lengths, nominal, placed, success, attempts, meta)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from sim.env import TabletopEnv
@@ -67,26 +68,28 @@ def _wrap_quarter(yaw: torch.Tensor) -> torch.Tensor:
 class ScriptedExpert:
     """Batched state machine for every world of `env`; `act()` returns (W, 7) actions."""
 
-    def __init__(self, env: TabletopEnv, sigma: float, seed: int):
-        if sigma < 0 or not math.isfinite(sigma):
-            raise ValueError(f"sigma: {sigma} must be a finite number >= 0")
-        self.env, self.sigma = env, float(sigma)
+    def __init__(self, env: TabletopEnv, sigma, seeds):
+        """sigma and seeds: one for every world, or (W,) each. Each world's noise comes from its
+        own seed alone, so a demonstration does not depend on which others share the batch."""
         w, dev = env.nworld, env.device
-        g = torch.Generator(device=dev).manual_seed(int(seed))
-        self._gen = g
-
-        def n(*shape, scale):
-            return self.sigma * scale * torch.randn(*shape, generator=g, device=dev)
-
-        self.grasp_off = torch.cat([n(w, 2, scale=NOISE.grasp_xy), n(w, 1, scale=NOISE.grasp_z)], 1)
-        self.approach_dz = n(w, scale=NOISE.approach_z)
-        self.place_off = n(w, 2, scale=NOISE.place_xy)
-        self.speed = torch.exp(n(w, scale=NOISE.log_speed))
+        sigma = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (w,))
+        if not (np.isfinite(sigma).all() and (sigma >= 0).all()):
+            raise ValueError(f"sigma: {sigma.tolist()} must be finite numbers >= 0")
+        seeds = np.broadcast_to(np.asarray(seeds, dtype=np.int64), (w,))
+        self.env, self.t = env, 0
+        # Per world: 2 grasp xy, 1 grasp z, 1 approach z, 2 place xy, 1 log speed, then AR noise.
+        draws = np.stack([np.random.default_rng(int(s)).standard_normal(7 + 6 * env.max_steps) for s in seeds])
+        z = torch.as_tensor(draws * sigma[:, None], dtype=torch.float32, device=dev)
+        self.grasp_off = torch.cat([z[:, 0:2] * NOISE.grasp_xy, z[:, 2:3] * NOISE.grasp_z], 1)
+        self.approach_dz = z[:, 3] * NOISE.approach_z
+        self.place_off = z[:, 4:6] * NOISE.place_xy
+        self.speed = torch.exp(z[:, 6] * NOISE.log_speed)
+        scale = torch.tensor([NOISE.step_pos] * 3 + [NOISE.step_rot] * 3, device=dev)
+        self._eps = z[:, 7:].reshape(w, env.max_steps, 6) * scale
         self.ar = torch.zeros(w, 6, device=dev)
         self.phase = torch.zeros(w, dtype=torch.long, device=dev)
         self.timer = torch.zeros(w, dtype=torch.long, device=dev)
-        obj_yaw = self._object_yaw()
-        self.grip_yaw = _wrap_quarter(obj_yaw)
+        self.grip_yaw = _wrap_quarter(self._object_yaw())
         self.push_dir = torch.zeros(w, 2, device=dev)
 
     def _object_yaw(self) -> torch.Tensor:
@@ -94,11 +97,11 @@ class ScriptedExpert:
         return torch.atan2(r[:, 1, 0], r[:, 0, 0])
 
     def _noise(self) -> torch.Tensor:
-        """(W, 6) AR(1) step noise with the stated stationary std."""
-        scale = torch.tensor([NOISE.step_pos] * 3 + [NOISE.step_rot] * 3, device=self.env.device)
-        eps = torch.randn(self.ar.shape, generator=self._gen, device=self.env.device)
+        """(W, 6) AR(1) step noise with the stated stationary std (already scaled by sigma)."""
+        eps = self._eps[:, min(self.t, self._eps.shape[1] - 1)]
+        self.t += 1
         self.ar = AR_RHO * self.ar + math.sqrt(1 - AR_RHO**2) * eps
-        return self.sigma * scale * self.ar
+        return self.ar
 
     def act(self) -> torch.Tensor:
         env = self.env

@@ -91,7 +91,7 @@ def scene_xml(task: str, fixtures: str, objects: str, object_qpos: tuple[float, 
     )
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def compile_xml(xml: str) -> mujoco.MjModel:
     """Compiles (and caches) an MJCF string; the arm bodies get full gravity compensation."""
     spec = mujoco.MjSpec.from_string(xml)

@@ -1,0 +1,4 @@
+"""analysis/: coverage–density theory, K* per budget, fitted constants and plots.
+
+It reads results only (plain records and arrays): it never imports workers/ or orchestrator/.
+"""

@@ -1,0 +1,23 @@
+"""Committed documentation figures: `python -m analysis.figures` rewrites docs/layouts.png.
+
+The only analysis module that reads sim/ (for the layouts and regions themselves, pure numpy).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from analysis.plots import plot_layouts
+from sim.layouts import LAYOUTS, layout
+from sim.regions import region_bounds
+
+
+def layouts_figure(path: str | Path = "docs/layouts.png", K: int = 6, d: int = 2) -> Path:
+    """Every layout at K anchors over the three regions S@1..S@3."""
+    points = {name: layout(name, K, d) for name in LAYOUTS}
+    regions = [region_bounds(i, d) for i in (1, 2, 3)]
+    return plot_layouts(points, regions, path, title=f"anchor layouts, K = {K}, d = {d}")
+
+
+if __name__ == "__main__":
+    print(layouts_figure())

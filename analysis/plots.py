@@ -1,0 +1,190 @@
+"""PNG figures: success vs K per budget, K* vs N, layout maps over the regions, e(p) maps.
+
+Figures are built with matplotlib's object API on the Agg canvas, so importing this module never
+touches the global pyplot backend of the process that imports it. Inputs are plain arrays and the
+records of analysis.kstar / analysis.fit; every function writes `path` and returns it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
+from matplotlib.ticker import LogLocator, NullFormatter, ScalarFormatter
+
+from analysis.fit import TradeoffFit, loglog_slope, theory_slope
+from analysis.kstar import KStar
+from analysis.stats import Z_95
+
+Box = tuple[np.ndarray, np.ndarray]
+"""A region's lower and upper corner, each (d,), in unit coordinates."""
+
+
+def _save(fig: Figure, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    FigureCanvasAgg(fig)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    return path
+
+
+def plot_success_vs_k(kstars: Sequence[KStar], path: str | Path, title: str = "") -> Path:
+    """One curve per N: mean metric vs K (log axis) with 95 % intervals over seeds, K* (argmax) as a
+    star, the smoothed K* as a dashed line, and the K = 0 diverse baseline as a dotted line."""
+    fig = Figure(figsize=(7, 4.5))
+    ax = fig.add_subplot()
+    for i, ks in enumerate(kstars):
+        color = f"C{i % 10}"
+        half = Z_95 * np.nan_to_num(ks.stderr)
+        ax.errorbar(
+            ks.K_values,
+            ks.mean,
+            yerr=half,
+            color=color,
+            marker="o",
+            ms=3,
+            capsize=2,
+            label=f"N = {ks.N}: K* = {ks.k_best} [{ks.ci[0]:g}, {ks.ci[1]:g}]",
+        )
+        best = ks.mean[ks.K_values == ks.k_best][0]
+        ax.plot([ks.k_best], [best], marker="*", ms=14, color=color, mec="black")
+        ax.axvline(ks.k_smooth, color=color, ls="--", lw=0.8)
+        if np.isfinite(ks.baseline):
+            ax.axhline(ks.baseline, color=color, ls=":", lw=1)
+    ax.set_xscale("log")
+    ax.set_xlabel("K (distinct anchor conditions)")
+    ax.set_ylabel(kstars[0].metric if kstars else "")
+    ax.xaxis.set_major_formatter(ScalarFormatter())
+    metric = kstars[0].metric if kstars else "success"
+    ax.set_title(title or f"{metric} vs K (dotted: diverse baseline, dashed: smoothed K*)")
+    ax.legend(fontsize=7)
+    return _save(fig, path)
+
+
+def plot_kstar_vs_n(
+    kstars: Sequence[KStar],
+    path: str | Path,
+    d: int,
+    fit: TradeoffFit | None = None,
+    title: str = "",
+) -> Path:
+    """Empirical K*(N) (smoothed, with bootstrap intervals) on log-log axes, the fitted trade-off's
+    predicted K*(N), and the theory's slope d/(d+2) drawn through the empirical points' centre."""
+    N = np.array([k.N for k in kstars], float)
+    K = np.array([k.k_smooth for k in kstars])
+    lo = np.array([k.ci_smooth[0] for k in kstars])
+    hi = np.array([k.ci_smooth[1] for k in kstars])
+    fig = Figure(figsize=(6, 4.5))
+    ax = fig.add_subplot()
+    slope, se = loglog_slope(N, K) if len(N) >= 2 else (float("nan"), float("nan"))
+    ax.errorbar(
+        N,
+        K,
+        yerr=[np.clip(K - lo, 0, None), np.clip(hi - K, 0, None)],
+        fmt="o",
+        color="C0",
+        capsize=3,
+        label=f"empirical K* (slope {slope:.2f} ± {se:.2f})",
+    )
+    ax.plot(N, [k.k_best for k in kstars], "x", color="C0", alpha=0.6, label="argmax K")
+    grid = np.geomspace(N.min(), N.max(), 50)
+    if fit is not None and np.isfinite(fit.k_star(grid)).all():
+        ax.plot(grid, fit.k_star(grid), color="C1", label=f"fitted trade-off (R² {fit.r2:.2f})")
+    centre = np.exp(np.mean(np.log(K)))
+    ref = theory_slope(d)
+    ax.plot(
+        grid,
+        centre * (grid / np.exp(np.mean(np.log(N)))) ** ref,
+        "k--",
+        label=f"theory slope d/(d+2) = {ref:.2f}",
+    )
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    # Plain numbers at the budgets themselves read better than 10^x ticks over one decade.
+    ax.set_xticks(N, [f"{n:g}" for n in N])
+    ax.xaxis.set_minor_formatter(NullFormatter())
+    ax.yaxis.set_major_locator(LogLocator(subs=(1, 2, 5)))
+    ax.yaxis.set_major_formatter(ScalarFormatter())
+    ax.yaxis.set_minor_formatter(NullFormatter())
+    ax.set_xlabel("N (budget)")
+    ax.set_ylabel("K*")
+    ax.set_title(title or f"K* vs N (d = {d})")
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def _draw_regions(ax, regions: Sequence[Box]) -> None:
+    for i, (lo, hi) in enumerate(regions, start=1):
+        width = hi[0] - lo[0]
+        height = (hi[1] - lo[1]) if len(lo) > 1 else 1.0
+        y0 = lo[1] if len(lo) > 1 else 0.0
+        ax.add_patch(Rectangle((lo[0], y0), width, height, fill=False, ls="--", lw=0.8, ec="gray"))
+        ax.annotate(f"S@{i}", (lo[0] + 0.01, y0 + height - 0.05), fontsize=7, color="gray")
+
+
+def _unit_axes(ax, title: str) -> None:
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_aspect("equal")
+    ax.set_title(title, fontsize=9)
+    ax.set_xticks([0, 0.5, 1])
+    ax.set_yticks([0, 0.5, 1])
+
+
+def _xy(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """First two coordinates (d = 1 plots at height 0.5)."""
+    points = np.asarray(points)
+    return points[:, 0], (points[:, 1] if points.shape[1] > 1 else np.full(len(points), 0.5))
+
+
+def plot_layouts(
+    layouts: Mapping[str, np.ndarray], regions: Sequence[Box], path: str | Path, title: str = ""
+) -> Path:
+    """One panel per layout: its (K, d) anchors over the regions S@1..S@3 (first two axes)."""
+    fig = Figure(figsize=(3 * len(layouts), 3.3))
+    for j, (name, points) in enumerate(layouts.items()):
+        ax = fig.add_subplot(1, len(layouts), j + 1)
+        _draw_regions(ax, regions)
+        x, y = _xy(points)
+        ax.scatter(x, y, s=30, color="C3", zorder=3)
+        _unit_axes(ax, f"{name} (K = {len(points)})")
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_deviation_map(
+    probe_points: np.ndarray,
+    deviation: np.ndarray,
+    path: str | Path,
+    anchors: np.ndarray | None = None,
+    boundary: np.ndarray | None = None,
+    regions: Sequence[Box] = (),
+    title: str = "",
+) -> Path:
+    """e(p) at the (N_probe, d) probes as colour, with anchors (x) and mined boundary (circled)."""
+    fig = Figure(figsize=(5, 4.3))
+    ax = fig.add_subplot()
+    _draw_regions(ax, regions)
+    x, y = _xy(probe_points)
+    sc = ax.scatter(x, y, c=deviation, cmap="viridis", s=28, zorder=2)
+    fig.colorbar(sc, ax=ax, label="e(p)")
+    if anchors is not None and len(anchors):
+        ax.scatter(*_xy(anchors), marker="x", color="black", s=40, zorder=3, label="anchors")
+    if boundary is not None and len(boundary):
+        ax.scatter(
+            *_xy(boundary),
+            facecolors="none",
+            edgecolors="red",
+            s=120,
+            zorder=4,
+            label="mined boundary",
+        )
+    _unit_axes(ax, title or "teacher-forced deviation e(p)")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7, loc="lower right")
+    return _save(fig, path)

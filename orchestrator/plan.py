@@ -1,0 +1,181 @@
+"""The planner behind `make plan N=120 [FROM=<sweep>]`: what a team takes to the real robot.
+
+`main(N, from_sweep)` returns a Markdown plan: the recommended K, the N_A / N_probe / N_bd split, k,
+the layout, and every anchor's coordinates in metres with its repeats.
+
+Where the numbers come from:
+- K: with a finished sweep, its fitted trade-off (analysis.fit, eq. 4 on S_mean against the anchor
+  budget N_A, the N of the bound's sqrt(K / N) term) gives K*(N_A), and K is the better of floor /
+  ceil under the fitted model; when the fit has no interior optimum (a or b <= 0), the sweep's
+  empirical K* at the nearest budget. Without a sweep, the bound with
+  stated defaults (L = sigma = C = 1, c = 1/2, d = 2), i.e. K* = sqrt(N_A) / 2 at d = 2.
+- split: the sweep's best N_A / N fraction among ACA trials when it varied N_A, else the default
+  70 / 20 / 10 % (TrialSpec's own default), with k = N_probe // 3.
+- layout: the sweep's best layout (mean S_mean) when it compared layouts, else `spread`, the
+  quasi-uniform cover that minimises the fill distance in the bound's K^(-1/d) term.
+
+Records: a sweep's results are read from `reports/<sweep name>/results.jsonl` (one JSON object a
+line: the spec's flat fields and the trial's metrics, i.e. {**spec.flat_params(), **metrics}),
+or from a .json / .jsonl file given directly.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from analysis.fit import TradeoffFit, cell_means, fit_tradeoff
+from analysis.kstar import k_star_per_budget
+from analysis.theory import best_integer_k, k_star, uniform_allocation
+from sim.workspace import to_world
+from workers.allocate import anchor_points
+
+DEFAULT_SPLIT = (0.7, 0.2, 0.1)
+"""N_A, N_probe, N_bd fractions of N without evidence (TrialSpec's ACA default)."""
+DEFAULT_BOUND = {"L": 1.0, "sigma": 1.0, "C": 1.0, "c": 0.5}
+"""Constants of eq. (1) used without a sweep."""
+DEFAULT_LAYOUT = "spread"
+DEFAULT_D = 2
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A recommended allocation. anchors_m: (K, d) in metres (and radians); repeats: (K,)."""
+
+    N: int
+    K: int
+    K_star: float
+    N_A: int
+    N_probe: int
+    N_bd: int
+    k: int
+    layout: str
+    d: int
+    anchors_m: np.ndarray
+    repeats: np.ndarray
+    source: str
+
+    def to_markdown(self) -> str:
+        axes = ["x (m)", "y (m)", "yaw (rad)"][: self.d]
+        lines = [
+            f"# Plan for N = {self.N}",
+            "",
+            f"- K = {self.K} anchors (continuous K* = {self.K_star:.2f}), "
+            f"layout `{self.layout}`, d = {self.d}",
+            f"- split: N_A = {self.N_A}, N_probe = {self.N_probe}, N_bd = {self.N_bd}, "
+            f"k = {self.k}",
+            f"- source: {self.source}",
+            "",
+            "| anchor | " + " | ".join(axes) + " | repeats |",
+            "| --- | " + " | ".join("---" for _ in axes) + " | --- |",
+        ]
+        for i, (p, n) in enumerate(zip(self.anchors_m, self.repeats, strict=True)):
+            lines.append(f"| {i} | " + " | ".join(f"{v:.4f}" for v in p) + f" | {n} |")
+        return "\n".join(lines) + "\n"
+
+
+def load_records(from_sweep: str) -> list[dict]:
+    """A finished sweep's records, from a .json/.jsonl file or reports/<name>/results.jsonl."""
+    path = Path(from_sweep)
+    if path.suffix not in (".json", ".jsonl") or not path.is_file():
+        path = Path("reports") / Path(from_sweep).stem / "results.jsonl"
+    if not path.is_file():
+        raise ValueError(
+            f"--from: no results for {from_sweep!r} at {path}; "
+            "run the sweep first or pass a results .jsonl file"
+        )
+    text = path.read_text()
+    if path.suffix == ".json":
+        return list(json.loads(text))
+    return [json.loads(line) for line in text.splitlines() if line.strip()]
+
+
+def _best_by(records: list[Mapping], key: str, metric: str = "S_mean") -> tuple[object, int]:
+    """(value of `key` with the best mean metric, number of distinct values of `key`)."""
+    groups: dict[object, list[float]] = {}
+    for r in records:
+        if key in r and metric in r:
+            groups.setdefault(r[key], []).append(float(r[metric]))
+    if not groups:
+        return None, 0
+    return max(groups, key=lambda v: np.mean(groups[v])), len(groups)
+
+
+def _split(N: int, records: list[Mapping]) -> tuple[int, int, int, str]:
+    aca = [dict(r, frac=round(r["N_A"] / r["N"], 2)) for r in records if r.get("method") == "aca"]
+    frac, count = _best_by(aca, "frac")
+    if count >= 2:
+        n_a = round(frac * N)
+        rest = N - n_a
+        return n_a, rest - rest // 3, rest // 3, f"best measured N_A / N = {frac}"
+    n_probe, n_bd = max(1, round(DEFAULT_SPLIT[1] * N)), round(DEFAULT_SPLIT[2] * N)
+    return N - n_probe - n_bd, n_probe, n_bd, "default 70/20/10 split"
+
+
+def _k_from_fit(
+    N: int, N_A: int, fit: TradeoffFit, records: list[Mapping]
+) -> tuple[int, float, str]:
+    """K from the fit at the anchor budget N_A, else the empirical K* at the budget nearest N."""
+    ks = float(fit.k_star(N_A))
+    if np.isfinite(ks):
+        candidates = np.unique(np.clip([np.floor(ks), np.ceil(ks)], 1, N_A)).astype(int)
+        scores = fit.predict(N_A, candidates) * (1 if fit.higher_is_better else -1)
+        a, b = fit.stderr[1:]
+        note = f"fitted a = {fit.a:.3g} ± {a:.2g}, b = {fit.b:.3g} ± {b:.2g} (R² {fit.r2:.2f})"
+        return int(candidates[np.argmax(scores)]), ks, note
+    per_n = k_star_per_budget(records)
+    nearest = min(per_n, key=lambda k: abs(np.log(k.N / N)))
+    note = f"fit has no interior optimum; empirical K* at N = {nearest.N}"
+    return int(np.clip(round(nearest.k_smooth), 1, N_A)), nearest.k_smooth, note
+
+
+def _choose_k(N: int, N_A: int, d: int, records: list[Mapping]) -> tuple[int, float, str]:
+    """(K, continuous K*, where they came from): the sweep's fit when it has enough (N, K) cells."""
+    budget_key = "N_A" if records and "N_A" in records[0] else "N"
+    if len(cell_means(records, "S_mean", budget_key)[0]) >= 4:
+        fit = fit_tradeoff(records, d, budget_key=budget_key)
+        K, ks, note = _k_from_fit(N, N_A, fit, records)
+        return K, ks, f"sweep ({len(records)} trials): {note}"
+    K = best_integer_k(N_A, d=d, K_max=N_A, **DEFAULT_BOUND)
+    ks = float(k_star(N_A, d=d, **DEFAULT_BOUND))
+    why = "no sweep" if not records else "too few (N, K) cells in the sweep to fit"
+    return K, ks, f"{why}: stated defaults {DEFAULT_BOUND} at N_A"
+
+
+def make_plan(N: int, records: list[Mapping] | None = None) -> Plan:
+    """The plan for budget N from a sweep's records (or the stated defaults when None / empty)."""
+    records = list(records or [])
+    if N < 3:
+        raise ValueError(f"--N: a plan needs N >= 3 (anchors, probes, expansion), got {N}")
+    ds = sorted({int(r["d"]) for r in records if "d" in r})
+    if len(ds) > 1:
+        raise ValueError(f"--from: the sweep mixes d = {ds}; plan from trials of one d")
+    d = ds[0] if ds else DEFAULT_D
+    N_A, N_probe, N_bd, split_note = _split(N, records)
+    layout, n_layouts = _best_by(records, "layout")
+    layout = layout if n_layouts >= 2 else DEFAULT_LAYOUT
+    K, ks, source = _choose_k(N, N_A, d, records)
+    return Plan(
+        N=N,
+        K=K,
+        K_star=ks,
+        N_A=N_A,
+        N_probe=N_probe,
+        N_bd=N_bd,
+        k=max(1, N_probe // 3),
+        layout=layout,
+        d=d,
+        anchors_m=to_world(anchor_points(layout, K, d)),
+        repeats=uniform_allocation(N_A, K),
+        source=f"{source}; {split_note}",
+    )
+
+
+def main(N: int, from_sweep: str | None = None) -> str:
+    """`python -m orchestrator plan --N 120 [--from SWEEP]`: the plan as Markdown."""
+    records = load_records(from_sweep) if from_sweep else None
+    return make_plan(N, records).to_markdown()

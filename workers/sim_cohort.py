@@ -1,0 +1,222 @@
+"""The simulated trial, run as a cohort on one device (DESIGN §4-5).
+
+All trials of a cohort share one batched collection per stage, one stacked ensemble per
+training stage and one batched evaluation. Every random stream is derived from the trial's own
+id, so a trial's demonstrations and metrics do not depend on which trials share its cohort.
+`naive=True` runs the same steps for one trial with one world at a time (the baseline).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from collections import defaultdict
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+from policies import ChunkDataset, Ensemble, LoraSpec, PolicyConfig, TrainConfig, deviation, expansion_sampler, top_k, train_ensemble
+from sim.dataset import Demos, collect
+from sim.env import OBS_DIM, TabletopEnv
+from sim.evaluate import region_conditions, rollout_policy, wilson_interval
+from sim.workspace import to_unit, to_world
+from workers.allocate import allocate
+from workers.spec import REGION_KEYS, TrialResult, TrialSpec
+
+CPU_EPISODES, GPU_EPISODES = 16, 200
+"""Evaluation episodes per region when the spec leaves it open."""
+CURVE_POINTS = 200
+"""Training curves are thinned to this many points for tracking."""
+
+
+def _seed(*parts) -> int:
+    return int.from_bytes(hashlib.sha256(repr(parts).encode()).digest()[:4], "little")
+
+
+def _configs(spec: TrialSpec) -> tuple[PolicyConfig, TrainConfig, TrainConfig]:
+    t = spec.train
+    cfg = PolicyConfig(
+        obs_dim=OBS_DIM, horizon=t.horizon, hidden=t.hidden, depth=t.depth, flow_steps=t.flow_steps,
+        n_action_steps=min(spec.eval.actions_per_chunk, t.horizon),
+    )  # fmt: skip
+    stage1 = TrainConfig(t.stage1_steps, t.stage1_lr, min(t.warmup_steps, t.stage1_steps), t.batch_size, "stage1")
+    stage2 = TrainConfig(t.stage2_steps, t.stage2_lr, 0, t.batch_size, "stage2")
+    return cfg, stage1, stage2
+
+
+def _collect(specs, conditions_unit, tag, device, max_worlds) -> list[Demos]:
+    """One batched collection of every trial's conditions; returns one Demos per trial."""
+    counts = [len(c) for c in conditions_unit]
+    if not sum(counts):
+        return [None] * len(specs)
+    conds = np.concatenate([to_world(c) for c in conditions_unit if len(c)])
+    sigma = np.repeat([s.sigma for s in specs], counts)
+    seeds = np.repeat([_seed(s.trial_id, tag) for s in specs], counts)
+    demos = collect(specs[0].task, conds, sigma, seeds, device=device, max_worlds=max_worlds)
+    bounds = np.cumsum([0, *counts])
+    return [demos.subset(np.arange(a, b)) if b > a else None for a, b in zip(bounds[:-1], bounds[1:])]
+
+
+def _dataset(demos_list: Sequence[Demos], horizon: int) -> ChunkDataset:
+    obs, acts = [], []
+    for demos in demos_list:
+        if demos is not None:
+            for o, a in demos.episodes():
+                obs.append(torch.from_numpy(o))
+                acts.append(torch.from_numpy(a))
+    return ChunkDataset.from_episodes(obs, acts, horizon=horizon)
+
+
+def _thin(curve: torch.Tensor) -> list[float]:
+    idx = np.unique(np.linspace(0, len(curve) - 1, min(CURVE_POINTS, len(curve))).astype(int))
+    return [float(curve[i]) for i in idx]
+
+
+def _evaluate(specs, ensemble: Ensemble, n: int, device: str, max_worlds) -> list[dict]:
+    """S@1..S@3 of every member in one batch of len(specs) * 3 * n episodes."""
+    d = specs[0].d
+    conds = np.concatenate(
+        [region_conditions(r, n, d, _seed(s.trial_id, "eval", r)) for s in specs for r in (1, 2, 3)]
+    )
+    m, per = len(specs), 3 * n
+    size = min(len(conds), max_worlds or len(conds))
+    env = TabletopEnv(specs[0].task, size, device=device)
+    success = np.zeros(len(conds), bool)
+    for start in range(0, len(conds), size):
+        gen = torch.Generator(device=ensemble.device).manual_seed(_seed("policy-noise", start // size))
+        rows = np.arange(start, start + size) % len(conds)
+        member = torch.as_tensor(rows // per, device=ensemble.device)
+
+        def policy(obs, member=member, gen=gen):
+            # Each world asks its own trial's member; worlds are grouped trial by trial.
+            full = torch.zeros(m, len(obs), OBS_DIM, device=ensemble.device)
+            full[member, torch.arange(len(obs))] = obs.to(ensemble.device)
+            chunks = ensemble.predict_action_chunk(full, generator=gen)
+            return chunks[member, torch.arange(len(obs))].to(obs.device)
+
+        ok = rollout_policy(env, policy, conds[rows], specs[0].eval.actions_per_chunk, seed=0)
+        success[rows] = ok
+    out = []
+    for i in range(m):
+        metrics = {}
+        for r, key in zip((1, 2, 3), REGION_KEYS):
+            s = success[i * per + (r - 1) * n : i * per + r * n]
+            lo, hi = wilson_interval(int(s.sum()), n)
+            metrics.update({key: float(s.mean()), f"{key}_lo": lo, f"{key}_hi": hi})
+        allm = success[i * per : (i + 1) * per]
+        lo, hi = wilson_interval(int(allm.sum()), per)
+        metrics.update({"S_mean": float(np.mean([metrics[k] for k in REGION_KEYS])), "S_mean_lo": lo, "S_mean_hi": hi})
+        out.append(metrics)
+    return out
+
+
+def _mine(spec: TrialSpec, e: np.ndarray) -> np.ndarray:
+    """Indices of the k boundary probes: the top-k deviation, or k at random for aca_random."""
+    if spec.method == "aca_random":
+        return np.random.default_rng(_seed(spec.trial_id, "random-k")).choice(spec.N_probe, spec.k, replace=False)
+    return top_k(torch.as_tensor(e), spec.k).numpy()
+
+
+def _run_group(specs: list[TrialSpec], device: str, naive: bool) -> list[TrialResult]:
+    timings: dict[str, float] = defaultdict(float)
+    max_worlds = 1 if naive else None
+    cfg, tc1, tc2 = _configs(specs[0])
+    allocs = [allocate(s, np.random.default_rng(_seed(s.trial_id, "allocate"))) for s in specs]
+
+    t0 = time.perf_counter()
+    anchor_demos = _collect(specs, [a.anchor_conditions for a in allocs], "anchor", device, max_worlds)
+    timings["collect_s"] += time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    seeds = [_seed(s.trial_id, "stage1") for s in specs]
+    stage1 = train_ensemble(cfg, tc1, [_dataset([dm], cfg.horizon) for dm in anchor_demos], seeds, device=device)
+    timings["stage1_s"] += time.perf_counter() - t0
+    finals = {i: stage1.ensemble.member(i) for i in range(len(specs))}
+    curves = [{"stage1_loss": _thin(stage1.losses[i])} for i in range(len(specs))]
+    artifacts = [
+        {"anchors": to_world(a.anchors) if len(a.anchors) else np.zeros((0, s.d)), "anchor_repeats": a.repeats}
+        for a, s in zip(allocs, specs)
+    ]
+
+    two = [i for i, s in enumerate(specs) if s.has_stage2]
+    if two:
+        sub = [specs[i] for i in two]
+        t0 = time.perf_counter()
+        probes = _collect(sub, [allocs[i].probe_conditions for i in two], "probe", device, max_worlds)
+        timings["collect_s"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        ens1 = Ensemble.stack([finals[i] for i in two])
+        eps = [[(torch.from_numpy(o), torch.from_numpy(a)) for o, a in p.episodes()] for p in probes]
+        devs = [e.cpu().numpy() for e in deviation(ens1, eps, seed=0)]
+        picked = [_mine(s, e) for s, e in zip(sub, devs)]
+        timings["deviation_s"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        centres = [allocs[i].probe_conditions[p] for i, p in zip(two, picked)]
+        boundary = [
+            expansion_sampler(c, s.N_bd, s.radius, np.zeros(s.d), np.ones(s.d), _seed(s.trial_id, "expand"))
+            if s.N_bd else np.zeros((0, s.d))
+            for c, s in zip(centres, sub)
+        ]  # fmt: skip
+        bd_demos = _collect(sub, boundary, "boundary", device, max_worlds)
+        timings["collect_s"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        for group in ("lora", "all"):
+            idx = [j for j, s in enumerate(sub) if (s.method == "aca_fullft") == (group == "all")]
+            if not idx:
+                continue
+            data = [_dataset([probes[j].subset(picked[j]), bd_demos[j]], cfg.horizon) for j in idx]
+            s0 = sub[idx[0]]
+            res = train_ensemble(
+                cfg, tc2, data, [_seed(sub[j].trial_id, "stage2") for j in idx],
+                init=Ensemble.stack([finals[two[j]] for j in idx]), trainable=group,
+                lora=LoraSpec(s0.lora.rank, s0.lora.alpha) if group == "lora" else None, device=device,
+            )  # fmt: skip
+            for row, j in enumerate(idx):
+                finals[two[j]] = res.ensemble.member(row)
+                curves[two[j]]["stage2_loss"] = _thin(res.losses[row])
+        timings["stage2_s"] += time.perf_counter() - t0
+        for j, i in enumerate(two):
+            artifacts[i].update(
+                probe_points=to_world(allocs[i].probe_conditions), deviation=devs[j],
+                selected=picked[j], boundary_points=to_world(boundary[j]) if len(boundary[j]) else np.zeros((0, sub[j].d)),
+            )  # fmt: skip
+
+    n = specs[0].eval.episodes_per_region or (GPU_EPISODES if device.startswith("cuda") else CPU_EPISODES)
+    t0 = time.perf_counter()
+    metrics = [None] * len(specs)
+    for lora in (False, True):
+        idx = [i for i in range(len(specs)) if (specs[i].method in ("aca", "aca_random")) == lora]
+        if idx:
+            for i, mtr in zip(idx, _evaluate([specs[i] for i in idx], Ensemble.stack([finals[i] for i in idx]), n, device, max_worlds)):
+                metrics[i] = mtr
+    timings["eval_s"] += time.perf_counter() - t0
+    demo_stats = []
+    for i in range(len(specs)):
+        parts = [anchor_demos[i]] + ([probes[two.index(i)], bd_demos[two.index(i)]] if i in two else [])
+        attempts = np.concatenate([p.attempts for p in parts if p is not None])
+        demo_stats.append({"demo_attempts": float(attempts.sum()), "expert_success": float(len(attempts) / attempts.sum())})
+    return [
+        TrialResult(
+            spec=s, metrics={**metrics[i], **demo_stats[i]}, device=device, episodes_per_region=n,
+            curves=curves[i], timings={**timings, "cohort_size": float(len(specs))}, artifacts=artifacts[i],
+        )  # fmt: skip
+        for i, s in enumerate(specs)
+    ]
+
+
+def _group_key(spec: TrialSpec):
+    return (spec.task, spec.d, spec.train, spec.eval)
+
+
+def run_sim_cohort(specs: list[TrialSpec], device: str = "cpu", naive: bool = False) -> list[TrialResult]:
+    """Runs every sim trial (grouped by task and shared settings) and returns results in order."""
+    torch.manual_seed(0)
+    groups: dict = defaultdict(list)
+    for i, s in enumerate(specs):
+        groups[_group_key(s) if not naive else i].append(i)
+    results: list[TrialResult | None] = [None] * len(specs)
+    for idx in groups.values():
+        for i, r in zip(idx, _run_group([specs[i] for i in idx], device, naive)):
+            results[i] = r
+    return results
