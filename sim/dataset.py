@@ -105,7 +105,9 @@ def jitter(conditions: np.ndarray, sigma: np.ndarray, seeds: np.ndarray) -> np.n
     (sigma and seed per row), kept in P."""
     d = conditions.shape[1]
     scale = np.array([NOISE.reset_xy, NOISE.reset_xy, NOISE.reset_yaw][:d])
-    noise = np.stack([np.random.default_rng(int(s)).standard_normal(d) for s in seeds]).reshape(-1, d)
+    noise = np.stack([np.random.default_rng(int(s)).standard_normal(d) for s in seeds]).reshape(
+        -1, d
+    )
     lo, hi = extent(d)
     return np.clip(conditions + noise * scale * np.asarray(sigma)[:, None], lo, hi)
 

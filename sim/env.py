@@ -8,9 +8,12 @@ Observation (W, OBS_DIM), float32, one row per world, in this order (OBS_LAYOUT)
     object_pos (3)      object centre, m (optionally with perception noise)
     object_rot6d (6)    object orientation, as above
     target_pos (3)      the task's target (block, pad or goal zone) centre, m
+    tcp_pos_cmd (3)     the commanded TCP position the deltas move (m): the servos lag it
+    gripper_cmd (1)     the last gripper command (1 closed, 0 open)
 
 Action (W, 7): TCP position delta (3, m, world frame), TCP rotation delta (3, axis-angle, rad,
-world frame), gripper closing command (1, 0 = open .. 1 = closed). The deltas move a desired TCP
+world frame), gripper command (1): above 0.5 closes the jaw, else opens it, so a learned policy's
+soft output never leaves the cube half-gripped. The deltas move a desired TCP
 pose (set to the measured one at reset); each control period (20 Hz default) damped-least-squares
 differential IK on MuJoCo Warp's TCP Jacobian turns the gap between desired and measured pose
 into joint position targets within the joint limits, so servo lag does not bend the path.
@@ -38,6 +41,8 @@ OBS_LAYOUT = (
     ("object_pos", 3),
     ("object_rot6d", 6),
     ("target_pos", 3),
+    ("tcp_pos_cmd", 3),
+    ("gripper_cmd", 1),
 )
 OBS_DIM = sum(n for _, n in OBS_LAYOUT)
 ACTION_DIM = 7
@@ -105,6 +110,7 @@ class TabletopEnv:
         self.tcp_pos_des = self.tcp_pos.clone()
         self.tcp_mat_des = self.tcp_mat.clone()
         self.q_cmd = self.arm_q.clone()
+        self.gripper_cmd = torch.zeros(nworld, device=self.device)
 
     def _resolve_ids(self):
         m = self.mjm
@@ -118,12 +124,12 @@ class TabletopEnv:
         self._obj_q = m.jnt_qposadr[m.joint("object_free").id]
         self._obj_v = m.jnt_dofadr[m.joint("object_free").id]
         self._tcp = m.site("tcp").id
-        lo = torch.tensor([m.jnt_range[m.joint(j).id][0] for j in ARM_JOINTS], device=self.device)
-        hi = torch.tensor([m.jnt_range[m.joint(j).id][1] for j in ARM_JOINTS], device=self.device)
-        self._q_lo, self._q_hi = lo, hi
-        self._q_home = torch.tensor(HOME_QPOS, device=self.device)
+        f32 = {"device": self.device, "dtype": torch.float32}
+        self._q_lo = torch.tensor([m.jnt_range[m.joint(j).id][0] for j in ARM_JOINTS], **f32)
+        self._q_hi = torch.tensor([m.jnt_range[m.joint(j).id][1] for j in ARM_JOINTS], **f32)
+        self._q_home = torch.tensor(HOME_QPOS, **f32)
         t = self.task
-        self.target_pos = torch.tensor([*t.target, t.place_z], device=self.device)
+        self.target_pos = torch.tensor([*t.target, t.place_z], **f32)
 
     # --- state views (float32 copies; the expert reads the true state) -----------------------
     @property
@@ -188,6 +194,7 @@ class TabletopEnv:
         self.tcp_pos_des[ids] = self.tcp_pos[ids]
         self.tcp_mat_des[ids] = self.tcp_mat[ids]
         self.q_cmd[ids] = self.arm_q[ids]
+        self.gripper_cmd[ids] = 0.0
         self._noise_gen.manual_seed(int(seed))
         noise = torch.randn(len(ids), 3, generator=self._noise_gen, device=self.device)
         self._obs_offset[ids] = self.obs_noise * noise
@@ -205,6 +212,8 @@ class TabletopEnv:
                 self.object_pos + self._obs_offset,
                 mat_to_rot6d(self.object_mat),
                 self.target_pos.expand(w, 3),
+                self.tcp_pos_des,
+                self.gripper_cmd[:, None],
             ],
             dim=1,
         )
@@ -252,7 +261,8 @@ class TabletopEnv:
         a = self._check_actions(actions)
         ctrl = self.physics.ctrl
         ctrl[:, :7] = self._ik(a).to(ctrl.dtype)
-        ctrl[:, 7] = (FINGER_OPEN * (1.0 - a[:, 6].clamp(0.0, 1.0))).to(ctrl.dtype)
+        self.gripper_cmd = (a[:, 6] > 0.5).float()
+        ctrl[:, 7] = (FINGER_OPEN * (1.0 - self.gripper_cmd)).to(ctrl.dtype)
         self.physics.step()
         ok = self._task_condition()
         self.hold = torch.where(ok, self.hold + 1, torch.zeros_like(self.hold))

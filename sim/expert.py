@@ -78,7 +78,9 @@ class ScriptedExpert:
         seeds = np.broadcast_to(np.asarray(seeds, dtype=np.int64), (w,))
         self.env, self.t = env, 0
         # Per world: 2 grasp xy, 1 grasp z, 1 approach z, 2 place xy, 1 log speed, then AR noise.
-        draws = np.stack([np.random.default_rng(int(s)).standard_normal(7 + 6 * env.max_steps) for s in seeds])
+        draws = np.stack(
+            [np.random.default_rng(int(s)).standard_normal(7 + 6 * env.max_steps) for s in seeds]
+        )
         z = torch.as_tensor(draws * sigma[:, None], dtype=torch.float32, device=dev)
         self.grasp_off = torch.cat([z[:, 0:2] * NOISE.grasp_xy, z[:, 2:3] * NOISE.grasp_z], 1)
         self.approach_dz = z[:, 3] * NOISE.approach_z

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 from scipy.stats import qmc
@@ -83,7 +84,10 @@ def spread(K: int, d: int) -> np.ndarray:
 
 def sobol(K: int, d: int) -> np.ndarray:
     """The first K points of a fixed scrambled Sobol sequence."""
-    return qmc.Sobol(d, scramble=True, seed=0).random(K)
+    with warnings.catch_warnings():
+        # Sobol balance needs K = 2^m; any K prefix is still a low-discrepancy set.
+        warnings.simplefilter("ignore", UserWarning)
+        return qmc.Sobol(d, scramble=True, seed=0).random(K)
 
 
 LAYOUTS = {

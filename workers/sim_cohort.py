@@ -16,11 +16,21 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from policies import ChunkDataset, Ensemble, LoraSpec, PolicyConfig, TrainConfig, deviation, expansion_sampler, top_k, train_ensemble
+from policies import (
+    ChunkDataset,
+    Ensemble,
+    LoraSpec,
+    PolicyConfig,
+    TrainConfig,
+    deviation,
+    expansion_sampler,
+    top_k,
+    train_ensemble,
+)
 from sim.dataset import Demos, collect
 from sim.env import OBS_DIM, TabletopEnv
 from sim.evaluate import region_conditions, rollout_policy, wilson_interval
-from sim.workspace import to_unit, to_world
+from sim.workspace import to_world
 from workers.allocate import allocate
 from workers.spec import REGION_KEYS, TrialResult, TrialSpec
 
@@ -40,7 +50,9 @@ def _configs(spec: TrialSpec) -> tuple[PolicyConfig, TrainConfig, TrainConfig]:
         obs_dim=OBS_DIM, horizon=t.horizon, hidden=t.hidden, depth=t.depth, flow_steps=t.flow_steps,
         n_action_steps=min(spec.eval.actions_per_chunk, t.horizon),
     )  # fmt: skip
-    stage1 = TrainConfig(t.stage1_steps, t.stage1_lr, min(t.warmup_steps, t.stage1_steps), t.batch_size, "stage1")
+    stage1 = TrainConfig(
+        t.stage1_steps, t.stage1_lr, min(t.warmup_steps, t.stage1_steps), t.batch_size, "stage1"
+    )
     stage2 = TrainConfig(t.stage2_steps, t.stage2_lr, 0, t.batch_size, "stage2")
     return cfg, stage1, stage2
 
@@ -55,7 +67,9 @@ def _collect(specs, conditions_unit, tag, device, max_worlds) -> list[Demos]:
     seeds = np.repeat([_seed(s.trial_id, tag) for s in specs], counts)
     demos = collect(specs[0].task, conds, sigma, seeds, device=device, max_worlds=max_worlds)
     bounds = np.cumsum([0, *counts])
-    return [demos.subset(np.arange(a, b)) if b > a else None for a, b in zip(bounds[:-1], bounds[1:])]
+    return [
+        demos.subset(np.arange(a, b)) if b > a else None for a, b in zip(bounds[:-1], bounds[1:])
+    ]
 
 
 def _dataset(demos_list: Sequence[Demos], horizon: int) -> ChunkDataset:
@@ -83,17 +97,20 @@ def _evaluate(specs, ensemble: Ensemble, n: int, device: str, max_worlds) -> lis
     size = min(len(conds), max_worlds or len(conds))
     env = TabletopEnv(specs[0].task, size, device=device)
     success = np.zeros(len(conds), bool)
+    # Worlds are grouped trial by trial: a full batch reshapes to (M, per, D), so each member
+    # decodes only its own worlds; the naive path has one trial, whatever its batch size.
+    assert size == len(conds) or m == 1
     for start in range(0, len(conds), size):
-        gen = torch.Generator(device=ensemble.device).manual_seed(_seed("policy-noise", start // size))
+        gen = torch.Generator(device=ensemble.device).manual_seed(
+            _seed("policy-noise", start // size)
+        )
         rows = np.arange(start, start + size) % len(conds)
-        member = torch.as_tensor(rows // per, device=ensemble.device)
 
-        def policy(obs, member=member, gen=gen):
-            # Each world asks its own trial's member; worlds are grouped trial by trial.
-            full = torch.zeros(m, len(obs), OBS_DIM, device=ensemble.device)
-            full[member, torch.arange(len(obs))] = obs.to(ensemble.device)
-            chunks = ensemble.predict_action_chunk(full, generator=gen)
-            return chunks[member, torch.arange(len(obs))].to(obs.device)
+        def policy(obs, gen=gen):
+            chunks = ensemble.predict_action_chunk(
+                obs.to(ensemble.device).reshape(m, -1, OBS_DIM), generator=gen
+            )
+            return chunks.reshape(len(obs), *chunks.shape[2:]).to(obs.device)
 
         ok = rollout_policy(env, policy, conds[rows], specs[0].eval.actions_per_chunk, seed=0)
         success[rows] = ok
@@ -106,7 +123,13 @@ def _evaluate(specs, ensemble: Ensemble, n: int, device: str, max_worlds) -> lis
             metrics.update({key: float(s.mean()), f"{key}_lo": lo, f"{key}_hi": hi})
         allm = success[i * per : (i + 1) * per]
         lo, hi = wilson_interval(int(allm.sum()), per)
-        metrics.update({"S_mean": float(np.mean([metrics[k] for k in REGION_KEYS])), "S_mean_lo": lo, "S_mean_hi": hi})
+        metrics.update(
+            {
+                "S_mean": float(np.mean([metrics[k] for k in REGION_KEYS])),
+                "S_mean_lo": lo,
+                "S_mean_hi": hi,
+            }
+        )
         out.append(metrics)
     return out
 
@@ -114,7 +137,9 @@ def _evaluate(specs, ensemble: Ensemble, n: int, device: str, max_worlds) -> lis
 def _mine(spec: TrialSpec, e: np.ndarray) -> np.ndarray:
     """Indices of the k boundary probes: the top-k deviation, or k at random for aca_random."""
     if spec.method == "aca_random":
-        return np.random.default_rng(_seed(spec.trial_id, "random-k")).choice(spec.N_probe, spec.k, replace=False)
+        return np.random.default_rng(_seed(spec.trial_id, "random-k")).choice(
+            spec.N_probe, spec.k, replace=False
+        )
     return top_k(torch.as_tensor(e), spec.k).numpy()
 
 
@@ -125,17 +150,24 @@ def _run_group(specs: list[TrialSpec], device: str, naive: bool) -> list[TrialRe
     allocs = [allocate(s, np.random.default_rng(_seed(s.trial_id, "allocate"))) for s in specs]
 
     t0 = time.perf_counter()
-    anchor_demos = _collect(specs, [a.anchor_conditions for a in allocs], "anchor", device, max_worlds)
+    anchor_demos = _collect(
+        specs, [a.anchor_conditions for a in allocs], "anchor", device, max_worlds
+    )
     timings["collect_s"] += time.perf_counter() - t0
 
     t0 = time.perf_counter()
     seeds = [_seed(s.trial_id, "stage1") for s in specs]
-    stage1 = train_ensemble(cfg, tc1, [_dataset([dm], cfg.horizon) for dm in anchor_demos], seeds, device=device)
+    stage1 = train_ensemble(
+        cfg, tc1, [_dataset([dm], cfg.horizon) for dm in anchor_demos], seeds, device=device
+    )
     timings["stage1_s"] += time.perf_counter() - t0
     finals = {i: stage1.ensemble.member(i) for i in range(len(specs))}
     curves = [{"stage1_loss": _thin(stage1.losses[i])} for i in range(len(specs))]
     artifacts = [
-        {"anchors": to_world(a.anchors) if len(a.anchors) else np.zeros((0, s.d)), "anchor_repeats": a.repeats}
+        {
+            "anchors": to_world(a.anchors) if len(a.anchors) else np.zeros((0, s.d)),
+            "anchor_repeats": a.repeats,
+        }
         for a, s in zip(allocs, specs)
     ]
 
@@ -143,11 +175,15 @@ def _run_group(specs: list[TrialSpec], device: str, naive: bool) -> list[TrialRe
     if two:
         sub = [specs[i] for i in two]
         t0 = time.perf_counter()
-        probes = _collect(sub, [allocs[i].probe_conditions for i in two], "probe", device, max_worlds)
+        probes = _collect(
+            sub, [allocs[i].probe_conditions for i in two], "probe", device, max_worlds
+        )
         timings["collect_s"] += time.perf_counter() - t0
         t0 = time.perf_counter()
         ens1 = Ensemble.stack([finals[i] for i in two])
-        eps = [[(torch.from_numpy(o), torch.from_numpy(a)) for o, a in p.episodes()] for p in probes]
+        eps = [
+            [(torch.from_numpy(o), torch.from_numpy(a)) for o, a in p.episodes()] for p in probes
+        ]
         devs = [e.cpu().numpy() for e in deviation(ens1, eps, seed=0)]
         picked = [_mine(s, e) for s, e in zip(sub, devs)]
         timings["deviation_s"] += time.perf_counter() - t0
@@ -182,24 +218,47 @@ def _run_group(specs: list[TrialSpec], device: str, naive: bool) -> list[TrialRe
                 selected=picked[j], boundary_points=to_world(boundary[j]) if len(boundary[j]) else np.zeros((0, sub[j].d)),
             )  # fmt: skip
 
-    n = specs[0].eval.episodes_per_region or (GPU_EPISODES if device.startswith("cuda") else CPU_EPISODES)
+    n = specs[0].eval.episodes_per_region or (
+        GPU_EPISODES if device.startswith("cuda") else CPU_EPISODES
+    )
     t0 = time.perf_counter()
     metrics = [None] * len(specs)
     for lora in (False, True):
         idx = [i for i in range(len(specs)) if (specs[i].method in ("aca", "aca_random")) == lora]
         if idx:
-            for i, mtr in zip(idx, _evaluate([specs[i] for i in idx], Ensemble.stack([finals[i] for i in idx]), n, device, max_worlds)):
+            for i, mtr in zip(
+                idx,
+                _evaluate(
+                    [specs[i] for i in idx],
+                    Ensemble.stack([finals[i] for i in idx]),
+                    n,
+                    device,
+                    max_worlds,
+                ),
+            ):
                 metrics[i] = mtr
     timings["eval_s"] += time.perf_counter() - t0
     demo_stats = []
     for i in range(len(specs)):
-        parts = [anchor_demos[i]] + ([probes[two.index(i)], bd_demos[two.index(i)]] if i in two else [])
+        parts = [anchor_demos[i]] + (
+            [probes[two.index(i)], bd_demos[two.index(i)]] if i in two else []
+        )
         attempts = np.concatenate([p.attempts for p in parts if p is not None])
-        demo_stats.append({"demo_attempts": float(attempts.sum()), "expert_success": float(len(attempts) / attempts.sum())})
+        demo_stats.append(
+            {
+                "demo_attempts": float(attempts.sum()),
+                "expert_success": float(len(attempts) / attempts.sum()),
+            }
+        )
     return [
         TrialResult(
-            spec=s, metrics={**metrics[i], **demo_stats[i]}, device=device, episodes_per_region=n,
-            curves=curves[i], timings={**timings, "cohort_size": float(len(specs))}, artifacts=artifacts[i],
+            spec=s,
+            metrics={**metrics[i], **demo_stats[i]},
+            device=device,
+            episodes_per_region=n,
+            curves=curves[i],
+            timings={**timings, "cohort_size": float(len(specs))},
+            artifacts=artifacts[i],
         )  # fmt: skip
         for i, s in enumerate(specs)
     ]
@@ -209,9 +268,14 @@ def _group_key(spec: TrialSpec):
     return (spec.task, spec.d, spec.train, spec.eval)
 
 
-def run_sim_cohort(specs: list[TrialSpec], device: str = "cpu", naive: bool = False) -> list[TrialResult]:
+def run_sim_cohort(
+    specs: list[TrialSpec], device: str = "cpu", naive: bool = False
+) -> list[TrialResult]:
     """Runs every sim trial (grouped by task and shared settings) and returns results in order."""
     torch.manual_seed(0)
+    if device == "cpu":
+        # One Ray task per CPU: more torch threads than that only contend for the same cores.
+        torch.set_num_threads(1)
     groups: dict = defaultdict(list)
     for i, s in enumerate(specs):
         groups[_group_key(s) if not naive else i].append(i)

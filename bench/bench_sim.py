@@ -1,0 +1,103 @@
+"""make bench-sim: physics world-steps/s and control steps/s of `stack` under the expert (with IK
+in the loop) for several W on the present device, cold and warm kernel compile time, and
+single-thread C MuJoCo stepping the same scene as the baseline, all in one run."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import mujoco
+import numpy as np
+import torch
+
+from bench.common import write
+from sim.env import TabletopEnv, make_model
+from sim.expert import ScriptedExpert
+from sim.tasks import get_task
+from sim.workspace import to_world
+from workers.cohort import pick_device
+
+
+def c_mujoco_baseline(seconds: float = 3.0) -> float:
+    """Physics steps/s of one C MuJoCo world on one thread, holding the home control."""
+    m = make_model(get_task("stack"))
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, 0)
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        mujoco.mj_step(m, d, nstep=100)
+        n += 100
+    return n / (time.perf_counter() - t0)
+
+
+def expert_loop(W: int, device: str, backend: str, control_steps: int) -> dict:
+    t0 = time.perf_counter()
+    env = TabletopEnv("stack", W, device=device, backend=backend)
+    env.reset(to_world(np.random.default_rng(0).random((W, 2))))
+    expert = ScriptedExpert(env, 0.5, np.arange(W))
+    env.step(expert.act())  # first step: kernel compile (and graph capture on CUDA)
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+    setup = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _ in range(control_steps):
+        env.step(expert.act())
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+    dt = time.perf_counter() - t0
+    sub = env.physics.substeps
+    return {
+        "W": W, "backend": backend, "setup_s": setup,
+        "control_steps_per_s": W * control_steps / dt, "world_steps_per_s": W * control_steps * sub / dt,
+    }  # fmt: skip
+
+
+def cold_compile_s(W: int, device: str) -> float:
+    """Set-up time of a fresh process whose Warp kernel cache is empty (the user's is untouched)."""
+    code = f"from bench.bench_sim import expert_loop; print(expert_loop({W}, {device!r}, 'warp', 1)['setup_s'])"
+    with tempfile.TemporaryDirectory() as cache:
+        out = subprocess.run(
+            [sys.executable, "-c", code], env={**os.environ, "WARP_CACHE_PATH": cache},
+            capture_output=True, text=True, check=True,
+        )  # fmt: skip
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--worlds", type=int, nargs="+", default=None)
+    ap.add_argument("--control-steps", type=int, default=40)
+    args = ap.parse_args()
+    device = pick_device()
+    gpu = device.startswith("cuda")
+    worlds = args.worlds or ([256, 1024, 4096, 8192] if gpu else [16, 64, 256])
+    t0 = time.perf_counter()
+    cold = cold_compile_s(worlds[0], device)
+    warm = expert_loop(worlds[0], device, "warp", 1)["setup_s"]
+    base = c_mujoco_baseline()
+    rows = [expert_loop(w, device, "warp", args.control_steps) for w in worlds]
+    if not gpu:
+        rows += [expert_loop(w, device, "mujoco", args.control_steps) for w in worlds]
+    print(
+        f"device {device}; C MuJoCo single thread: {base:,.0f} steps/s; Warp compile cold {cold:.1f} s, warm {warm:.1f} s"
+    )
+    print(
+        f"{'backend':>8} {'W':>6} {'world-steps/s':>15} {'control steps/s':>16} {'x C MuJoCo':>11}"
+    )
+    for r in rows:
+        r["x_c_mujoco"] = r["world_steps_per_s"] / base
+        print(
+            f"{r['backend']:>8} {r['W']:>6} {r['world_steps_per_s']:>15,.0f} {r['control_steps_per_s']:>16,.0f} {r['x_c_mujoco']:>11.2f}"
+        )
+    path = write("sim", device, {"c_mujoco_steps_per_s": base, "compile_cold_s": cold, "compile_warm_s": warm,
+                                 "rows": rows, "wall_s": time.perf_counter() - t0})  # fmt: skip
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

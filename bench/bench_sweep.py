@@ -1,0 +1,116 @@
+"""Sweep throughput: trials/hour of one fixed sweep on this device, cohort path against naive path.
+
+    python -m bench.bench_sweep                     # --kind sim once the sim worker exists
+    python -m bench.bench_sweep --kind surrogate    # the analytic surrogate (milliseconds a trial)
+
+Rows, all in one run and on the same trials (sweeps/bench_<kind>.yaml):
+- naive: `workers.cohort.run_naive`, one trial at a time (one episode at a time for sim), on the
+  first --naive-trials trials, scaled to trials/hour;
+- cohort: `workers.cohort.run_cohort` on cohorts of the device's capacity, every trial;
+- engine (unless --no-engine): the whole sweep engine (Ray task per cohort, MLflow logging to a
+  temporary SQLite store, report), every trial.
+naive and cohort each run in a fresh interpreter after one untimed warm-up trial, so neither is
+charged the one-off start-up (imports, CUDA context) nor helped by caches the other warmed. Writes bench/results/sweep[_surrogate]_<cpu|gpu>.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import multiprocessing
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+from bench.common import write
+from orchestrator.cohorts import plan_cohorts
+from orchestrator.sweep import SweepOptions, run_sweep
+from orchestrator.sweepfile import load_sweep
+from workers.cohort import pick_device, run_cohort, run_naive
+
+SWEEPS = Path(__file__).resolve().parents[1] / "sweeps"
+
+
+def _default_kind() -> str:
+    return "sim" if importlib.util.find_spec("workers.sim_cohort") else "surrogate"
+
+
+def _row(path: str, trials: int, wall_s: float) -> dict:
+    return {
+        "path": path,
+        "trials": trials,
+        "wall_s": wall_s,
+        "trials_per_hour": 3600 * trials / wall_s,
+    }
+
+
+def _naive(specs, device: str) -> dict:
+    run_naive(specs[0], device)  # warm-up
+    start = time.perf_counter()
+    for spec in specs:
+        run_naive(spec, device)
+    return _row("naive", len(specs), time.perf_counter() - start)
+
+
+def _cohort(specs, device: str) -> dict:
+    run_cohort(specs[:1], device)  # warm-up
+    start = time.perf_counter()
+    for cohort in plan_cohorts(specs, device):
+        run_cohort(cohort, device)
+    return _row("cohort", len(specs), time.perf_counter() - start)
+
+
+def _fresh(fn, *args) -> dict:
+    """fn(*args) in a new interpreter (spawned, so no state is inherited from this one)."""
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return pool.submit(fn, *args).result()
+
+
+def _engine(sweep) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        opts = SweepOptions(f"sqlite:///{tmp}/mlflow.db", reports_dir=Path(tmp) / "reports")
+        start = time.perf_counter()
+        summary = run_sweep(sweep, opts)
+        return _row("engine", summary.ran, time.perf_counter() - start)
+
+
+def _print(rows: list[dict], device: str, sweep_name: str) -> None:
+    print(f"sweep {sweep_name} on {device}")
+    print(f"{'path':<8} {'trials':>7} {'wall s':>9} {'trials/hour':>12} {'x naive':>8}")
+    naive = rows[0]["trials_per_hour"]
+    for r in rows:
+        speed = r["trials_per_hour"] / naive
+        print(
+            f"{r['path']:<8} {r['trials']:>7} {r['wall_s']:>9.2f} {r['trials_per_hour']:>12.0f} {speed:>8.1f}"
+        )
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--kind", choices=("sim", "surrogate"), default=_default_kind())
+    p.add_argument("--sweep", type=Path, help="default: sweeps/bench_<kind>.yaml")
+    p.add_argument("--naive-trials", type=int, help="default: 2 for sim, every trial for surrogate")
+    p.add_argument("--no-engine", action="store_true", help="skip the Ray + MLflow row")
+    args = p.parse_args(argv)
+    sweep = load_sweep(args.sweep or SWEEPS / f"bench_{args.kind}.yaml")
+    specs, device = sweep.specs, pick_device()
+    n_naive = args.naive_trials or (2 if args.kind == "sim" else len(specs))
+    rows = [_fresh(_naive, specs[:n_naive], device), _fresh(_cohort, specs, device)]
+    if not args.no_engine:
+        rows.append(_engine(sweep))
+    _print(rows, device, sweep.name)
+    payload = {
+        "benchmark": "sweep",
+        "kind": args.kind,
+        "sweep": str(sweep.path),
+        "n_trials": len(specs),
+        "rows": rows,
+        "cohort_vs_naive": rows[1]["trials_per_hour"] / rows[0]["trials_per_hour"],
+        "note": "naive trials/hour is measured on the first `trials` trials of the sweep",
+    }
+    print(write("sweep" if args.kind == "sim" else "sweep_surrogate", device, payload))
+
+
+if __name__ == "__main__":
+    main()

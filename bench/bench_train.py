@@ -1,0 +1,123 @@
+"""Training throughput: one policy, and ensembles of M policies trained as one stacked model.
+
+    python -m bench.bench_train            # M in {1, 8, 32, 64, 128}
+    python -m bench.bench_train --quick    # M in {1, 8, 32}, fewer steps (a CPU smoke run)
+
+Each ensemble row times `train_ensemble` with M members (own synthetic dataset and seed each).
+The sequential column is the one-by-one baseline, `train` called per member: it is measured on
+`--sequential-members` members and scaled to M (training time does not depend on the member's
+data), which the JSON records. Writes bench/results/train_cpu.json or train_gpu.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import asdict
+
+import torch
+
+from bench.common import device_info, write
+from policies import ChunkDataset, Ensemble, PolicyConfig, TrainConfig, train, train_ensemble
+
+
+def _datasets(cfg: PolicyConfig, members: int, windows: int) -> list[ChunkDataset]:
+    gen = torch.Generator().manual_seed(0)
+    obs = torch.randn(windows, cfg.obs_dim, generator=gen)
+    act = torch.randn(windows, cfg.horizon, cfg.action_dim, generator=gen)
+    # Distinct sizes, as in a real cohort; the tensors are shared to keep memory small.
+    return [ChunkDataset(obs[: windows - m % 7], act[: windows - m % 7]) for m in range(members)]
+
+
+def _timed(fn) -> float:
+    start = time.perf_counter()
+    fn()  # both training paths end by copying the losses to the CPU: a sync point on a GPU
+    return time.perf_counter() - start
+
+
+def _row(cfg, tc, members: int, windows: int, sequential: int, device: str) -> dict:
+    datasets = _datasets(cfg, members, windows)
+    seeds = list(range(members))
+    ens_s = _timed(lambda: train_ensemble(cfg, tc, datasets, seeds, device=device))
+    n_seq = min(members, sequential)
+    one_s = sum(
+        _timed(lambda m=m: train(cfg, tc, datasets[m], m, device=device)) for m in range(n_seq)
+    )
+    one_s /= n_seq
+    samples = tc.steps * tc.batch_size
+    return {
+        "members": members,
+        "ensemble_s": ens_s,
+        "ensemble_samples_per_s": members * samples / ens_s,
+        "sequential_s": one_s * members,
+        "sequential_measured_members": n_seq,
+        "sequential_samples_per_s": samples / one_s,
+        "speedup": one_s * members / ens_s,
+    }
+
+
+def _parse() -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--quick", action="store_true", help="M in {1, 8, 32} and 20 steps")
+    parser.add_argument("--members", type=str, default=None, help="comma-separated M list")
+    parser.add_argument("--steps", type=int, default=None, help="optimizer steps per run")
+    parser.add_argument("--sequential-members", type=int, default=3, help="one-by-one runs per row")
+    parser.add_argument("--windows", type=int, default=2000, help="windows per member dataset")
+    parser.add_argument("--obs-dim", type=int, default=32)
+    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    return parser.parse_args()
+
+
+def run(args: argparse.Namespace) -> dict:
+    """Times every row and returns the JSON report."""
+    default_members = "1,8,32" if args.quick else "1,8,32,64,128"
+    members = [int(m) for m in (args.members or default_members).split(",")]
+    on_gpu = args.device.startswith("cuda")
+    cfg = PolicyConfig(obs_dim=args.obs_dim)
+    tc = TrainConfig(
+        steps=args.steps or (20 if args.quick else 200 if on_gpu else 40), warmup_steps=0
+    )
+    # Warm-up run: library initialisation and allocator growth stay out of the timings.
+    warm = TrainConfig(steps=3, warmup_steps=0)
+    train_ensemble(cfg, warm, _datasets(cfg, 2, 64), [0, 1], device=args.device)
+    rows = [_row(cfg, tc, m, args.windows, args.sequential_members, args.device) for m in members]
+    return {
+        "threads": torch.get_num_threads(),
+        "policy": asdict(cfg),
+        "parameters": sum(p.numel() for p in Ensemble(cfg, 1).parameters()),
+        "train": asdict(tc),
+        "windows_per_member": args.windows,
+        "sequential_note": "sequential_s = mean time of sequential_measured_members "
+        "one-by-one train() runs, times M",
+        "rows": rows,
+    }
+
+
+def _print(report: dict, device: str) -> None:
+    tc, info = report["train"], device_info(device)
+    print(
+        f"{info['device_name']} ({device}, torch {torch.__version__}, commit {info['commit']}, "
+        f"{report['threads']} threads), {report['parameters']} parameters, "
+        f"batch {tc['batch_size']}, {tc['steps']} steps"
+    )
+    print(
+        f"{'M':>5} {'ensemble s':>11} {'samples/s':>11} {'sequential s':>13} {'seq samples/s':>14} {'speedup':>8}"
+    )
+    for r in report["rows"]:
+        print(
+            f"{r['members']:>5} {r['ensemble_s']:>11.2f} {r['ensemble_samples_per_s']:>11.0f} "
+            f"{r['sequential_s']:>13.2f} {r['sequential_samples_per_s']:>14.0f} {r['speedup']:>8.2f}"
+        )
+
+
+def main() -> None:
+    args = _parse()
+    report = run(args)
+    _print(report, args.device)
+    print(f"wrote {write('train', args.device, report)}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,51 @@
+"""What every benchmark records about where it ran."""
+
+from __future__ import annotations
+
+import json
+import platform
+import subprocess
+from importlib import metadata
+from pathlib import Path
+
+import torch
+
+RESULTS = Path(__file__).parent / "results"
+
+
+def device_info(device: str) -> dict:
+    """The device (GPU name or CPU model), core count, package versions and git commit."""
+    name = (
+        torch.cuda.get_device_name(0)
+        if device.startswith("cuda")
+        else platform.processor() or platform.machine()
+    )
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+        ).stdout.strip()
+    except OSError:
+        commit = "unknown"
+    versions = {}
+    for pkg in ("torch", "mujoco", "mujoco-warp", "warp-lang", "ray", "mlflow", "optuna"):
+        try:
+            versions[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            versions[pkg] = None
+    import os
+
+    return {
+        "device": device,
+        "device_name": name,
+        "cpu_count": os.cpu_count(),
+        "versions": versions,
+        "commit": commit,
+    }
+
+
+def write(name: str, device: str, payload: dict) -> Path:
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    tag = "gpu" if device.startswith("cuda") else "cpu"
+    path = RESULTS / f"{name}_{tag}.json"
+    path.write_text(json.dumps({**device_info(device), **payload}, indent=2))
+    return path

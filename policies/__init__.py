@@ -1,0 +1,31 @@
+"""Flow-matching action-chunk policies, trained as stacked ensembles, with teacher-forced
+deviation scoring and a time-modulated LoRA residual stage. Takes tensors; imports no other
+anchorsweep package."""
+
+from policies.checkpoint import load_checkpoint, save_checkpoint
+from policies.config import STAGE1, STAGE2, LoraSpec, PolicyConfig, TrainConfig
+from policies.data import ChunkDataset
+from policies.policy import Ensemble, FlowPolicy
+from policies.scoring import deviation, expansion_sampler, top_k
+from policies.training import EnsembleTrainResult, TrainResult, lr_at, train, train_ensemble
+
+__all__ = [
+    "STAGE1",
+    "STAGE2",
+    "ChunkDataset",
+    "Ensemble",
+    "EnsembleTrainResult",
+    "FlowPolicy",
+    "LoraSpec",
+    "PolicyConfig",
+    "TrainConfig",
+    "TrainResult",
+    "deviation",
+    "expansion_sampler",
+    "load_checkpoint",
+    "lr_at",
+    "save_checkpoint",
+    "top_k",
+    "train",
+    "train_ensemble",
+]

@@ -1,0 +1,249 @@
+"""`Ensemble` (M stacked policies) and `FlowPolicy` (one policy with LeRobot's interface).
+
+The velocity field (the action head) maps [normalised obs, time embedding, noisy chunk x_t] to
+dx_t/dt of the whole (H, A) chunk; the flow-time convention is stated in `policies.flow_matching`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from policies.config import LoraSpec, PolicyConfig
+from policies.data import ChunkDataset
+from policies.flow_matching import (
+    euler_integrate,
+    interpolate,
+    sample_time,
+    target_velocity,
+    time_embedding,
+)
+from policies.model import (
+    MAX_Z,
+    ActionQueue,
+    LoraAdapter,
+    Normalizer,
+    StackedLinear,
+    Trainable,
+    check_tensor,
+    streams,
+    uniform_init_,
+)
+
+
+class Ensemble(nn.Module):
+    """M flow-matching policies with shared shapes; member m only ever touches index m."""
+
+    def __init__(self, cfg: PolicyConfig, members: int, lora: LoraSpec | None = None) -> None:
+        super().__init__()
+        if members < 1:
+            raise ValueError(f"members: an ensemble needs at least one, got {members}")
+        self.cfg, self.size, self.lora = cfg, members, lora
+        chunk, cond = cfg.horizon * cfg.action_dim, cfg.obs_dim + cfg.time_dim
+        dims = [cond + chunk, *[cfg.hidden] * cfg.depth, chunk]
+        targeted = lora.targeted(cfg.layer_names) if lora else ()
+        self.layers, self.film = nn.ModuleDict(), nn.ModuleDict()
+        for name, d_in, d_out in zip(cfg.layer_names, dims[:-1], dims[1:], strict=True):
+            self.layers[name] = StackedLinear(members, d_in, d_out)
+            if name in targeted:
+                self.layers[name].adapter = LoraAdapter(members, d_in, d_out, cfg.time_dim, lora)
+            if name != "out":
+                self.film[name] = StackedLinear(members, cond, 2 * d_out)
+        self.obs_norm = Normalizer(members, cfg.obs_dim)
+        self.action_norm = Normalizer(members, cfg.action_dim)
+        self.reset()
+
+    @property
+    def device(self) -> torch.device:
+        return self.layers["in"].weight.device
+
+    @classmethod
+    def initialise(
+        cls, cfg: PolicyConfig, seeds: Sequence[int], datasets: Sequence[ChunkDataset]
+    ) -> Ensemble:
+        """Fresh members: weights from each seed, normalisers fitted on each member's dataset."""
+        ens = cls(cfg, len(seeds))
+        with torch.no_grad():
+            for m, (seed, ds) in enumerate(zip(seeds, datasets, strict=True)):
+                gen = torch.Generator().manual_seed(streams(seed).weights)
+                for layer in [*ens.layers.values(), *ens.film.values()]:
+                    uniform_init_(layer.weight[m], layer.weight.shape[2], gen)
+                    uniform_init_(layer.bias[m], layer.weight.shape[2], gen)
+                ens.obs_norm.fit(m, ds.obs)
+                # Windows start at every step once, so actions[:, 0] are exactly the raw actions.
+                ens.action_norm.fit(m, ds.actions[:, 0])
+        return ens
+
+    def with_lora(self, lora: LoraSpec, seeds: Sequence[int]) -> Ensemble:
+        """A copy with fresh zero-init adapters, so its outputs equal this ensemble's exactly."""
+        if self.lora is not None:
+            raise ValueError("lora: this ensemble already has adapters")
+        if len(seeds) != self.size:
+            raise ValueError(f"seeds: {len(seeds)} seeds for {self.size} members")
+        out = Ensemble(self.cfg, self.size, lora).to(self.device)
+        out.load_state_dict(self.state_dict(), strict=False)  # everything but the adapters
+        with torch.no_grad():
+            for m, seed in enumerate(seeds):
+                gen = torch.Generator().manual_seed(streams(seed).adapters)
+                for layer in out.layers.values():
+                    if layer.adapter is not None:
+                        uniform_init_(layer.adapter.A[m], layer.adapter.A.shape[2], gen)
+        return out
+
+    def set_trainable(self, trainable: Trainable) -> list[Tensor]:
+        """Applies the freeze filter ('lora': adapter tensors only) and returns what trains."""
+        if trainable not in ("all", "lora"):
+            raise ValueError(f"trainable: use 'all' or 'lora', got {trainable!r}")
+        if trainable == "lora" and self.lora is None:
+            raise ValueError("trainable: 'lora' needs adapters; build them with with_lora")
+        for name, p in self.named_parameters():
+            p.requires_grad_(trainable == "all" or ".adapter." in name)
+        return [p for p in self.parameters() if p.requires_grad]
+
+    def velocity(self, obs_n: Tensor, x_t: Tensor, t: Tensor) -> Tensor:
+        """Normalised obs (M, B, D), chunk x_t (M, B, H, A), time t (M, B) -> (M, B, H, A).
+
+        A residual MLP whose every hidden activation is FiLM-modulated by [obs, emb(t)]: the
+        target (x_t - x_0) / t needs a gain on x_t that depends on t, which a product gives
+        directly and concatenation alone learns slowly.
+        """
+        temb = time_embedding(t, self.cfg.time_dim)
+        cond = torch.cat([obs_n, temb], dim=-1)
+        h = torch.cat([cond, x_t.flatten(2)], dim=-1)
+        for i, name in enumerate(self.cfg.layer_names[:-1]):
+            scale, shift = self.film[name](cond, temb).chunk(2, dim=-1)
+            y = F.silu(self.layers[name](h, temb)) * (1 + scale) + shift
+            h = y if i == 0 else h + y
+        return self.layers["out"](h, temb).view(x_t.shape)
+
+    def normalised_loss(self, obs_n: Tensor, act_n: Tensor, t: Tensor, noise: Tensor) -> Tensor:
+        """Flow-matching loss (M, B, H) per sample and chunk step, on normalised data."""
+        x_t = interpolate(act_n, noise, t)
+        err = self.velocity(obs_n, x_t, t) - target_velocity(act_n, noise)
+        return err.pow(2).mean(dim=-1)
+
+    def compute_loss(self, obs: Tensor, actions: Tensor, t: Tensor, noise: Tensor) -> Tensor:
+        """Raw obs (M, B, D), actions (M, B, H, A), time (M, B), noise (M, B, H, A) -> (M, B, H)."""
+        M, H, A = self.size, self.cfg.horizon, self.cfg.action_dim
+        check_tensor(obs, "obs", (M, None, self.cfg.obs_dim))
+        B = obs.shape[1]
+        check_tensor(actions, "actions", (M, B, H, A))
+        check_tensor(t, "t", (M, B))
+        check_tensor(noise, "noise", (M, B, H, A))
+        obs_n, act_n = self.obs_norm.normalize(obs), self.action_norm.normalize(actions)
+        return self.normalised_loss(obs_n, act_n, t, noise)
+
+    @torch.no_grad()
+    def sample(self, obs: Tensor, noise: Tensor) -> Tensor:
+        """Decodes chunks (M, B, H, A) from raw obs (M, B, D), starting at noise (M, B, H, A)."""
+        obs_n = self.obs_norm.normalize(obs)
+        t = torch.empty(obs.shape[:2], device=obs.device)
+
+        def velocity(x: Tensor, s: float) -> Tensor:
+            # Each Euler iterate is clipped to the normalised range, as diffusion policies clip
+            # samples: far out of distribution the FiLM gains multiply and x would blow up.
+            return self.velocity(obs_n, x.clamp(-MAX_Z, MAX_Z), t.fill_(s))
+
+        x = euler_integrate(velocity, noise, self.cfg.flow_steps)
+        return self.action_norm.unnormalize(x.clamp(-MAX_Z, MAX_Z))
+
+    def predict_action_chunk(
+        self, obs: Tensor, seed: int | None = None, generator: torch.Generator | None = None
+    ) -> Tensor:
+        """obs (M, B, D) -> chunks (M, B, H, A); member m decodes obs[m].
+
+        The noise (B, H, A) is drawn once from `seed` (else `generator`, else torch's global RNG)
+        and shared by every member, so member m here matches `member(m)` with the same seed (up
+        to the batched matmul's rounding, which may change with M).
+        """
+        check_tensor(obs, "obs", (self.size, None, self.cfg.obs_dim))
+        if seed is not None:
+            generator = torch.Generator(self.device).manual_seed(seed)
+        shape = (obs.shape[1], self.cfg.horizon, self.cfg.action_dim)
+        noise = torch.randn(shape, generator=generator, device=self.device)
+        return self.sample(obs.to(self.device), noise.expand(self.size, *shape))
+
+    def select_action(self, obs: Tensor) -> Tensor:
+        """obs (M, B, D) -> next action (M, B, A), from the chunk queue (see PolicyConfig)."""
+        if self._select_gen is None:
+            self._select_gen = torch.Generator(self.device).manual_seed(self._select_seed)
+        return self._queue.pop(lambda: self.predict_action_chunk(obs, generator=self._select_gen))
+
+    def reset(self, seed: int = 0) -> None:
+        """Empties the action queue and reseeds the noise `select_action` draws."""
+        self._queue = ActionQueue(self.cfg.n_action_steps)
+        self._select_seed, self._select_gen = seed, None
+
+    def member(self, m: int) -> FlowPolicy:
+        """An independent copy of member m as a one-member policy."""
+        if not 0 <= m < self.size:
+            raise ValueError(f"m: member {m} is out of range 0..{self.size - 1}")
+        one = Ensemble(self.cfg, 1, self.lora).to(self.device)
+        one.load_state_dict({k: v[m : m + 1].clone() for k, v in self.state_dict().items()})
+        return FlowPolicy(one)
+
+    @staticmethod
+    def stack(policies: Sequence[FlowPolicy | Ensemble]) -> Ensemble:
+        """Concatenates policies or ensembles (same config and LoRA spec) along the member axis."""
+        parts = [p.ensemble if isinstance(p, FlowPolicy) else p for p in policies]
+        if not parts:
+            raise ValueError("policies: nothing to stack")
+        for i, p in enumerate(parts):
+            if p.cfg != parts[0].cfg or p.lora != parts[0].lora:
+                raise ValueError(f"policies[{i}]: config or LoRA spec differs from policies[0]")
+        out = Ensemble(parts[0].cfg, sum(p.size for p in parts), parts[0].lora).to(parts[0].device)
+        states = [p.state_dict() for p in parts]
+        out.load_state_dict({k: torch.cat([s[k] for s in states]) for k in states[0]})
+        return out
+
+
+class FlowPolicy(nn.Module):
+    """One policy: a one-member `Ensemble` seen without the member axis.
+
+    forward(batch) -> (loss, metrics), predict_action_chunk, select_action and reset follow
+    LeRobot's PreTrainedPolicy; the chunk vocabulary is in `PolicyConfig`'s docstring.
+    """
+
+    def __init__(self, ensemble: Ensemble) -> None:
+        super().__init__()
+        if ensemble.size != 1:
+            raise ValueError(f"ensemble: a FlowPolicy holds one member, got {ensemble.size}")
+        self.ensemble = ensemble
+
+    @property
+    def cfg(self) -> PolicyConfig:
+        return self.ensemble.cfg
+
+    @property
+    def lora(self) -> LoraSpec | None:
+        return self.ensemble.lora
+
+    def compute_loss(self, obs: Tensor, actions: Tensor, t: Tensor, noise: Tensor) -> Tensor:
+        """obs (B, D), actions (B, H, A), time (B,), noise (B, H, A) -> loss (B, H)."""
+        return self.ensemble.compute_loss(obs[None], actions[None], t[None], noise[None])[0]
+
+    def forward(
+        self, batch: dict[str, Tensor], generator: torch.Generator | None = None
+    ) -> tuple[Tensor, dict[str, float]]:
+        """batch {'obs': (B, D), 'actions': (B, H, A)} -> (mean loss, metrics); draws t and noise."""
+        obs, actions = batch["obs"], batch["actions"]
+        t = sample_time(obs.shape[:1], generator, obs.device)
+        noise = torch.randn(actions.shape, generator=generator, device=obs.device)
+        loss = self.compute_loss(obs, actions, t, noise).mean()
+        return loss, {"loss": loss.item()}
+
+    def predict_action_chunk(self, obs: Tensor, seed: int | None = None) -> Tensor:
+        """obs (B, D) -> chunk (B, H, A); `seed` fixes the noise (None: torch's global RNG)."""
+        check_tensor(obs, "obs", (None, self.cfg.obs_dim))
+        return self.ensemble.predict_action_chunk(obs[None], seed=seed)[0]
+
+    def select_action(self, obs: Tensor) -> Tensor:
+        """obs (B, D) -> next action (B, A); a new chunk every `cfg.n_action_steps` calls."""
+        check_tensor(obs, "obs", (None, self.cfg.obs_dim))
+        return self.ensemble.select_action(obs[None])[0]
+
+    def reset(self, seed: int = 0) -> None:
+        self.ensemble.reset(seed)

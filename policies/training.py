@@ -1,0 +1,213 @@
+"""Training: one readable loop that updates M stacked members per optimizer step.
+
+`train` is `train_ensemble` with M = 1, so a member of an ensemble and the same policy trained
+alone run identical arithmetic on identical random draws; the one-by-one baseline the benchmark
+compares against is this same loop called M times.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from policies.config import LoraSpec, PolicyConfig, TrainConfig
+from policies.data import ChunkDataset
+from policies.flow_matching import sample_time
+from policies.model import Trainable, streams
+from policies.policy import Ensemble, FlowPolicy
+
+DRAW_BLOCK = 32
+"""Steps of minibatch indices, times and noise drawn per generator call. Fixed (never derived
+from M) so that every member's random stream is the same whatever ensemble it trains in."""
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    policy: FlowPolicy
+    losses: list[float]
+    """Mean flow-matching loss of every step (normalised action units)."""
+
+
+@dataclass(frozen=True)
+class EnsembleTrainResult:
+    ensemble: Ensemble
+    losses: Tensor
+    """(M, steps) mean flow-matching loss of every member and step."""
+
+
+def lr_at(tc: TrainConfig, step: int) -> float:
+    """Learning rate of `step`: stage1 warms up linearly, then both stages decay by a cosine
+    from the peak to `final_lr_fraction` of it at the last step."""
+    if step < tc.warmup_steps:
+        return tc.lr * (step + 1) / tc.warmup_steps
+    span = max(tc.steps - tc.warmup_steps - 1, 1)
+    progress = min((step - tc.warmup_steps) / span, 1.0)
+    floor = tc.final_lr_fraction * tc.lr
+    return floor + (tc.lr - floor) * 0.5 * (1 + math.cos(math.pi * progress))
+
+
+class StackedAdam:
+    """Adam (torch.optim.Adam's update) over stacked (M, ...) tensors with a learning rate per
+    member. Adam is elementwise, so this equals M independent optimizers; torch's Adam would
+    force one learning rate on every member, and members may follow different schedules."""
+
+    def __init__(self, params: list[Tensor], betas=(0.9, 0.999), eps: float = 1e-8) -> None:
+        self.params, self.betas, self.eps, self.t = params, betas, eps, 0
+        self.m = [torch.zeros_like(p) for p in params]
+        self.v = [torch.zeros_like(p) for p in params]
+
+    @torch.no_grad()
+    def step(self, grads: Sequence[Tensor], lr: Tensor) -> None:
+        """grads like params; lr (M,)."""
+        self.t += 1
+        (b1, b2), t = self.betas, self.t
+        for p, g, m, v in zip(self.params, grads, self.m, self.v, strict=True):
+            m.lerp_(g, 1 - b1)
+            v.mul_(b2).addcmul_(g, g, value=1 - b2)
+            denom = (v / (1 - b2**t)).sqrt_().add_(self.eps)
+            p.sub_(lr.view(-1, *[1] * (p.dim() - 1)) / (1 - b1**t) * m / denom)
+
+
+@dataclass(frozen=True)
+class _StackedData:
+    """Every member's windows, normalised by its own normaliser and zero-padded to the longest."""
+
+    obs: Tensor  # (M, N_max, D)
+    actions: Tensor  # (M, N_max, H, A)
+    sizes: list[int]  # real windows per member
+
+
+def _stack_data(ens: Ensemble, datasets: Sequence[ChunkDataset]) -> _StackedData:
+    n_max, dev = max(len(d) for d in datasets), ens.device
+    obs = torch.zeros(ens.size, n_max, ens.cfg.obs_dim, device=dev)
+    act = torch.zeros(ens.size, n_max, ens.cfg.horizon, ens.cfg.action_dim, device=dev)
+    for m, ds in enumerate(datasets):
+        obs[m, : len(ds)], act[m, : len(ds)] = ds.obs.to(dev), ds.actions.to(dev)
+    with torch.no_grad():
+        obs, act = ens.obs_norm.normalize(obs), ens.action_norm.normalize(act)
+    return _StackedData(obs, act, [len(d) for d in datasets])
+
+
+def _draw(gens: list[torch.Generator], sizes: list[int], steps: int, shape: tuple[int, ...]):
+    """Per-member draws for `steps` steps, in a fixed order per generator: minibatch indices,
+    flow times, noise. Returns idx (S, M, B), t (S, M, B), noise (S, M, B, H, A)."""
+    B, dev = shape[0], gens[0].device
+    idx, t, noise = [], [], []
+    for gen, n in zip(gens, sizes, strict=True):
+        idx.append(torch.randint(n, (steps, B), generator=gen, device=dev))
+        t.append(sample_time((steps, B), gen, dev))
+        noise.append(torch.randn((steps, *shape), generator=gen, device=dev))
+    return torch.stack(idx, 1), torch.stack(t, 1), torch.stack(noise, 1)
+
+
+def _check_inputs(
+    cfg: PolicyConfig,
+    tcs: Sequence[TrainConfig],
+    datasets: Sequence[ChunkDataset],
+    seeds: Sequence[int],
+    init: Ensemble | None,
+) -> None:
+    if not datasets:
+        raise ValueError("datasets: no members; pass one ChunkDataset per member")
+    if len(seeds) != len(datasets):
+        raise ValueError(f"seeds: {len(seeds)} seeds for {len(datasets)} datasets")
+    if len(tcs) != len(datasets):
+        raise ValueError(f"tc: {len(tcs)} train configs for {len(datasets)} datasets")
+    if any((t.steps, t.batch_size) != (tcs[0].steps, tcs[0].batch_size) for t in tcs):
+        raise ValueError("tc: members train in lockstep, so steps and batch_size must agree")
+    want = {"obs_dim": cfg.obs_dim, "horizon": cfg.horizon, "action_dim": cfg.action_dim}
+    for m, ds in enumerate(datasets):
+        for field, value in want.items():
+            if getattr(ds, field) != value:
+                raise ValueError(
+                    f"{field}: datasets[{m}] has {getattr(ds, field)}, cfg.{field} is {value}"
+                )
+    if init is not None and (init.cfg != cfg or init.size != len(datasets)):
+        raise ValueError(f"init: needs cfg == the given cfg and {len(datasets)} members")
+
+
+def _start(
+    cfg: PolicyConfig,
+    datasets: Sequence[ChunkDataset],
+    seeds: Sequence[int],
+    init: Ensemble | None,
+    trainable: Trainable,
+    lora: LoraSpec | None,
+) -> Ensemble:
+    """The model at step 0: fresh (Stage 1), a LoRA copy of init, or a full copy of init."""
+    if trainable == "lora":
+        if init is None:
+            raise ValueError("init: trainable='lora' adapts a trained ensemble; pass init")
+        return init.with_lora(lora or LoraSpec(), seeds)
+    if trainable != "all":
+        raise ValueError(f"trainable: use 'all' or 'lora', got {trainable!r}")
+    if lora is not None:
+        raise ValueError("lora: adapters train only with trainable='lora' (fullft takes None)")
+    if init is None:
+        return Ensemble.initialise(cfg, seeds, datasets)
+    # A copy, so fine-tuning never writes into the caller's theta_0.
+    return Ensemble.stack([init])
+
+
+def train_ensemble(
+    cfg: PolicyConfig,
+    tc: TrainConfig | Sequence[TrainConfig],
+    datasets: Sequence[ChunkDataset],
+    seeds: Sequence[int],
+    init: Ensemble | None = None,
+    trainable: Trainable = "all",
+    lora: LoraSpec | None = None,
+    device: str | torch.device = "cpu",
+) -> EnsembleTrainResult:
+    """Trains M members, member m on datasets[m] with seeds[m] (and tc[m] when tc is a list).
+
+    Stage 1: init=None. Stage 2: init = the Stage-1 ensemble (kept unchanged, normalisers
+    reused) with trainable='lora' (theta_0 frozen, `lora` adapters, default LoraSpec()) or
+    trainable='all' (the fullft ablation). One optimizer step updates every member on its own
+    minibatch; each member's loss depends on its own parameters only, so the gradient of the
+    summed loss is every member's own gradient.
+    """
+    tcs = [tc] * len(datasets) if isinstance(tc, TrainConfig) else list(tc)
+    _check_inputs(cfg, tcs, datasets, seeds, init)
+    ens = _start(cfg, datasets, seeds, init, trainable, lora).to(device)
+    data = _stack_data(ens, datasets)
+    params = ens.set_trainable(trainable)
+    adam = StackedAdam(params)
+    steps, B = tcs[0].steps, tcs[0].batch_size
+    lrs = torch.tensor([[lr_at(t, s) for t in tcs] for s in range(steps)], device=ens.device)
+    gens = [torch.Generator(ens.device).manual_seed(streams(s).data) for s in seeds]
+    rows = torch.arange(ens.size, device=ens.device)[:, None]
+    losses = torch.zeros(steps, ens.size, device=ens.device)
+    for step in range(steps):
+        if step % DRAW_BLOCK == 0:
+            n = min(DRAW_BLOCK, steps - step)
+            block = _draw(gens, data.sizes, n, (B, cfg.horizon, cfg.action_dim))
+        idx, t, noise = (x[step % DRAW_BLOCK] for x in block)
+        loss = ens.normalised_loss(data.obs[rows, idx], data.actions[rows, idx], t, noise)
+        per_member = loss.mean(dim=(1, 2))  # (M,)
+        grads = torch.autograd.grad(per_member.sum(), params)
+        adam.step(grads, lrs[step])
+        # Kept on the device: reading it every step would be a CPU-GPU sync point.
+        losses[step] = per_member.detach()
+    ens.requires_grad_(False)
+    return EnsembleTrainResult(ens, losses.T.cpu())
+
+
+def train(
+    cfg: PolicyConfig,
+    tc: TrainConfig,
+    dataset: ChunkDataset,
+    seed: int = 0,
+    init: FlowPolicy | None = None,
+    trainable: Trainable = "all",
+    lora: LoraSpec | None = None,
+    device: str | torch.device = "cpu",
+) -> TrainResult:
+    """Trains one policy; exactly `train_ensemble` with one member (see its docstring)."""
+    stacked = None if init is None else Ensemble.stack([init])
+    res = train_ensemble(cfg, tc, [dataset], [seed], stacked, trainable, lora, device)
+    return TrainResult(res.ensemble.member(0), res.losses[0].tolist())

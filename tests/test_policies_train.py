@@ -1,0 +1,167 @@
+"""Ensemble training equals individual training; determinism; schedules; the Stage-2 residual."""
+
+from dataclasses import replace
+
+import pytest
+import torch
+
+from policies import (
+    STAGE2,
+    ChunkDataset,
+    Ensemble,
+    LoraSpec,
+    PolicyConfig,
+    TrainConfig,
+    lr_at,
+    train,
+    train_ensemble,
+)
+from policies.model import LoraAdapter
+
+CFG = PolicyConfig(obs_dim=5, horizon=4, n_action_steps=2, hidden=32, depth=2)
+TC = TrainConfig(steps=300, lr=3e-3, warmup_steps=20, batch_size=16)
+
+
+@pytest.fixture(autouse=True)
+def _seeded():
+    """Fake inputs come from torch's global RNG: seed it so every run sees the same ones."""
+    torch.manual_seed(0)
+
+
+def _dataset(n_episodes: int, seed: int, shift: float = 0.0) -> ChunkDataset:
+    gen = torch.Generator().manual_seed(seed)
+    obs = [torch.randn(12, 5, generator=gen) + shift for _ in range(n_episodes)]
+    act = [o[:, :1] + 0.1 * torch.randn(12, 7, generator=gen) + shift for o in obs]
+    return ChunkDataset.from_episodes(obs, act, horizon=4)
+
+
+def _assert_same_member(ens: Ensemble, m: int, single: Ensemble) -> None:
+    for (name, p), q in zip(ens.state_dict().items(), single.state_dict().values(), strict=True):
+        torch.testing.assert_close(p[m : m + 1], q, rtol=1e-4, atol=1e-5, msg=name)
+
+
+def test_ensemble_members_match_individual_training():
+    datasets = [_dataset(2, 0), _dataset(3, 1), _dataset(5, 2, shift=1.0)]  # 24, 36, 60 windows
+    seeds = [0, 1, 7]
+    tcs = [TC, TC, replace(TC, lr=1e-3, warmup_steps=0)]  # members follow their own schedules
+    ens = train_ensemble(CFG, tcs, datasets, seeds)
+    assert ens.losses.shape == (3, TC.steps)
+    for m in range(3):
+        alone = train(CFG, tcs[m], datasets[m], seed=seeds[m])
+        _assert_same_member(ens.ensemble, m, alone.policy.ensemble)
+        torch.testing.assert_close(ens.losses[m], torch.tensor(alone.losses), rtol=1e-4, atol=1e-5)
+    # The members really differ, so the comparison above could fail.
+    assert (
+        ens.ensemble.layers["in"].weight[0] - ens.ensemble.layers["in"].weight[1]
+    ).abs().max() > 0.1
+
+
+def test_training_is_deterministic_and_depends_on_seed_and_data():
+    ds = _dataset(3, 0)
+    tc = replace(TC, steps=60)
+    a, b = train(CFG, tc, ds, seed=3), train(CFG, tc, ds, seed=3)
+    assert a.losses == b.losses
+    for p, q in zip(a.policy.state_dict().values(), b.policy.state_dict().values(), strict=True):
+        assert torch.equal(p, q)
+    assert train(CFG, tc, ds, seed=4).losses != a.losses
+    assert train(CFG, tc, _dataset(3, 9), seed=3).losses != a.losses
+
+
+def test_schedules_warm_up_then_decay_to_half_the_peak():
+    tc = TrainConfig(steps=1000, lr=1e-3, warmup_steps=100)
+    lrs = [lr_at(tc, s) for s in range(tc.steps)]
+    assert lrs[0] == pytest.approx(1e-5) and lrs[99] == pytest.approx(1e-3)
+    assert all(x < y for x, y in zip(lrs[:99], lrs[1:100], strict=True))
+    assert all(x >= y for x, y in zip(lrs[100:], lrs[101:], strict=False))
+    assert lrs[-1] == pytest.approx(0.5e-3)
+    s2 = [lr_at(STAGE2, s) for s in range(STAGE2.steps)]
+    assert s2[0] == pytest.approx(STAGE2.lr) and s2[-1] == pytest.approx(0.5 * STAGE2.lr)
+
+
+def test_train_rejects_inconsistent_inputs():
+    ds = _dataset(2, 0)
+    with pytest.raises(ValueError, match="obs_dim"):
+        train(replace(CFG, obs_dim=6), TC, ds)
+    with pytest.raises(ValueError, match="seeds"):
+        train_ensemble(CFG, TC, [ds, ds], [0])
+    with pytest.raises(ValueError, match="tc"):
+        train_ensemble(CFG, [TC, replace(TC, steps=30)], [ds, ds], [0, 1])
+    with pytest.raises(ValueError, match="init"):
+        train_ensemble(CFG, TC, [ds], [0], trainable="lora")
+    with pytest.raises(ValueError, match="lora"):
+        train_ensemble(CFG, TC, [ds], [0], lora=LoraSpec())
+    with pytest.raises(ValueError, match="warmup_steps"):
+        TrainConfig(schedule="stage2")
+
+
+@pytest.fixture(scope="module")
+def stage1() -> Ensemble:
+    return train_ensemble(
+        CFG, replace(TC, steps=100), [_dataset(3, 0), _dataset(4, 1)], [0, 1]
+    ).ensemble
+
+
+S2 = replace(STAGE2, steps=80, lr=3e-3, batch_size=16)
+LORA = LoraSpec(rank=4, alpha=8)
+
+
+def _boundary() -> list[ChunkDataset]:
+    return [_dataset(2, 5, shift=2.0), _dataset(3, 6, shift=-2.0)]
+
+
+def test_zero_init_lora_equals_theta0_exactly(stage1):
+    s2 = train_ensemble(
+        CFG, replace(S2, steps=0), _boundary(), [0, 1], stage1, "lora", LORA
+    ).ensemble
+    obs = torch.randn(2, 9, 5)
+    assert (
+        s2.predict_action_chunk(obs, seed=0) - stage1.predict_action_chunk(obs, seed=0)
+    ).abs().max() == 0
+    assert all(s2.layers[n].adapter is not None for n in CFG.layer_names)
+
+
+def test_only_adapters_receive_gradients(stage1):
+    s2 = stage1.with_lora(LORA, seeds=[0, 1])
+    s2.set_trainable("lora")
+    obs, act = torch.randn(2, 6, 5), torch.randn(2, 6, 4, 7)
+    s2.compute_loss(obs, act, torch.rand(2, 6), torch.randn(2, 6, 4, 7)).mean().backward()
+    for name, p in s2.named_parameters():
+        if ".adapter." in name:
+            assert p.grad is not None, name
+        else:
+            assert p.grad is None, name
+    # B starts at zero, so it is the adapter tensor that moves first.
+    assert s2.layers["out"].adapter.B.grad.abs().max() > 0
+
+
+def test_stage2_lora_keeps_theta0_bit_identical_and_learns(stage1):
+    before = {k: v.clone() for k, v in stage1.state_dict().items()}
+    res = train_ensemble(CFG, S2, _boundary(), [0, 1], stage1, "lora", LORA)
+    s2 = res.ensemble.state_dict()
+    for k, v in before.items():
+        assert torch.equal(s2[k], v), k  # theta_0 and the normalisers inside Stage 2
+        assert torch.equal(stage1.state_dict()[k], v), k  # and the caller's init
+    assert s2["layers.out.adapter.B"].abs().max() > 0 and s2["layers.in.adapter.G"].abs().max() > 0
+    assert (res.losses[:, -10:].mean(1) < res.losses[:, :10].mean(1)).all()
+
+
+def test_fullft_trains_every_parameter_and_leaves_init_alone(stage1):
+    before = stage1.layers["in"].weight.clone()
+    res = train_ensemble(CFG, S2, _boundary(), [0, 1], stage1, "all")
+    assert torch.equal(stage1.layers["in"].weight, before)
+    assert not torch.equal(res.ensemble.layers["in"].weight, before)
+    assert res.ensemble.lora is None
+
+
+def test_lora_targets_select_layers_and_gate_follows_time():
+    ens = Ensemble(CFG, 1, LoraSpec(rank=2, targets=("out",)))
+    assert [n for n in CFG.layer_names if ens.layers[n].adapter is not None] == ["out"]
+    with pytest.raises(ValueError, match="targets"):
+        LoraSpec(targets=("decoder",)).targeted(CFG.layer_names)
+    adapter = LoraAdapter(1, 3, 2, 8, LoraSpec(rank=2, alpha=4))
+    assert adapter.scaling == 2.0
+    torch.nn.init.normal_(adapter.A), torch.nn.init.normal_(adapter.B)
+    x, t0, t1 = torch.randn(1, 4, 3), torch.zeros(1, 4, 8), torch.ones(1, 4, 8)
+    assert torch.equal(adapter(x, t0), adapter(x, t1))  # G = 0: g(t) = 1 for every t
+    torch.nn.init.normal_(adapter.G)
+    assert not torch.allclose(adapter(x, t0), adapter(x, t1))
