@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from sim.layouts import layout
-from workers.allocate import allocate, expansion_points
+from workers.allocate import allocate
 from workers.spec import TrialSpec
 
 
@@ -64,14 +64,3 @@ def test_uniform_ignores_sigma():
     spec = _spec(method="anchor", N=30, K=3)
     n_i = allocate(spec, np.random.default_rng(0), np.array([1.0, 5.0, 9.0])).repeats
     np.testing.assert_array_equal(n_i, [10, 10, 10])
-
-
-def test_expansion_points_stay_near_their_centres():
-    centres = np.array([[0.0, 0.0], [0.5, 0.5], [0.9, 0.2]])
-    points = expansion_points(centres, 31, 0.1, np.random.default_rng(3))
-    assert points.shape == (31, 2)
-    assert ((points >= 0) & (points <= 1)).all()
-    owner = np.arange(31) % 3
-    assert (np.linalg.norm(points - centres[owner], axis=1) <= 0.1 + 1e-12).all()
-    assert np.bincount(owner).tolist() == [11, 10, 10]
-    assert expansion_points(centres, 0, 0.1, np.random.default_rng(0)).shape == (0, 2)

@@ -2,7 +2,7 @@
 
 Everything is in unit coordinates [0, 1]^d (sim.workspace.to_world maps to metres). Boundary
 expansion points depend on the mined boundary, so they are drawn after Stage 1 by the worker
-with `expansion_points` (policies/ has no sampler of its own for this; workers own it).
+with `policies.expansion_sampler`, shared by the sim and surrogate trials.
 """
 
 from __future__ import annotations
@@ -76,23 +76,3 @@ def allocate(
         conditions = np.repeat(anchors, n_i, axis=0)
     probes = rng.random((spec.N_probe, spec.d))
     return Allocation(anchors, n_i, conditions, probes)
-
-
-def expansion_points(
-    centres: np.ndarray, n: int, radius: float, rng: np.random.Generator
-) -> np.ndarray:
-    """(n, d) boundary-expansion conditions: uniform in the radius-`radius` ball around each of the
-    (k, d) centres, round-robin (centre j gets n // k, plus one for j < n % k), clipped to [0, 1]^d.
-    """
-    centres = np.asarray(centres, dtype=np.float64)
-    k, d = centres.shape
-    if n == 0:
-        return np.zeros((0, d))
-    if k == 0:
-        raise ValueError("centres: boundary expansion needs at least one centre")
-    owner = np.arange(n) % k
-    direction = rng.normal(size=(n, d))
-    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-    # r = radius * U^(1/d) makes the points uniform in the ball rather than crowding its centre.
-    r = radius * rng.random((n, 1)) ** (1.0 / d)
-    return np.clip(centres[owner] + r * direction, 0.0, 1.0)

@@ -33,8 +33,9 @@ from scipy.optimize import minimize
 from scipy.spatial import cKDTree
 
 from analysis.stats import wilson_interval
+from policies import expansion_sampler
 from sim.regions import sample_region
-from workers.allocate import Allocation, allocate, expansion_points
+from workers.allocate import Allocation, allocate
 from workers.spec import REGION_KEYS, TrialResult, TrialSpec
 
 N_COMPONENTS = 8
@@ -201,7 +202,18 @@ def mine_and_expand(
         chosen = mining_rng.choice(spec.N_probe, spec.k, replace=False)
     else:
         chosen = np.argsort(-deviation, kind="stable")[: spec.k]
-    expansion = expansion_points(probes[chosen], spec.N_bd, spec.radius, mining_rng)
+    expansion = (
+        expansion_sampler(
+            probes[chosen],
+            spec.N_bd,
+            spec.radius,
+            np.zeros(spec.d),
+            np.ones(spec.d),
+            int(mining_rng.integers(2**31)),
+        )
+        if spec.N_bd
+        else np.zeros((0, spec.d))
+    )
     y_expansion = observe(f, expansion, spec.sigma, noise_rng)
     points = np.concatenate([probes[chosen], expansion])
     data = Sites(points, np.concatenate([y_probe[chosen], y_expansion]), np.ones(len(points)))
