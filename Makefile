@@ -53,6 +53,9 @@ bench-sweep: $(STAMP)
 
 bench: bench-sim bench-train bench-sweep
 
+bench-gpu:
+	bash bench/gpu.sh
+
 lint: $(STAMP)
 	$(BIN)/ruff check . && $(BIN)/ruff format --check .
 

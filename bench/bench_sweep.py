@@ -3,7 +3,8 @@
     python -m bench.bench_sweep                     # --kind sim once the sim worker exists
     python -m bench.bench_sweep --kind surrogate    # the analytic surrogate (milliseconds a trial)
 
-Rows, all in one run and on the same trials (sweeps/bench_<kind>.yaml):
+Rows, all in one run and on the same trials (sweeps/bench_surrogate.yaml, or for sim
+sweeps/bench_sim_gpu.yaml on a GPU and the CPU-sized sweeps/bench_sim_cpu.yaml on a CPU):
 - naive: `workers.cohort.run_naive`, one trial at a time (one episode at a time for sim), on the
   first --naive-trials trials, scaled to trials/hour;
 - cohort: `workers.cohort.run_cohort` on cohorts of the device's capacity, every trial;
@@ -18,6 +19,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import multiprocessing
+import os
 import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -34,6 +36,12 @@ SWEEPS = Path(__file__).resolve().parents[1] / "sweeps"
 
 def _default_kind() -> str:
     return "sim" if importlib.util.find_spec("workers.sim_cohort") else "surrogate"
+
+
+def _default_sweep(kind: str, device: str) -> Path:
+    if kind == "surrogate":
+        return SWEEPS / "bench_surrogate.yaml"
+    return SWEEPS / ("bench_sim_gpu.yaml" if device.startswith("cuda") else "bench_sim_cpu.yaml")
 
 
 def _row(path: str, trials: int, wall_s: float) -> dict:
@@ -89,12 +97,13 @@ def _print(rows: list[dict], device: str, sweep_name: str) -> None:
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--kind", choices=("sim", "surrogate"), default=_default_kind())
-    p.add_argument("--sweep", type=Path, help="default: sweeps/bench_<kind>.yaml")
+    p.add_argument("--sweep", type=Path, help="default: the kind's (and device's) bench sweep")
     p.add_argument("--naive-trials", type=int, help="default: 2 for sim, every trial for surrogate")
     p.add_argument("--no-engine", action="store_true", help="skip the Ray + MLflow row")
     args = p.parse_args(argv)
-    sweep = load_sweep(args.sweep or SWEEPS / f"bench_{args.kind}.yaml")
-    specs, device = sweep.specs, pick_device()
+    device = pick_device()
+    sweep = load_sweep(args.sweep or _default_sweep(args.kind, device))
+    specs = sweep.specs
     n_naive = args.naive_trials or (2 if args.kind == "sim" else len(specs))
     rows = [_fresh(_naive, specs[:n_naive], device), _fresh(_cohort, specs, device)]
     if not args.no_engine:
@@ -103,7 +112,7 @@ def main(argv: list[str] | None = None) -> None:
     payload = {
         "benchmark": "sweep",
         "kind": args.kind,
-        "sweep": str(sweep.path),
+        "sweep": os.path.relpath(sweep.path, SWEEPS.parent),
         "n_trials": len(specs),
         "rows": rows,
         "cohort_vs_naive": rows[1]["trials_per_hour"] / rows[0]["trials_per_hour"],

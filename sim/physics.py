@@ -72,7 +72,17 @@ class WarpPhysics:
         self.site_xpos, self.site_xmat = t(self.d.site_xpos), t(self.d.site_xmat)
         self.jacp, self.jacr = t(self._jacp), t(self._jacr)
         self._graph = None
+        # Warp launches on torch's stream, so the torch writes of ctrl and reads of qpos order
+        # with the physics without any host synchronisation.
+        self._stream = (
+            wp.stream_from_torch(torch.cuda.current_stream()) if self.wp_device.is_cuda else None
+        )
         self.forward()
+
+    def _scope(self):
+        if self._stream is None:
+            return wp.ScopedDevice(self.wp_device)
+        return wp.ScopedStream(self._stream)
 
     def _substeps_and_jac(self):
         for _ in range(self.substeps):
@@ -92,7 +102,7 @@ class WarpPhysics:
 
     def step(self):
         """Advances every world by `substeps` physics steps with the current ctrl."""
-        with wp.ScopedDevice(self.wp_device):
+        with self._scope():
             if self.wp_device.is_cuda:
                 if self._graph is None:
                     with wp.ScopedCapture() as capture:
@@ -104,7 +114,7 @@ class WarpPhysics:
 
     def forward(self):
         """Recomputes derived quantities (positions, Jacobian) after the state was written."""
-        with wp.ScopedDevice(self.wp_device):
+        with self._scope():
             mjw.forward(self.m, self.d)
             self._jac()
 
@@ -112,7 +122,7 @@ class WarpPhysics:
         """Resets `world_ids` to `qpos` (len(ids), nq) at rest with the home control."""
         mask = torch.zeros(self.nworld, dtype=torch.bool, device=self.torch_device)
         mask[world_ids] = True
-        with wp.ScopedDevice(self.wp_device):
+        with self._scope():
             mjw.reset_data(self.m, self.d, wp.from_torch(mask))
         self.qpos[world_ids] = qpos.to(self.qpos.dtype)
         self.qvel[world_ids] = 0.0

@@ -1,0 +1,99 @@
+"""Named base configs: the values a sweep file overrides (`base: franka_stack`).
+
+Each base is a plain nested mapping of TrialSpec fields, kept in one tuple, checked for unique
+names at import and handed out as deep copies, so no sweep can change another's base. Budget
+splits (N_A, N_probe, N_bd, k) are left out on purpose: TrialSpec derives them from N and the
+method, so a sweep that changes N or the method never inherits a split that no longer adds up.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Any
+
+
+@dataclass(frozen=True)
+class Base:
+    name: str
+    doc: str
+    fields: MappingProxyType
+
+
+def _base(name: str, doc: str, **fields: Any) -> Base:
+    return Base(name, doc, MappingProxyType(fields))
+
+
+_CPU_TRAIN = {
+    "stage1_steps": 4000,
+    "stage2_steps": 1000,
+}
+
+BASES: tuple[Base, ...] = (
+    _base(
+        "surrogate",
+        "The analytic surrogate trial (theory check and engine tests): milliseconds per trial.",
+        kind="surrogate",
+        task="surrogate",
+        method="anchor",
+        N=100,
+        K=10,
+        layout="spread",
+        d=2,
+    ),
+    _base(
+        "franka_stack",
+        "Panda stack task at the DESIGN defaults (GPU-sized training and evaluation).",
+        kind="sim",
+        task="stack",
+        method="aca",
+        N=100,
+        K=6,
+        layout="center_rect",
+    ),
+    _base(
+        "franka_stack_cpu",
+        "Panda stack sized for the 2-core CPU machine (what `make sweep` runs).",
+        kind="sim",
+        task="stack",
+        method="aca",
+        N=100,
+        K=6,
+        layout="center_rect",
+        train=_CPU_TRAIN,
+        eval={"episodes_per_region": 16},
+    ),
+    _base(
+        "franka_debug",
+        "The smallest sim trial that still runs every stage (smoke tests, not science).",
+        kind="sim",
+        task="stack",
+        method="aca",
+        N=20,
+        K=2,
+        layout="center_rect",
+        train={"hidden": 32, "depth": 1, "stage1_steps": 20, "warmup_steps": 0, "stage2_steps": 10},
+        eval={"episodes_per_region": 8},
+    ),
+)
+
+
+def _index(bases: tuple[Base, ...]) -> dict[str, Base]:
+    index: dict[str, Base] = {}
+    for b in bases:
+        if b.name in index:
+            raise ValueError(f"base: {b.name!r} is defined twice in orchestrator/bases.py")
+        index[b.name] = b
+    return index
+
+
+_BY_NAME = _index(BASES)
+BASE_NAMES = tuple(_BY_NAME)
+
+
+def get_base(name: str) -> dict[str, Any]:
+    """A deep copy of base `name`'s fields; KeyError names the known bases."""
+    if name not in _BY_NAME:
+        raise KeyError(f"unknown base {name!r}; use one of {', '.join(BASE_NAMES)}")
+    return copy.deepcopy(dict(_BY_NAME[name].fields))
