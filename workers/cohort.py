@@ -8,8 +8,6 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import torch
-
 from workers.spec import TrialResult, TrialSpec
 
 
@@ -17,6 +15,8 @@ def pick_device(device: str | None = None) -> str:
     """'cuda' when a GPU is visible (and not overridden), else 'cpu'."""
     if device is not None:
         return device
+    import torch  # here, not at the top: the driver imports this module and needs no torch
+
     return "cuda" if torch.cuda.is_available() else "cpu"
 
 

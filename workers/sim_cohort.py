@@ -163,13 +163,8 @@ def _run_group(specs: list[TrialSpec], device: str, naive: bool) -> list[TrialRe
     timings["stage1_s"] += time.perf_counter() - t0
     finals = {i: stage1.ensemble.member(i) for i in range(len(specs))}
     curves = [{"stage1_loss": _thin(stage1.losses[i])} for i in range(len(specs))]
-    artifacts = [
-        {
-            "anchors": to_world(a.anchors) if len(a.anchors) else np.zeros((0, s.d)),
-            "anchor_repeats": a.repeats,
-        }
-        for a, s in zip(allocs, specs)
-    ]
+    # Artifacts are in unit coordinates, like the surrogate's, so one map drawer serves both.
+    artifacts = [{"anchors": a.anchors, "repeats": a.repeats} for a in allocs]
 
     two = [i for i, s in enumerate(specs) if s.has_stage2]
     if two:
@@ -214,8 +209,8 @@ def _run_group(specs: list[TrialSpec], device: str, naive: bool) -> list[TrialRe
         timings["stage2_s"] += time.perf_counter() - t0
         for j, i in enumerate(two):
             artifacts[i].update(
-                probe_points=to_world(allocs[i].probe_conditions), deviation=devs[j],
-                selected=picked[j], boundary_points=to_world(boundary[j]) if len(boundary[j]) else np.zeros((0, sub[j].d)),
+                probe_points=allocs[i].probe_conditions, deviation=devs[j],
+                boundary=centres[j], expansion_points=boundary[j],
             )  # fmt: skip
 
     n = specs[0].eval.episodes_per_region or (

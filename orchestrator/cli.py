@@ -1,0 +1,160 @@
+"""`python -m orchestrator <command>`: sweep, expand, ui, plan.
+
+Exit codes: 0 done; 1 some trials failed (rerun to retry them); 2 bad input (one line on stderr:
+where, key, fix; nothing written, nothing started); 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+from pathlib import Path
+
+from orchestrator.errors import BadInput
+
+DEFAULT_PORT = 5000
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a bad flag is one line and exit code 2, like every other bad input."""
+
+    def error(self, message: str) -> None:
+        sys.stderr.write(f"error: {self.prog}: {message}\n")
+        raise SystemExit(2)
+
+
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer >= 1")
+    return value
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="python -m orchestrator", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    uri_help = "MLflow tracking URI (default: $MLFLOW_TRACKING_URI, else sqlite:///mlflow.db)"
+
+    s = sub.add_parser("sweep", help="run a sweep file (resumes: finished trials are skipped)")
+    s.add_argument("sweep", type=Path, help="a YAML file under sweeps/")
+    s.add_argument("--tracking-uri", help=uri_help)
+    s.add_argument(
+        "--cohort-size", type=_positive, help="trials per cohort task (default: device capacity)"
+    )
+    s.add_argument("--max-in-flight", type=_positive, help="cohort tasks submitted at once")
+    s.add_argument("--num-cpus", type=_positive, help="CPUs of a local Ray cluster (default: all)")
+    s.add_argument("--reports-dir", type=Path, default=Path("reports"), help="default: reports/")
+
+    e = sub.add_parser("expand", help="validate a sweep file and list its trials (writes nothing)")
+    e.add_argument("sweep", type=Path)
+
+    u = sub.add_parser("ui", help="serve the MLflow dashboard on 127.0.0.1")
+    u.add_argument("--tracking-uri", help=uri_help)
+    u.add_argument("--port", type=_positive, default=DEFAULT_PORT)
+
+    pl = sub.add_parser("plan", help="recommend an allocation for a real budget")
+    pl.add_argument("--N", type=_positive, required=True, help="the real demonstration budget")
+    pl.add_argument(
+        "--from",
+        dest="source",
+        type=Path,
+        help="a finished sweep (its reports/) or a results .jsonl",
+    )
+    pl.add_argument("--reports-dir", type=Path, default=Path("reports"), help="default: reports/")
+    return p
+
+
+def _cmd_expand(args) -> int:
+    from orchestrator.sweepfile import load_sweep
+
+    sweep = load_sweep(args.sweep)
+    for t in sweep.trials:
+        cell = ", ".join(f"{k}={v}" for k, v in t.cell.items())
+        print(f"{t.spec.trial_id}  seed={t.spec.seed}  {cell}")
+    print(f"{sweep.name}: {len(sweep.trials)} trials, base {sweep.base}", file=sys.stderr)
+    return 0
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt  # the same orderly stop as Ctrl-C: claims released, run KILLED
+
+
+def _print_summary(summary, uri: str) -> None:
+    """The report's Markdown as it is (its tables read well as plain text), then where to look."""
+    print(summary.report.markdown)
+    ran = f"{summary.ran} run now, {len(summary.failures)} failed"
+    print(f"{summary.name}: {summary.total} trials, {ran}, {summary.wall_s:.0f} s")
+    for f in summary.failures[:5]:
+        print(f"  failed {f.trial_id}: {f.error}")
+    print(f"Report: {summary.report.folder / 'summary.md'}")
+    where = uri if uri.startswith("http") else f"make ui (http://127.0.0.1:{DEFAULT_PORT})"
+    print(f"Dashboard: {where}, experiment '{summary.name}'")
+
+
+def _cmd_sweep(args) -> int:
+    from orchestrator.sweepfile import load_sweep
+    from orchestrator.tracking import check_uri, resolve_uri
+
+    sweep = load_sweep(args.sweep)  # first: a bad file stops here, before any store or Ray
+    uri = resolve_uri(args.tracking_uri)
+    check_uri(uri)
+    from orchestrator.sweep import SweepOptions, run_sweep
+
+    opts = SweepOptions(uri, args.cohort_size, args.max_in_flight, args.num_cpus, args.reports_dir)
+    signal.signal(signal.SIGTERM, _interrupt)
+    summary = run_sweep(sweep, opts)
+    _print_summary(summary, uri)
+    return 1 if summary.failures else 0
+
+
+def _cmd_ui(args) -> int:
+    from orchestrator.tracking import ARTIFACT_DIR, check_uri, resolve_uri
+
+    uri = resolve_uri(args.tracking_uri)
+    check_uri(uri)
+    if uri.startswith(("http://", "https://")):
+        print(f"MLflow dashboard: {uri} (already served)")
+        return 0
+    print(
+        f"MLflow dashboard: http://127.0.0.1:{args.port}  (store {uri}; Ctrl-C stops it)",
+        flush=True,
+    )
+    mlflow = str(Path(sys.executable).with_name("mlflow"))
+    artifacts = Path(ARTIFACT_DIR).resolve().as_uri()
+    cmd = [mlflow, "ui", "--backend-store-uri", uri, "--default-artifact-root", artifacts]
+    os.execv(mlflow, [*cmd, "--host", "127.0.0.1", "--port", str(args.port)])
+
+
+def _cmd_plan(args) -> int:
+    from orchestrator import plan
+    from orchestrator.sweepfile import load_sweep
+
+    source = args.source
+    if source is not None and source.suffix in (".yaml", ".yml"):
+        # A sweep file: its records are those the last `sweep` run wrote under its own name.
+        source = args.reports_dir / load_sweep(source).name / "results.jsonl"
+    try:
+        print(plan.main(args.N, str(source) if source else None))
+    except ValueError as e:
+        raise BadInput("plan", "", str(e)) from None
+    return 0
+
+
+COMMANDS = {"sweep": _cmd_sweep, "expand": _cmd_expand, "ui": _cmd_ui, "plan": _cmd_plan}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except BadInput as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted: rerun the same command to resume", file=sys.stderr)
+        return 130

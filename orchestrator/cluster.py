@@ -1,0 +1,74 @@
+"""Ray: join the cluster named by RAY_ADDRESS, or start a local one bound to 127.0.0.1 only."""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Cluster:
+    """What the sweep needs to know about the Ray cluster it runs on."""
+
+    address: str
+    cpus: int
+    gpus: int
+
+    @property
+    def device(self) -> str:
+        """The device a cohort task gets: one GPU where the cluster has any, else CPU."""
+        return "cuda" if self.gpus else "cpu"
+
+    @property
+    def slots(self) -> int:
+        """How many cohort tasks run at once (one per GPU, else one per CPU)."""
+        return max(1, self.gpus or self.cpus)
+
+    def task_options(self) -> dict[str, float]:
+        return {"num_gpus": 1} if self.gpus else {"num_cpus": 1}
+
+
+def _bind_loopback_only() -> None:
+    """Makes a local cluster that Ray starts listen on 127.0.0.1 only.
+
+    Ray binds its gRPC servers to all interfaces unless the node IP is loopback, and it picks
+    the node IP from the routing table; its own switch for single-machine use (the one it flips
+    on macOS and Windows) makes it take 127.0.0.1. Ray reads it when first imported.
+    """
+    os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+
+
+def describe(ray) -> Cluster:
+    res = ray.cluster_resources()
+    address = ray.get_runtime_context().gcs_address
+    return Cluster(address, int(res.get("CPU", 0)), int(res.get("GPU", 0)))
+
+
+@contextmanager
+def ray_cluster(num_cpus: int | None = None) -> Iterator[Cluster]:
+    """Yields the cluster the sweep runs on; shuts down only a cluster (or connection) it made.
+
+    An already initialised Ray (a test's shared cluster) is reused as it is. Otherwise
+    RAY_ADDRESS selects an existing cluster, and without it a fresh local one starts: never one
+    found through /tmp/ray, which on a shared machine may belong to someone else.
+    """
+    address = os.environ.get("RAY_ADDRESS")
+    if not address:
+        _bind_loopback_only()
+    import ray
+
+    if ray.is_initialized():
+        yield describe(ray)
+        return
+    quiet = {"logging_level": logging.WARNING, "log_to_driver": False}
+    if address:
+        ray.init(address=address, **quiet)
+    else:
+        ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, **quiet)
+    try:
+        yield describe(ray)
+    finally:
+        ray.shutdown()

@@ -1,0 +1,50 @@
+"""Cohorts: which trials a worker runs together on one device (DESIGN §5)."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+
+from workers.cohort import cohort_capacity
+from workers.spec import TrialSpec
+
+
+def cohort_key(spec: TrialSpec) -> tuple:
+    """Trials that may share a cohort: same kind, task and condition dimension, and the same
+    network, training and evaluation settings, so that one MuJoCo batch and one stacked ensemble
+    can hold them all. Budgets, K, layout, method, noise and seed may differ."""
+    shared = spec.model_dump(mode="json", include={"train", "lora", "eval", "surrogate"})
+    return spec.kind, spec.task, spec.d, json.dumps(shared, sort_keys=True)
+
+
+def _split(trials: list[TrialSpec], n: int) -> list[list[TrialSpec]]:
+    """n contiguous chunks whose sizes differ by at most one."""
+    q, r = divmod(len(trials), n)
+    bounds = [i * q + min(i, r) for i in range(n + 1)]
+    return [trials[a:b] for a, b in zip(bounds, bounds[1:], strict=False)]
+
+
+def plan_cohorts(
+    specs: Sequence[TrialSpec],
+    device: str,
+    slots: int = 1,
+    cohort_size: int | None = None,
+    capacity: Callable[[str, str], int] = cohort_capacity,
+) -> list[list[TrialSpec]]:
+    """Cohorts in expansion order, each at most the device's capacity (or `cohort_size`).
+
+    Within a compatible group, trials are spread evenly over the fewest cohorts that fit; then,
+    while there are fewer cohorts than device slots, the largest is halved, because two half
+    cohorts on two GPUs finish sooner than one full cohort on one.
+    """
+    groups: dict[tuple, list[TrialSpec]] = {}
+    for spec in specs:
+        groups.setdefault(cohort_key(spec), []).append(spec)
+    cohorts: list[list[TrialSpec]] = []
+    for trials in groups.values():
+        size = cohort_size or capacity(trials[0].kind, device)
+        cohorts.extend(_split(trials, -(-len(trials) // size)))
+    while 0 < len(cohorts) < slots and max(map(len, cohorts)) > 1:
+        i = max(range(len(cohorts)), key=lambda j: len(cohorts[j]))
+        cohorts[i : i + 1] = _split(cohorts[i], 2)
+    return cohorts

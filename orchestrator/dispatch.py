@@ -1,0 +1,101 @@
+"""Cohorts as Ray tasks: a bounded number in flight, outcomes yielded in completion order.
+
+This is the one path from specs to results that grid sweeps and the Optuna search share; it
+writes nothing anywhere (the caller logs what it yields).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
+
+from orchestrator.cluster import Cluster
+from orchestrator.cohorts import plan_cohorts
+from workers.cohort import run_cohort
+from workers.spec import TrialResult, TrialSpec
+
+MAX_RETRIES = 3
+"""Reruns of a cohort whose worker process died (SIGKILL, OOM kill, lost node)."""
+
+
+@dataclass(frozen=True)
+class TrialFailure:
+    """A trial whose cohort raised, or whose worker died more than MAX_RETRIES times."""
+
+    spec: TrialSpec
+    error: str
+    """One line, for the progress bar and the run's tag."""
+    detail: str
+    """The full traceback, for the run's artifact."""
+
+    @property
+    def trial_id(self) -> str:
+        return self.spec.trial_id
+
+
+Outcome = TrialResult | TrialFailure
+
+
+def anchorsweep_cohort(specs: list[TrialSpec]) -> list[TrialResult]:
+    """The Ray task body; Ray titles the worker process `ray::anchorsweep_cohort` while it runs."""
+    return run_cohort(specs)
+
+
+def _outcomes(ray, ref, cohort: list[TrialSpec]) -> list[Outcome]:
+    try:
+        results = ray.get(ref)
+    except Exception as e:  # noqa: BLE001 - any task error fails its trials, never the sweep
+        detail = str(e).strip() or type(e).__name__
+        error = detail.splitlines()[-1][:300]
+        return [TrialFailure(s, error, detail) for s in cohort]
+    if [r.trial_id for r in results] != [s.trial_id for s in cohort]:
+        error = "the worker's results do not match its cohort's trials"
+        return [TrialFailure(s, error, error) for s in cohort]
+    return results
+
+
+def run_cohorts(
+    cohorts: Iterable[Sequence[TrialSpec]], cluster: Cluster, max_in_flight: int | None = None
+) -> Iterator[Outcome]:
+    """Runs each cohort as one Ray task and yields its trials' outcomes as it finishes.
+
+    `cohorts` is pulled lazily, only while fewer than `max_in_flight` tasks run (default: one per
+    slot and one queued, so a slot never idles while the driver logs), so a generator can claim
+    or ask for trials just in time; empty cohorts are skipped. Tasks still in flight when the
+    consumer stops (done, error, interrupt) are cancelled.
+    """
+    import ray
+
+    # Ray's retries cover worker death only: an exception from the trial code is its outcome,
+    # and rerunning seeded, deterministic code would raise it again.
+    remote = ray.remote(max_retries=MAX_RETRIES, retry_exceptions=False)(anchorsweep_cohort)
+    task = remote.options(**cluster.task_options())
+    limit = max_in_flight or cluster.slots + 1
+    source = iter(cohorts)
+    pending: dict = {}
+    exhausted = False
+    try:
+        while True:
+            while not exhausted and len(pending) < limit:
+                cohort = next(source, None)
+                exhausted = cohort is None
+                if cohort:
+                    pending[task.remote(list(cohort))] = list(cohort)
+            if not pending:
+                return
+            (ref,), _ = ray.wait(list(pending), num_returns=1)
+            yield from _outcomes(ray, ref, pending.pop(ref))
+    finally:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+
+
+def run_specs(
+    specs: Sequence[TrialSpec],
+    cluster: Cluster,
+    cohort_size: int | None = None,
+    max_in_flight: int | None = None,
+) -> Iterator[Outcome]:
+    """Every spec, in cohorts sized to the cluster's device; outcomes in completion order."""
+    cohorts = plan_cohorts(specs, cluster.device, cluster.slots, cohort_size)
+    return run_cohorts(cohorts, cluster, max_in_flight)

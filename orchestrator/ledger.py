@@ -1,0 +1,166 @@
+"""Exactly once: which trials are finished, which another live driver holds, which are stale.
+
+The store is the ledger. A trial is claimed by creating its RUNNING child run, owned by this
+invocation's parent run. A parent run is alive while it is RUNNING, its heartbeat tag is fresh
+and, on this host, its driver process exists; a claim whose owner is not alive is stale (the
+driver was killed) and is failed, deleted and rerun. Claims are made just before dispatch and
+then checked: a driver that sees anyone else's live claim or a finished run for the same trial
+drops its own. Two drivers racing for one trial may both drop it (neither proceeds twice) and
+it is claimed again on a later round, after a random pause.
+
+Assumes drivers' clocks agree to well within STALE_S.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import threading
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+from orchestrator.tracking import (
+    TAG_ROLE,
+    Store,
+    TrialRun,
+    create_trial_run,
+    discard_run,
+    git_commit,
+    trial_runs,
+)
+from workers.spec import TrialSpec
+
+HEARTBEAT_S = 10.0
+STALE_S = 60.0
+"""A parent run whose heartbeat is older than this is a lost driver's."""
+TAG_HOST, TAG_PID, TAG_BEAT = "anchorsweep.host", "anchorsweep.pid", "anchorsweep.heartbeat"
+
+
+def _pid_alive(pid: int) -> bool:
+    """Whether a process exists and is not a zombie (a killed child its parent has not reaped)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return True
+
+
+def owner_alive(store: Store, run_id: str, now: float) -> bool:
+    from mlflow.exceptions import MlflowException
+
+    try:
+        run = store.client.get_run(run_id)
+    except MlflowException:
+        return False
+    tags = run.data.tags
+    if run.info.status != "RUNNING" or run.info.lifecycle_stage != "active":
+        return False
+    if now - float(tags.get(TAG_BEAT, 0)) > STALE_S:
+        return False
+    same_host = tags.get(TAG_HOST) == socket.gethostname()
+    return not same_host or _pid_alive(int(tags.get(TAG_PID, -1)))
+
+
+@dataclass
+class Invocation:
+    """This driver's parent run, kept alive by a heartbeat thread, and the trials it claimed."""
+
+    store: Store
+    run_id: str
+    claims: dict[str, str] = field(default_factory=dict)
+    """trial id -> this invocation's RUNNING child run."""
+    _stop: threading.Event = field(default_factory=threading.Event)
+
+    @classmethod
+    def start(cls, store: Store, run_name: str, tags: dict[str, str]) -> Invocation:
+        own = {TAG_ROLE: "sweep", TAG_HOST: socket.gethostname(), TAG_PID: str(os.getpid())}
+        own |= {TAG_BEAT: str(time.time()), "git_commit": git_commit()}
+        run = store.client.create_run(store.experiment_id, run_name=run_name, tags=tags | own)
+        inv = cls(store, run.info.run_id)
+        threading.Thread(target=inv._beat, name="anchorsweep-heartbeat", daemon=True).start()
+        return inv
+
+    def _beat(self) -> None:
+        while not self._stop.wait(HEARTBEAT_S):
+            try:
+                self.store.client.set_tag(self.run_id, TAG_BEAT, str(time.time()))
+            except Exception:  # noqa: BLE001 - a missed beat must not kill the driver
+                pass
+
+    def end(self, status: str) -> None:
+        """Ends the heartbeat; claims still open (an interrupt) are discarded, then the run ends."""
+        self._stop.set()
+        for run_id in self.claims.values():
+            discard_run(self.store, run_id, "KILLED")
+        self.claims.clear()
+        self.store.client.set_terminated(self.run_id, status)
+
+
+@dataclass(frozen=True)
+class Ledger:
+    finished: dict[str, TrialRun]
+    """trial id -> its FINISHED run."""
+    busy: frozenset[str]
+    """Trials claimed by another live invocation."""
+    stale: tuple[TrialRun, ...]
+    """Runs that must not count: claims of lost drivers, failed or killed attempts of others."""
+    dead_owners: frozenset[str]
+
+
+def read_ledger(store: Store, me: str) -> Ledger:
+    runs = list(trial_runs(store))
+    now = time.time()
+    others = {r.owner for r in runs if r.status == "RUNNING" and r.owner != me}
+    alive = {o for o in others if owner_alive(store, o, now)}
+    finished, busy, stale = {}, set(), []
+    for r in runs:
+        if r.status == "FINISHED":
+            finished.setdefault(r.trial_id, r)
+        elif r.owner == me:
+            continue
+        elif r.status == "RUNNING" and r.owner in alive:
+            busy.add(r.trial_id)
+        else:
+            stale.append(r)
+    return Ledger(finished, frozenset(busy), tuple(stale), frozenset(others - alive))
+
+
+def clean(store: Store, ledger: Ledger, rerun: Iterable[str] = ()) -> None:
+    """Discards lost drivers' claims and ends their parent runs; for the trials about to be
+    `rerun`, also discards earlier failed attempts (kept until then, for inspection)."""
+    rerun = set(rerun)
+    for r in ledger.stale:
+        if r.status == "RUNNING" or r.trial_id in rerun:
+            discard_run(store, r.run_id)
+    for owner in ledger.dead_owners:
+        run = store.client.get_run(owner)
+        if run.info.status == "RUNNING":
+            store.client.set_tag(owner, "anchorsweep.ended", "driver lost")
+            store.client.set_terminated(owner, "FAILED")
+
+
+def claim(inv: Invocation, cohort: list[TrialSpec]) -> list[TrialSpec]:
+    """Claims the cohort's trials and returns those this invocation now holds alone."""
+    before = read_ledger(inv.store, inv.run_id)
+    # Looking first spares creating (and then dropping) runs for trials plainly taken.
+    taken = before.finished.keys() | before.busy
+    cohort = [s for s in cohort if s.trial_id not in taken]
+    made = {s.trial_id: create_trial_run(inv.store, s, inv.run_id) for s in cohort}
+    after = read_ledger(inv.store, inv.run_id)
+    clean(inv.store, after, made)
+    held = []
+    for spec in cohort:
+        tid = spec.trial_id
+        if tid in after.finished or tid in after.busy:
+            discard_run(inv.store, made[tid])
+        else:
+            inv.claims[tid] = made[tid]
+            held.append(spec)
+    return held

@@ -1,0 +1,242 @@
+"""The sweep report: aggregate over seeds, K* per budget, plots, and the study's Markdown tables.
+
+Written to reports/<sweep>/ (summary.md, results.csv and .jsonl, kstar.csv, PNGs) and logged by the driver
+as artifacts of its parent run. Input records are flat mappings: every spec field (dotted keys
+for nested settings, as in TrialSpec.flat_params) plus the trial's metrics.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from analysis.fit import fit_tradeoff, loglog_slope, theory_slope
+from analysis.kstar import KStar, k_star_per_budget
+from analysis.plots import plot_kstar_vs_n, plot_success_vs_k
+from analysis.stats import Z_95
+from orchestrator.sweepfile import Sweep
+from workers.spec import REGION_KEYS, TrialSpec
+
+METRICS = (*REGION_KEYS, "S_mean")
+LABELS = {"S_1": "S@1", "S_2": "S@2", "S_3": "S@3", "S_mean": "mean"}
+STAGE2 = {
+    "diverse": ("-", "none (Stage 1 only)"),
+    "anchor": ("-", "none (Stage 1 only)"),
+    "aca": ("top-k deviation", "residual"),
+    "aca_random": ("random probes", "residual"),
+    "aca_fullft": ("top-k deviation", "full fine-tune"),
+}
+"""Per method: (boundary mining, Stage 2), the two ablation factors."""
+
+Record = Mapping[str, object]
+
+
+@dataclass(frozen=True)
+class Report:
+    folder: Path
+    markdown: str
+    kstar_rows: tuple[dict, ...]
+
+
+def record(spec: TrialSpec, metrics: Mapping[str, float]) -> dict[str, object]:
+    return {"trial_id": spec.trial_id, **spec.flat_params(), **metrics}
+
+
+def _table(headers: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
+    lines = ["| " + " | ".join(map(str, headers)) + " |", "|" + "---|" * len(headers)]
+    lines += ["| " + " | ".join(map(str, r)) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def _summary(rs: Sequence[Record], metric: str) -> str:
+    """Mean over seeds ± a 95 % half-width across seeds; one seed: its own Wilson interval."""
+    vals = np.array([float(r[metric]) for r in rs if metric in r])
+    if len(vals) == 0:
+        return "-"
+    if len(vals) == 1:
+        lo, hi = rs[0].get(f"{metric}_lo"), rs[0].get(f"{metric}_hi")
+        return f"{vals[0]:.3f}" + (f" [{lo:.2f}, {hi:.2f}]" if lo is not None else "")
+    half = Z_95 * vals.std(ddof=1) / np.sqrt(len(vals))
+    return f"{vals.mean():.3f} ± {half:.3f}"
+
+
+def _group(rs: Sequence[Record], keys: Sequence[str]) -> dict[tuple, list[Record]]:
+    """Records by their values of `keys`, in first-appearance (expansion) order."""
+    out: dict[tuple, list[Record]] = {}
+    for r in rs:
+        out.setdefault(tuple(r[k] for k in keys), []).append(r)
+    return out
+
+
+def success_table(sweep: Sweep, rs: Sequence[Record]) -> str:
+    keys = list(sweep.swept_keys)
+    rows = [
+        [*cell, len(group), *(_summary(group, m) for m in METRICS)]
+        for cell, group in _group(rs, keys).items()
+    ]
+    return _table([*keys, "seeds", *(LABELS[m] for m in METRICS)], rows)
+
+
+def _row_keys(sweep: Sweep, rs: Sequence[Record]) -> list[str]:
+    """Swept keys that make a row when methods sit side by side: all but the method and what
+    the method alone decides (K = 0 for 'diverse' zipped with K = 6 for 'aca')."""
+    per_method = _group(rs, ["method"])
+
+    def decided(key: str) -> bool:
+        return all(len({r[key] for r in group}) == 1 for group in per_method.values())
+
+    group = next((g for g in sweep.groups if "method" in g), ())
+    return [k for k in sweep.swept_keys if k != "method" and not (k in group and decided(k))]
+
+
+def methods_table(sweep: Sweep, rs: Sequence[Record]) -> str | None:
+    """S mean per method side by side, one row per cell of the other swept keys."""
+    methods = list(dict.fromkeys(r["method"] for r in rs))
+    if len(methods) < 2:
+        return None
+    keys = _row_keys(sweep, rs)
+    rows = []
+    for cell, cell_rs in _group(rs, keys).items():
+        by_method = _group(cell_rs, ["method"])
+        rows.append([*cell, *(_summary(by_method.get((m,), []), "S_mean") for m in methods)])
+    return _table([*keys, *methods], rows)
+
+
+def ablation_table(sweep: Sweep, rs: Sequence[Record]) -> str | None:
+    """Mining x Stage 2 rows for sweeps holding two or more ACA variants."""
+    methods = list(dict.fromkeys(r["method"] for r in rs))
+    if sum(m.startswith("aca") for m in methods) < 2:
+        return None
+    keys = _row_keys(sweep, rs)
+    rows = []
+    for cell, cell_rs in _group(rs, keys).items():
+        for (method,), group in _group(cell_rs, ["method"]).items():
+            mining, stage2 = STAGE2[str(method)]
+            rows.append([*cell, method, mining, stage2, *(_summary(group, m) for m in METRICS)])
+    return _table([*keys, "method", "boundary", "Stage 2", *(LABELS[m] for m in METRICS)], rows)
+
+
+def _slug(cell: Mapping[str, object]) -> str:
+    text = "_".join(f"{k}-{v}" for k, v in cell.items()) or "all"
+    return re.sub(r"[^A-Za-z0-9_.-]+", "-", text)
+
+
+def _kstar_metrics(rs: Sequence[Record]) -> list[tuple[str, bool]]:
+    """(metric, higher is better): success always; the worst-case error where trials have it."""
+    return [("S_mean", True)] + ([("err_max", False)] if all("err_max" in r for r in rs) else [])
+
+
+def _theory(r: Record, N: int) -> float:
+    """The bound's scaling (L^2 N / sigma^2)^(d/(d+2)) for the surrogate (constants left out)."""
+    L, sigma, d = float(r["surrogate.L"]), float(r["sigma"]), int(r["d"])
+    return (L**2 * N / sigma**2) ** (d / (d + 2)) if sigma > 0 else float("inf")
+
+
+def _kstar_row(cell: dict, ks: KStar, first: Record, fitted: float) -> dict:
+    row = {**cell, **ks.row(), "baseline_K0": round(ks.baseline, 4), "fitted_K": round(fitted, 2)}
+    if first["kind"] == "surrogate":
+        row["theory_scale"] = round(_theory(first, ks.N), 2)
+    return row
+
+
+def kstar_section(sweep: Sweep, rs: Sequence[Record], folder: Path) -> tuple[list[dict], str]:
+    """K* per budget for every cell of the keys swept besides N and K, with plots."""
+    if ("K",) not in sweep.groups or len({r["K"] for r in rs if int(r["K"]) > 0}) < 3:
+        return [], ""
+    keys = [k for k in sweep.swept_keys if k not in ("N", "K")]
+    rows, text = [], []
+    for cell_values, group in _group(rs, keys).items():
+        cell = dict(zip(keys, cell_values, strict=True))
+        d = int(group[0]["d"])
+        for metric, higher in _kstar_metrics(group):
+            kstars = k_star_per_budget(group, metric, higher)
+            try:
+                fit = fit_tradeoff(group, d, metric, higher)
+            except ValueError:  # too few (N, K) cells to fit three constants
+                fit = None
+            for ks in kstars:
+                fitted = float(fit.k_star(ks.N)) if fit is not None else float("nan")
+                rows.append(_kstar_row(cell, ks, group[0], fitted))
+            name = f"{metric}_{_slug(cell)}"
+            plot_success_vs_k(
+                kstars, folder / f"success_vs_K_{name}.png", f"{metric} vs K, {_slug(cell)}"
+            )
+            if len(kstars) >= 2:
+                plot_kstar_vs_n(kstars, folder / f"kstar_vs_N_{name}.png", d, fit)
+                slope, se = loglog_slope([k.N for k in kstars], [k.k_smooth for k in kstars])
+                text.append(
+                    f"- {_slug(cell)}, {metric}: log K* / log N slope {slope:.2f} ± {se:.2f} "
+                    f"(theory d/(d+2) = {theory_slope(d):.2f})"
+                )
+    return rows, "\n".join(text)
+
+
+def _kstar_table(rows: Sequence[dict], keys: Sequence[str]) -> str:
+    """The compact view of kstar.csv: K* with its bootstrap intervals, best, baseline, evidence."""
+    headers = [
+        *keys,
+        "N",
+        "metric",
+        "K* [95% CI]",
+        "K* smoothed [CI]",
+        "best",
+        "K=0",
+        "P(interior)",
+    ]
+    headers += ["fitted K*"] + (["theory scale"] if "theory_scale" in rows[0] else [])
+    body = []
+    for r in rows:
+        line = [*(r[k] for k in keys), r["N"], r["metric"]]
+        line += [f"{r['K_best']} [{r['K_best_lo']:g}, {r['K_best_hi']:g}]"]
+        line += [f"{r['K_smooth']:g} [{r['K_smooth_lo']:g}, {r['K_smooth_hi']:g}]"]
+        line += [f"{r['best']:.3f}", f"{r['baseline_K0']:.3f}", r["p_interior"], r["fitted_K"]]
+        body.append(line + ([r["theory_scale"]] if "theory_scale" in r else []))
+    return _table(headers, body)
+
+
+def _write_csv(path: Path, rows: Sequence[Mapping[str, object]]) -> None:
+    fields = list(dict.fromkeys(k for r in rows for k in r))
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def _sections(sweep: Sweep, rs: Sequence[Record], folder: Path) -> tuple[list[str], list[dict]]:
+    """The report's Markdown sections (those that apply to this sweep) and its K* rows."""
+    parts = ["## Success by region and budget\n\n" + success_table(sweep, rs)]
+    for title, table in (
+        ("Methods side by side (S mean)", methods_table(sweep, rs)),
+        ("Ablations", ablation_table(sweep, rs)),
+    ):
+        if table:
+            parts.append(f"## {title}\n\n{table}")
+    rows, slopes = kstar_section(sweep, rs, folder)
+    if rows:
+        keys = [k for k in sweep.swept_keys if k not in ("N", "K")]
+        table = _kstar_table(rows, keys) + ("\n\n" + slopes if slopes else "")
+        parts.append("## K* per budget\n\n" + table)
+    return parts, rows
+
+
+def write_report(sweep: Sweep, rs: Sequence[Record], folder: Path, missing: int = 0) -> Report:
+    """Writes the report of every finished trial of the sweep; `missing` counts the others."""
+    folder.mkdir(parents=True, exist_ok=True)
+    head = f"# Sweep `{sweep.name}`\n\n{sweep.description}\n\n{len(rs)} finished trials "
+    head += f"({missing} missing or failed), base `{sweep.base}`, file `{sweep.path}`."
+    parts, rows = _sections(sweep, rs, folder) if rs else ([], [])
+    if rs:
+        _write_csv(folder / "results.csv", rs)
+        # One record a line with its types intact: what `orchestrator plan --from` reads.
+        (folder / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rs))
+    if rows:
+        _write_csv(folder / "kstar.csv", rows)
+    markdown = "\n\n".join([head, *parts]) + "\n"
+    (folder / "summary.md").write_text(markdown)
+    return Report(folder, markdown, tuple(rows))

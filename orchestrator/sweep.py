@@ -1,0 +1,148 @@
+"""One invocation of a sweep: skip finished trials, claim, run on Ray, log as results arrive,
+report. Rerunning the same command resumes; see orchestrator.ledger for exactly-once."""
+
+from __future__ import annotations
+
+import json
+import random
+import time
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+
+from orchestrator.cluster import Cluster, ray_cluster
+from orchestrator.cohorts import plan_cohorts
+from orchestrator.dispatch import Outcome, TrialFailure, run_cohorts
+from orchestrator.ledger import Invocation, claim, clean, read_ledger
+from orchestrator.progress import SweepProgress
+from orchestrator.report import Report, record, write_report
+from orchestrator.sweepfile import Sweep
+from orchestrator.tracking import (
+    DEFAULT_URI,
+    Store,
+    fail_trial_run,
+    finish_trial_run,
+    open_store,
+)
+
+POLL_S = 2.0
+"""How often to look again at trials another live driver holds."""
+
+
+@dataclass(frozen=True)
+class SweepOptions:
+    tracking_uri: str = DEFAULT_URI
+    cohort_size: int | None = None
+    """Trials per cohort task; default: the workers' capacity for the device."""
+    max_in_flight: int | None = None
+    """Cohort tasks submitted at once; default: one per device slot and one queued."""
+    num_cpus: int | None = None
+    """CPUs of a local Ray cluster this driver starts (default: all)."""
+    reports_dir: Path = Path("reports")
+
+
+@dataclass(frozen=True)
+class SweepSummary:
+    name: str
+    total: int
+    ran: int
+    """Trials this invocation ran to FINISHED."""
+    failures: tuple[TrialFailure, ...]
+    report: Report
+    parent_run_id: str
+    wall_s: float
+
+
+def _log_inputs(inv: Invocation, sweep: Sweep) -> None:
+    """The sweep file and every resolved spec, on the parent run, before anything runs."""
+    client = inv.store.client
+    client.log_param(inv.run_id, "n_trials", len(sweep.trials))
+    client.log_text(inv.run_id, sweep.text, "sweep.yaml")
+    lines = (json.dumps({"trial_id": s.trial_id, **s.model_dump(mode="json")}) for s in sweep.specs)
+    client.log_text(inv.run_id, "\n".join(lines) + "\n", "trials.jsonl")
+
+
+def _log(inv: Invocation, outcome: Outcome) -> None:
+    run_id = inv.claims.pop(outcome.trial_id)
+    if isinstance(outcome, TrialFailure):
+        fail_trial_run(inv.store, run_id, outcome.error, outcome.detail)
+    else:
+        finish_trial_run(inv.store, run_id, outcome)
+
+
+def _round(inv, todo, cluster: Cluster, opts: SweepOptions, bar, outcomes: dict) -> None:
+    """Runs `todo` once: each cohort is claimed just before it is submitted."""
+    cohorts = plan_cohorts(todo, cluster.device, cluster.slots, opts.cohort_size)
+    claimed = (claim(inv, cohort) for cohort in cohorts)
+    for outcome in run_cohorts(claimed, cluster, opts.max_in_flight):
+        _log(inv, outcome)
+        outcomes[outcome.trial_id] = outcome
+        bar.advance(failed=isinstance(outcome, TrialFailure))
+
+
+def _run_rounds(inv: Invocation, sweep: Sweep, cluster, opts, bar) -> dict[str, Outcome]:
+    """Rounds until every trial is finished somewhere or was attempted here: a trial that
+    failed here is not retried by this invocation (the next one retries it)."""
+    ids = {s.trial_id for s in sweep.specs}
+    outcomes: dict[str, Outcome] = {}
+    while True:
+        ledger = read_ledger(inv.store, inv.run_id)
+        clean(inv.store, ledger)
+        done, busy = ids & ledger.finished.keys(), ids & ledger.busy
+        failed = sum(isinstance(o, TrialFailure) for o in outcomes.values())
+        bar.set(len(done), failed, f"{len(busy)} held by another driver" if busy else "")
+        todo = [s for s in sweep.specs if s.trial_id not in done | busy | outcomes.keys()]
+        if todo:
+            _round(inv, todo, cluster, opts, bar, outcomes)
+            if any(s.trial_id not in outcomes for s in todo):
+                # Lost a claim race: pause a random while so two drivers fall out of step.
+                time.sleep(random.uniform(0.2, 1.0) * POLL_S)
+        elif busy:
+            time.sleep(random.uniform(0.5, 1.5) * POLL_S)
+        else:
+            return outcomes
+
+
+def _report(store: Store, inv: Invocation, sweep: Sweep, outcomes, opts) -> Report:
+    """Every finished trial of the sweep: this run's from its results, earlier or other drivers'
+    from the store (the sweep's record of what finished where)."""
+    finished = read_ledger(store, inv.run_id).finished
+    records = []
+    for spec in sweep.specs:
+        outcome = outcomes.get(spec.trial_id)
+        if outcome is not None and not isinstance(outcome, TrialFailure):
+            records.append(record(spec, outcome.metrics))
+        elif spec.trial_id in finished:
+            records.append(record(spec, finished[spec.trial_id].metrics))
+    missing = len(sweep.specs) - len(records)
+    report = write_report(sweep, records, opts.reports_dir / sweep.name, missing)
+    store.client.log_artifacts(inv.run_id, str(report.folder), "report")
+    return report
+
+
+def run_sweep(sweep: Sweep, opts: SweepOptions) -> SweepSummary:
+    """Runs every trial of the sweep not yet finished in the store, then writes the report."""
+    start = time.time()
+    store = open_store(opts.tracking_uri, sweep.name)
+    stamp = datetime.now().strftime("%Y-%m-%d %H:%M:%S")
+    tags = {"sweep_file": str(sweep.path), "sweep_base": sweep.base}
+    inv = Invocation.start(store, f"{sweep.name} {stamp}", tags)
+    status = "KILLED"  # stays so on KeyboardInterrupt / SIGTERM
+    try:
+        _log_inputs(inv, sweep)
+        with ray_cluster(opts.num_cpus) as cluster:
+            with SweepProgress(sweep.name, len(sweep.trials)) as bar:
+                outcomes = _run_rounds(inv, sweep, cluster, opts, bar)
+        report = _report(store, inv, sweep, outcomes, opts)
+        failures = tuple(o for o in outcomes.values() if isinstance(o, TrialFailure))
+        ran = len(outcomes) - len(failures)
+        wall = time.time() - start
+        for key, value in {"ran": ran, "failed": len(failures), "wall_s": wall}.items():
+            store.client.log_metric(inv.run_id, key, value)
+        status = "FAILED" if failures else "FINISHED"
+        return SweepSummary(sweep.name, len(sweep.trials), ran, failures, report, inv.run_id, wall)
+    except Exception:
+        status = "FAILED"
+        raise
+    finally:
+        inv.end(status)

@@ -1,0 +1,301 @@
+"""Sweep files: YAML overrides on a named base, expanded into validated, unique TrialSpecs.
+
+    name: anchor_count            # optional: MLflow experiment and reports/<name>/ (default: stem)
+    description: free text        # optional
+    base: franka_stack            # required: a base of orchestrator/bases.py
+    set: {method: anchor}         # optional: fixed overrides (nested mappings or dotted keys)
+    axes:                         # optional: every key is its own group
+      N: [50, 100, 150]
+      train.stage1_steps: [500, 1000]
+    zip:                          # optional: a list of groups; keys in one group are zipped
+      - {method: [diverse, aca], K: [0, 6]}
+    seeds: 3                      # optional: n (seeds 0..n-1) or a list; default [0]
+
+The rule is robomimic's: keys of one group are zipped, groups are crossed (axes in file order,
+then zip groups, then seeds innermost). Every problem is a BadInput naming the file, the key and
+the fix, raised before anything is written or any Ray work starts.
+"""
+
+from __future__ import annotations
+
+import difflib
+import itertools
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import BaseModel, ValidationError
+
+from orchestrator.bases import BASE_NAMES, get_base
+from orchestrator.errors import BadInput
+from workers.spec import TrialSpec
+
+TOP_KEYS = ("name", "description", "base", "set", "axes", "zip", "seeds")
+_NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One expanded trial and the swept values that produced it (`cell`, seed excluded)."""
+
+    spec: TrialSpec
+    cell: Mapping[str, Any]
+
+
+@dataclass(frozen=True)
+class Sweep:
+    name: str
+    path: Path
+    base: str
+    description: str
+    text: str
+    trials: tuple[Trial, ...]
+    groups: tuple[tuple[str, ...], ...]
+    """The swept keys, one tuple per group (an axis alone, or a zip group), in file order."""
+
+    @property
+    def specs(self) -> list[TrialSpec]:
+        return [t.spec for t in self.trials]
+
+    @property
+    def swept_keys(self) -> tuple[str, ...]:
+        return tuple(k for group in self.groups for k in group)
+
+
+def _spec_keys() -> dict[str, type[BaseModel] | None]:
+    """Every key a sweep may set: TrialSpec fields and dotted nested fields ('train.hidden').
+    The value is the nested model class for nested fields' parents, else None."""
+    keys: dict[str, type[BaseModel] | None] = {}
+    for name, info in TrialSpec.model_fields.items():
+        nested = info.annotation if isinstance(info.annotation, type) else None
+        if nested is not None and issubclass(nested, BaseModel):
+            keys[name] = nested
+            keys.update({f"{name}.{sub}": None for sub in nested.model_fields})
+        elif name != "seed":
+            keys[name] = None
+    return keys
+
+
+SPEC_KEYS = _spec_keys()
+
+
+class _Reader:
+    """Validates one file's structure; every error names this file."""
+
+    def __init__(self, path: Path) -> None:
+        self.where = str(path)
+
+    def fail(self, key: str, problem: str, fix: str = "") -> BadInput:
+        return BadInput(self.where, key, problem, fix)
+
+    def check_key(self, section: str, key: Any) -> str:
+        if key == "seed":
+            raise self.fail(
+                f"{section}.seed",
+                "seeds are swept by the top-level 'seeds' key",
+                "write 'seeds: 3' or 'seeds: [0, 1, 2]'",
+            )
+        if not isinstance(key, str) or key not in SPEC_KEYS:
+            near = difflib.get_close_matches(str(key), SPEC_KEYS, n=1)
+            hint = f"did you mean '{near[0]}'?" if near else "see TrialSpec in workers/spec.py"
+            raise self.fail(f"{section}.{key}", "not a TrialSpec field", hint)
+        return key
+
+    def flat_mapping(self, section: str, value: Any) -> dict[str, Any]:
+        """A mapping of overrides, nested settings flattened to dotted keys."""
+        if not isinstance(value, Mapping):
+            raise self.fail(
+                section,
+                f"expected a mapping, got {type(value).__name__}",
+                "write 'key: value' lines under it",
+            )
+        out: dict[str, Any] = {}
+        for key, v in value.items():
+            key = self.check_key(section, key)
+            if SPEC_KEYS[key] is not None and isinstance(v, Mapping):
+                out.update(self.flat_mapping(section, {f"{key}.{k}": x for k, x in v.items()}))
+            else:
+                out[key] = v
+        return out
+
+    def axis_values(self, section: str, key: str, values: Any) -> list[Any]:
+        if not isinstance(values, list) or not values:
+            raise self.fail(
+                f"{section}.{key}",
+                "an axis needs a non-empty list of values",
+                f"write '{key}: [a, b, ...]' or move it to 'set'",
+            )
+        for v in values:
+            if isinstance(v, (Mapping, list)):
+                raise self.fail(
+                    f"{section}.{key}",
+                    "axis values must be scalars",
+                    "sweep nested settings by dotted keys, e.g. 'train.stage1_steps'",
+                )
+        return values
+
+    def seeds(self, value: Any) -> list[int]:
+        if value is None:
+            return [0]
+        if isinstance(value, int) and not isinstance(value, bool) and value >= 1:
+            return list(range(value))
+        ok = (
+            isinstance(value, list)
+            and value
+            and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in value)
+        )
+        if not ok or len(set(value)) != len(value):
+            raise self.fail(
+                "seeds",
+                f"{value!r} is not a count >= 1 or a list of distinct seeds >= 0",
+                "write 'seeds: 3' or 'seeds: [0, 1, 2]'",
+            )
+        return value
+
+
+def _read_yaml(path: Path, r: _Reader) -> tuple[str, dict[str, Any]]:
+    if not path.is_file():
+        raise r.fail("", "no such sweep file", "check the path (sweeps live in sweeps/)")
+    text = path.read_text()
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        line = f" at line {mark.line + 1}" if mark else ""
+        problem = getattr(e, "problem", None) or "unreadable"
+        raise r.fail("", f"invalid YAML{line}: {problem}", "fix the syntax") from None
+    if not isinstance(data, dict):
+        raise r.fail("", "a sweep file is a YAML mapping", "start from sweeps/smoke.yaml")
+    unknown = [k for k in data if k not in TOP_KEYS]
+    if unknown:
+        raise r.fail(str(unknown[0]), "unknown top-level key", f"use {', '.join(TOP_KEYS)}")
+    return text, data
+
+
+def _groups(data: dict[str, Any], r: _Reader) -> list[tuple[tuple[str, ...], list[tuple]]]:
+    """[(keys, rows)]: one group per axis, one per zip entry; rows are value tuples."""
+    groups = []
+    for key, values in r.flat_mapping("axes", data.get("axes") or {}).items():
+        groups.append(((key,), [(v,) for v in r.axis_values("axes", key, values)]))
+    zips = data.get("zip") or []
+    if not isinstance(zips, list):
+        raise r.fail(
+            "zip", "expected a list of groups", "write '- {key: [..], other: [..]}' entries"
+        )
+    for i, group in enumerate(zips):
+        flat = r.flat_mapping(f"zip[{i}]", group)
+        cols = [r.axis_values(f"zip[{i}]", k, v) for k, v in flat.items()]
+        if len({len(c) for c in cols}) > 1:
+            lengths = ", ".join(f"{k}: {len(c)}" for k, c in zip(flat, cols, strict=True))
+            raise r.fail(
+                f"zip[{i}]",
+                f"zipped lists differ in length ({lengths})",
+                "give every key of a zip group the same number of values",
+            )
+        groups.append((tuple(flat), list(zip(*cols, strict=True))))
+    return groups
+
+
+def _unflatten(flat: Mapping[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in flat.items():
+        head, _, sub = key.partition(".")
+        if sub:
+            out.setdefault(head, {})[sub] = value
+        else:
+            out[head] = value
+    return out
+
+
+def _flatten(nested: Mapping[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in nested.items():
+        if isinstance(value, Mapping):
+            out.update({f"{key}.{k}": v for k, v in value.items()})
+        else:
+            out[key] = value
+    return out
+
+
+def _validation_error(e: ValidationError) -> tuple[str, str]:
+    """(key, problem) from pydantic's first error; TrialSpec's own checks start with 'key: '."""
+    err = e.errors()[0]
+    msg = str(err["msg"]).removeprefix("Value error, ")
+    if err["loc"]:
+        return ".".join(str(p) for p in err["loc"]), msg
+    head, sep, rest = msg.partition(": ")
+    if sep and re.fullmatch(r"[\w./]+", head):
+        return head, rest
+    return "", msg
+
+
+def _cell_text(cell: Mapping[str, Any], seed: int) -> str:
+    return ", ".join(f"{k}={v}" for k, v in {**cell, "seed": seed}.items())
+
+
+def _resolve(data: dict[str, Any], r: _Reader) -> tuple[str, dict[str, Any], dict[str, Any]]:
+    """(base name, the base's fields, the 'set' overrides), both flat."""
+    base = data.get("base")
+    if base not in BASE_NAMES:
+        raise r.fail(
+            "base",
+            f"unknown base {base!r}" if base else "missing",
+            f"use one of {', '.join(BASE_NAMES)} (orchestrator/bases.py)",
+        )
+    return base, _flatten(get_base(base)), r.flat_mapping("set", data.get("set") or {})
+
+
+def _expand(r: _Reader, fixed: dict[str, Any], groups, seeds: list[int]) -> list[Trial]:
+    """The cross product of the groups and seeds, each validated into a TrialSpec."""
+    swept = ",".join(k for keys, _ in groups for k in keys)
+    trials: list[Trial] = []
+    seen: dict[str, str] = {}
+    for rows in itertools.product(*[rows for _, rows in groups]):
+        cell = {
+            k: v
+            for (keys, _), row in zip(groups, rows, strict=True)
+            for k, v in zip(keys, row, strict=True)
+        }
+        for seed in seeds:
+            where = _cell_text(cell, seed)
+            try:
+                spec = TrialSpec.model_validate(_unflatten(fixed | cell | {"seed": seed}))
+            except ValidationError as e:
+                key, problem = _validation_error(e)
+                raise r.fail(key, f"{problem} (in the trial {where})") from None
+            if spec.trial_id in seen:
+                raise r.fail(
+                    swept or "set",
+                    f"the trials {seen[spec.trial_id]} and {where} are the same trial",
+                    "remove the duplicate value or the axis that has no effect",
+                )
+            seen[spec.trial_id] = where
+            trials.append(Trial(spec, cell))
+    return trials
+
+
+def load_sweep(path: str | Path) -> Sweep:
+    """Reads, validates and expands one sweep file (see the module docstring)."""
+    path = Path(path)
+    r = _Reader(path)
+    text, data = _read_yaml(path, r)
+    name = data.get("name", path.stem)
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise r.fail("name", f"{name!r} is not a plain name", "use letters, digits, '_', '-', '.'")
+    base, base_fields, overrides = _resolve(data, r)
+    groups = _groups(data, r)
+    swept = [k for keys, _ in groups for k in keys]
+    for key in swept:
+        if key in overrides or swept.count(key) > 1:
+            raise r.fail(key, "is given more than once (in 'set', 'axes' or 'zip')", "keep one")
+    trials = _expand(r, base_fields | overrides, groups, r.seeds(data.get("seeds")))
+    desc = str(data.get("description") or "")
+    return Sweep(name, path, base, desc, text, tuple(trials), tuple(keys for keys, _ in groups))
+
+
+def expand(path: str | Path) -> list[TrialSpec]:
+    """Every TrialSpec of a sweep file, in expansion order."""
+    return load_sweep(path).specs

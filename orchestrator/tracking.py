@@ -1,0 +1,250 @@
+"""MLflow I/O: the tracking URI, one experiment per sweep, trial runs and what is logged to them.
+
+MLflow is an output: results reach the driver through Ray, and the driver is the only process
+that writes here. Run layout: a parent run per invocation, a child run per trial named by its
+trial id, carrying every spec field as a param, the metrics, curves as step metrics, tags and the
+spec JSON, arrays and map PNGs as artifacts.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import tempfile
+import time
+import urllib.request
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+from orchestrator.artifacts import write_trial_artifacts
+from orchestrator.errors import BadInput
+from workers.spec import TrialResult, TrialSpec
+
+# MLflow prints a "View run" line to stdout whenever a run ends, which would shred the bar.
+os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
+
+DEFAULT_URI = "sqlite:///mlflow.db"
+ARTIFACT_DIR = "mlartifacts"
+"""Where artifacts of experiments in a database store go (a server stores its own)."""
+_SCHEMES = ("sqlite", "postgresql", "mysql", "mssql", "http", "https", "file")
+
+TAG_ROLE = "anchorsweep.role"
+TAG_OWNER = "anchorsweep.owner"
+TAG_ERROR = "anchorsweep.error"
+_BATCH = 1000
+"""MLflow's log_batch limit on entries per call."""
+
+
+@dataclass(frozen=True)
+class Store:
+    """An open tracking store and the experiment of one sweep."""
+
+    client: object
+    uri: str
+    experiment_id: str
+
+
+@dataclass(frozen=True)
+class TrialRun:
+    """One (not deleted) trial run as read back from the store."""
+
+    run_id: str
+    trial_id: str
+    status: str
+    owner: str
+    """The parent run id of the invocation that created it."""
+    metrics: Mapping[str, float]
+
+
+def resolve_uri(flag: str | None) -> str:
+    """--tracking-uri, else MLFLOW_TRACKING_URI, else the local SQLite default."""
+    return flag or os.environ.get("MLFLOW_TRACKING_URI") or DEFAULT_URI
+
+
+def check_uri(uri: str) -> None:
+    """Rejects a tracking URI that cannot work, before anything is written or started."""
+    scheme = uri.split(":", 1)[0].split("+", 1)[0] if ":" in uri else ""
+    if scheme not in _SCHEMES:
+        raise BadInput(
+            "--tracking-uri",
+            "",
+            f"{uri!r} has no known scheme",
+            f"use one of {', '.join(s + '://' for s in _SCHEMES)}",
+        )
+    if scheme == "sqlite":
+        folder = Path(uri.removeprefix("sqlite:///")).parent
+        if not folder.is_dir():
+            raise BadInput(
+                "--tracking-uri",
+                "",
+                f"folder {str(folder)!r} does not exist",
+                "create it or fix the path",
+            )
+    if scheme in ("postgresql", "mysql", "mssql"):
+        _check_database(uri)
+    if scheme in ("http", "https"):
+        try:
+            urllib.request.urlopen(f"{uri.rstrip('/')}/health", timeout=5).close()
+        except OSError as e:
+            raise BadInput(
+                "--tracking-uri",
+                "",
+                f"no MLflow server answers at {uri} ({e})",
+                "start it (mlflow server) or fix the URL",
+            ) from None
+
+
+def _check_database(uri: str) -> None:
+    """Connects once, so a wrong host or name fails now rather than after MLflow's minutes of
+    retries."""
+    import sqlalchemy
+
+    args = {"connect_timeout": 5} if uri.startswith("postgresql") else {}
+    try:
+        sqlalchemy.create_engine(uri, connect_args=args).connect().close()
+    except Exception as e:  # noqa: BLE001 - driver errors have no common base
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        fix = (
+            "use postgresql+psycopg2://"
+            if "No module named" in first
+            else "check host, port and database"
+        )
+        raise BadInput("--tracking-uri", "", f"cannot connect to {uri} ({first})", fix) from None
+
+
+def _is_server(uri: str) -> bool:
+    return uri.startswith(("http://", "https://"))
+
+
+def open_store(uri: str, experiment: str) -> Store:
+    """Opens the store and gets or creates the sweep's experiment."""
+    from mlflow import MlflowClient
+    from mlflow.exceptions import MlflowException
+
+    client = MlflowClient(uri)
+    found = client.get_experiment_by_name(experiment)
+    if found is None:
+        # A database store keeps artifacts in ./mlartifacts; a server decides for itself.
+        location = None if _is_server(uri) else (Path(ARTIFACT_DIR).resolve() / experiment).as_uri()
+        try:
+            client.create_experiment(experiment, artifact_location=location)
+        except MlflowException:  # another driver created it first
+            pass
+        found = client.get_experiment_by_name(experiment)
+    if found.lifecycle_stage == "deleted":
+        raise BadInput(
+            "--tracking-uri",
+            "",
+            f"experiment {experiment!r} is deleted in {uri}",
+            "restore it in the MLflow UI, or rename the sweep ('name:')",
+        )
+    return Store(client, uri, found.experiment_id)
+
+
+@lru_cache(maxsize=1)
+def git_commit() -> str:
+    """HEAD of the repository this package lives in, '+dirty' when it has local changes."""
+    repo = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "GIT_OPTIONAL_LOCKS": "0"}  # read-only: never touch the index
+
+    def git(*args: str) -> str:
+        out = subprocess.run(["git", *args], cwd=repo, env=env, capture_output=True, text=True)
+        return out.stdout.strip() if out.returncode == 0 else ""
+
+    head = git("rev-parse", "HEAD") or "unknown"
+    return head + ("+dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
+
+
+def trial_runs(store: Store) -> Iterator[TrialRun]:
+    """Every active trial run of the experiment, paged."""
+    from mlflow.entities import ViewType
+
+    token = None
+    while True:
+        page = store.client.search_runs(
+            [store.experiment_id],
+            filter_string=f"tags.`{TAG_ROLE}` = 'trial'",
+            run_view_type=ViewType.ACTIVE_ONLY,
+            max_results=1000,
+            page_token=token,
+        )
+        for run in page:
+            tags = run.data.tags
+            yield TrialRun(
+                run.info.run_id,
+                tags.get("trial_id", ""),
+                run.info.status,
+                tags.get(TAG_OWNER, ""),
+                dict(run.data.metrics),
+            )
+        token = page.token
+        if not token:
+            return
+
+
+def create_trial_run(store: Store, spec: TrialSpec, parent_id: str) -> str:
+    """A RUNNING child run for one trial, with its tags and every spec field as a param."""
+    from mlflow.entities import Param
+
+    tags = {
+        TAG_ROLE: "trial",
+        TAG_OWNER: parent_id,
+        "mlflow.parentRunId": parent_id,
+        "trial_id": spec.trial_id,
+        "method": spec.method,
+        "task": spec.task,
+        "kind": spec.kind,
+        "git_commit": git_commit(),
+    }
+    run = store.client.create_run(store.experiment_id, run_name=spec.trial_id, tags=tags)
+    params = [Param(k, str(v)) for k, v in spec.flat_params().items()]
+    for i in range(0, len(params), 100):  # MLflow's per-call param limit
+        store.client.log_batch(run.info.run_id, params=params[i : i + 100])
+    return run.info.run_id
+
+
+def _metrics(result: TrialResult) -> list:
+    from mlflow.entities import Metric
+
+    now = int(time.time() * 1000)
+    scalars = {**result.metrics, **{f"time.{k}": v for k, v in result.timings.items()}}
+    scalars["episodes_per_region"] = result.episodes_per_region
+    out = [Metric(k, float(v), now, 0) for k, v in scalars.items()]
+    for name, values in result.curves.items():
+        out += [Metric(name, float(v), now, step) for step, v in enumerate(values)]
+    return out
+
+
+def finish_trial_run(store: Store, run_id: str, result: TrialResult) -> None:
+    """Logs a result and only then marks the run FINISHED, so FINISHED means fully logged."""
+    from mlflow.entities import RunTag
+
+    metrics = _metrics(result)
+    tags = [RunTag("device", result.device)]
+    for i in range(0, len(metrics), _BATCH):
+        store.client.log_batch(run_id, metrics=metrics[i : i + _BATCH], tags=tags if i == 0 else [])
+    with tempfile.TemporaryDirectory() as tmp:
+        write_trial_artifacts(result, Path(tmp))
+        store.client.log_artifacts(run_id, tmp)
+    store.client.set_terminated(run_id, "FINISHED")
+
+
+def fail_trial_run(store: Store, run_id: str, error: str, detail: str) -> None:
+    store.client.set_tag(run_id, TAG_ERROR, error)
+    store.client.log_text(run_id, detail, "error.txt")
+    store.client.set_terminated(run_id, "FAILED")
+
+
+def discard_run(store: Store, run_id: str, status: str = "FAILED") -> None:
+    """Ends a run that must not count (a dead driver's claim, a lost race) and deletes it.
+    Deleted runs stay visible in the UI's 'deleted' view; a concurrent deletion is fine."""
+    from mlflow.exceptions import MlflowException
+
+    try:
+        if store.client.get_run(run_id).info.status == "RUNNING":
+            store.client.set_terminated(run_id, status)
+        store.client.delete_run(run_id)
+    except MlflowException:
+        pass

@@ -1,0 +1,110 @@
+"""Shared fixtures: one local Ray cluster per session, and a real MLflow server on PostgreSQL.
+
+The PostgreSQL at 127.0.0.1:5432 (trust auth, user postgres) gets a fresh database per session,
+dropped afterwards, so concurrent sessions never collide.
+"""
+
+from __future__ import annotations
+
+import secrets
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+PG = {"host": "127.0.0.1", "port": 5432, "user": "postgres"}
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _admin(sql: str) -> None:
+    import psycopg2
+
+    conn = psycopg2.connect(dbname="test", **PG)
+    conn.autocommit = True  # CREATE / DROP DATABASE cannot run in a transaction
+    try:
+        conn.cursor().execute(sql)
+    finally:
+        conn.close()
+
+
+def _wait_healthy(url: str, proc: subprocess.Popen, timeout_s: float) -> None:
+    deadline = time.time() + timeout_s
+    while time.time() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"mlflow server exited with {proc.returncode}")
+        try:
+            urllib.request.urlopen(f"{url}/health", timeout=2).close()
+            return
+        except OSError:
+            time.sleep(0.5)
+    raise RuntimeError(f"mlflow server at {url} not healthy after {timeout_s} s")
+
+
+@pytest.fixture(scope="session")
+def ray_cluster():
+    """A 2-CPU local Ray cluster; drivers in subprocesses join it through RAY_ADDRESS."""
+    from orchestrator.cluster import ray_cluster as start
+
+    with start(num_cpus=2) as cluster:
+        yield cluster
+
+
+@pytest.fixture(scope="session")
+def postgres_mlflow(tmp_path_factory):
+    """URL of an `mlflow server` on 127.0.0.1 backed by a fresh PostgreSQL database."""
+    db = f"anchorsweep_test_{secrets.token_hex(4)}"
+    _admin(f"CREATE DATABASE {db}")
+    port = _free_port()
+    url = f"http://127.0.0.1:{port}"
+    mlflow = str(Path(sys.executable).with_name("mlflow"))
+    cmd = [
+        mlflow,
+        "server",
+        "--backend-store-uri",
+        f"postgresql+psycopg2://postgres@127.0.0.1:5432/{db}",
+    ]
+    cmd += ["--artifacts-destination", str(tmp_path_factory.mktemp("pg_artifacts"))]
+    cmd += ["--host", "127.0.0.1", "--port", str(port), "--workers", "1"]
+    log = open(tmp_path_factory.mktemp("pg_log") / "server.log", "w")  # noqa: SIM115
+    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+    try:
+        _wait_healthy(url, proc, timeout_s=120)
+        yield url
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+        log.close()
+        _admin(f"DROP DATABASE IF EXISTS {db} WITH (FORCE)")
+
+
+@pytest.fixture(scope="session")
+def sqlite_template(tmp_path_factory) -> Path:
+    """An MLflow SQLite file with its schema migrated once (seconds each time) and copied per test."""
+    from mlflow import MlflowClient
+
+    path = tmp_path_factory.mktemp("sqlite_template") / "mlflow.db"
+    MlflowClient(f"sqlite:///{path}").search_experiments()
+    return path
+
+
+@pytest.fixture
+def sqlite_uri(sqlite_template, tmp_path) -> str:
+    """A fresh SQLite store in the test's own folder."""
+    shutil.copy(sqlite_template, tmp_path / "mlflow.db")
+    return f"sqlite:///{tmp_path}/mlflow.db"
+
+
+@pytest.fixture(params=["sqlite", "postgres"])
+def tracking_uri(request):
+    """Each test twice: a fresh SQLite store, and the shared PostgreSQL-backed MLflow server."""
+    return request.getfixturevalue("sqlite_uri" if request.param == "sqlite" else "postgres_mlflow")

@@ -1,0 +1,282 @@
+"""The sweep engine end to end with real Ray and real MLflow (SQLite, and an MLflow server on
+PostgreSQL): resume, exactly-once under worker and driver SIGKILL, concurrent invocations, stale
+RUNNING runs, and bad input that writes nothing. Surrogate trials keep it to seconds; one 2-CPU
+Ray cluster serves the session, and drivers in subprocesses join it through RAY_ADDRESS."""
+
+from __future__ import annotations
+
+import os
+import secrets
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+import pytest
+
+from orchestrator.dispatch import TrialFailure, run_cohorts, run_specs
+from orchestrator.ledger import TAG_BEAT, TAG_HOST, TAG_PID
+from orchestrator.sweep import SweepOptions, run_sweep
+from orchestrator.sweepfile import load_sweep
+from orchestrator.tracking import TAG_ROLE, create_trial_run, open_store
+from workers.spec import TrialResult, TrialSpec
+
+TRIALS = "tags.`anchorsweep.role` = 'trial'"
+
+
+def _sweep(tmp_path: Path, trials: int, n_eval: int = 256, K_axis: bool = False) -> Path:
+    """A surrogate ACA sweep with a unique name (its experiment): `trials` seeds, or a K axis
+    of 3 values x trials / 3 seeds (which adds K* to the report); n_eval sets how long a trial
+    takes (about 1 s at 100 000 on this machine)."""
+    name = f"t_{secrets.token_hex(4)}"
+    axes = f"axes: {{K: [2, 3, 4]}}\nseeds: {trials // 3}\n" if K_axis else f"seeds: {trials}\n"
+    text = f"name: {name}\nbase: surrogate\nset:\n  method: aca\n  surrogate.n_eval: {n_eval}\n"
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(text + axes)
+    return path
+
+
+def _client(uri: str):
+    from mlflow import MlflowClient
+
+    return MlflowClient(uri)
+
+
+def _runs(uri: str, sweep: Path, deleted: bool = False, role: str = "trial"):
+    from mlflow.entities import ViewType
+
+    exp = _client(uri).get_experiment_by_name(load_sweep(sweep).name)
+    if exp is None:
+        return []
+    view = ViewType.ALL if deleted else ViewType.ACTIVE_ONLY
+    query = f"tags.`anchorsweep.role` = '{role}'"
+    return _client(uri).search_runs(
+        [exp.experiment_id], query, run_view_type=view, max_results=5000
+    )
+
+
+def assert_each_trial_exactly_once(uri: str, sweep: Path) -> list:
+    """Every trial of the sweep has one active run, FINISHED, and there are no others."""
+    runs = _runs(uri, sweep)
+    ids = Counter(r.data.tags["trial_id"] for r in runs)
+    assert set(ids) == {s.trial_id for s in load_sweep(sweep).specs}
+    assert set(ids.values()) == {1}, f"duplicated trials: {[t for t, n in ids.items() if n > 1]}"
+    assert {r.info.status for r in runs} == {"FINISHED"}
+    return runs
+
+
+def _driver(tmp_path, sweep, uri, cluster, *flags, log="driver.log") -> subprocess.Popen:
+    env = {**os.environ, "RAY_ADDRESS": cluster.address}
+    cmd = [sys.executable, "-m", "orchestrator", "sweep", str(sweep), "--tracking-uri", uri, *flags]
+    out = open(tmp_path / log, "w")  # noqa: SIM115 - closed when the process is reaped
+    return subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=out, stderr=subprocess.STDOUT)
+
+
+def _finish(proc: subprocess.Popen, tmp_path: Path, log="driver.log", timeout=240) -> None:
+    rc = proc.wait(timeout=timeout)
+    assert rc == 0, (tmp_path / log).read_text()[-3000:]
+
+
+def _parent_metric(uri: str, sweep: Path, key: str) -> list[float]:
+    return [r.data.metrics.get(key) for r in _runs(uri, sweep, role="sweep")]
+
+
+def test_run_specs_yields_every_outcome_and_a_raising_cohort_fails_only_its_trials(ray_cluster):
+    specs = [
+        TrialSpec(kind="surrogate", task="surrogate", method="anchor", N=40, K=k) for k in (2, 3, 4)
+    ]
+    results = list(run_specs(specs, ray_cluster, cohort_size=1))
+    assert sorted(r.trial_id for r in results) == sorted(s.trial_id for s in specs)
+    assert all(isinstance(r, TrialResult) for r in results)
+    mixed = [specs[0], TrialSpec(task="stack", method="anchor", N=40, K=2)]  # two kinds: it raises
+    outcomes = list(run_cohorts([mixed, specs[1:2]], ray_cluster))
+    failed = [o for o in outcomes if isinstance(o, TrialFailure)]
+    assert {o.trial_id for o in failed} == {s.trial_id for s in mixed}
+    assert all("kind" in o.error and "\n" not in o.error for o in failed)
+    assert [o.trial_id for o in outcomes if isinstance(o, TrialResult)] == [specs[1].trial_id]
+
+
+def test_a_sweep_logs_every_trial_reports_and_a_rerun_does_nothing(
+    tmp_path, tracking_uri, ray_cluster
+):
+    sweep = _sweep(tmp_path, 6, K_axis=True)
+    opts = SweepOptions(tracking_uri, cohort_size=2, reports_dir=tmp_path / "reports")
+    summary = run_sweep(load_sweep(sweep), opts)
+    assert (summary.ran, summary.failures) == (6, ())
+    runs = assert_each_trial_exactly_once(tracking_uri, sweep)
+    parent = summary.parent_run_id
+    assert {r.data.tags["mlflow.parentRunId"] for r in runs} == {parent}
+    assert {r.info.run_name for r in runs} == {r.data.tags["trial_id"] for r in runs}
+    client = _client(tracking_uri)
+    parent_files = {a.path for a in client.list_artifacts(parent)}
+    assert {"sweep.yaml", "trials.jsonl", "report"} <= parent_files
+    assert "report/summary.md" in {a.path for a in client.list_artifacts(parent, "report")}
+    assert (tmp_path / "reports" / load_sweep(sweep).name / "kstar.csv").is_file()
+
+    again = run_sweep(load_sweep(sweep), opts)
+    assert again.ran == 0 and "6 finished trials (0 missing" in again.report.markdown
+    after = assert_each_trial_exactly_once(tracking_uri, sweep)
+    assert {r.info.run_id for r in after} == {r.info.run_id for r in runs}
+
+
+def test_runs_left_running_by_lost_drivers_are_cleaned_up_and_redone(
+    tmp_path, tracking_uri, ray_cluster
+):
+    sweep = _sweep(tmp_path, 2)
+    store = open_store(tracking_uri, load_sweep(sweep).name)
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    lost = {
+        # killed on this host (its pid is gone), and silent for an hour on another host
+        "here": {
+            TAG_HOST: socket.gethostname(),
+            TAG_PID: str(dead.pid),
+            TAG_BEAT: str(time.time()),
+        },
+        "elsewhere": {TAG_HOST: "elsewhere", TAG_PID: "1", TAG_BEAT: str(time.time() - 3600)},
+    }
+    specs = load_sweep(sweep).specs
+    left = []
+    for spec, tags in zip(specs, lost.values(), strict=True):
+        owner = store.client.create_run(store.experiment_id, tags={TAG_ROLE: "sweep", **tags})
+        left.append((owner.info.run_id, create_trial_run(store, spec, owner.info.run_id)))
+    summary = run_sweep(load_sweep(sweep), SweepOptions(tracking_uri, reports_dir=tmp_path))
+    assert summary.ran == 2
+    assert_each_trial_exactly_once(tracking_uri, sweep)
+    for owner, run_id in left:
+        info = store.client.get_run(run_id).info
+        assert (info.status, info.lifecycle_stage) == ("FAILED", "deleted")
+        assert store.client.get_run(owner).info.status == "FAILED"
+
+
+def _ray_workers_running_trials(cluster_raylet: int) -> list[int]:
+    """Worker processes of this session's Ray cluster that are executing a cohort right now."""
+    pids = []
+    for entry in os.listdir("/proc"):
+        try:
+            cmd = Path(f"/proc/{entry}/cmdline").read_bytes()
+            ppid = int(Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        if cmd.startswith(b"ray::anchorsweep_cohort") and ppid == cluster_raylet:
+            pids.append(int(entry))
+    return pids
+
+
+def _raylet_pid() -> int:
+    import ray
+
+    return ray._private.worker._global_node.all_processes["raylet"][0].process.pid
+
+
+def _kill_workers_mid_task(stop: threading.Event, killed: list[int], most: int) -> None:
+    raylet = _raylet_pid()
+    while not stop.is_set() and len(killed) < most:
+        for pid in set(_ray_workers_running_trials(raylet)) - set(killed):
+            os.kill(pid, signal.SIGKILL)  # a worker of this session's own cluster, mid-task
+            killed.append(pid)
+            break
+        time.sleep(0.05)
+
+
+@pytest.mark.slow
+def test_sigkill_of_a_ray_worker_mid_sweep_loses_and_duplicates_nothing(
+    tmp_path, tracking_uri, ray_cluster
+):
+    sweep = _sweep(tmp_path, 8, n_eval=60_000)
+    stop, killed = threading.Event(), []
+    killer = threading.Thread(target=_kill_workers_mid_task, args=(stop, killed, 2))
+    killer.start()
+    try:
+        summary = run_sweep(
+            load_sweep(sweep), SweepOptions(tracking_uri, cohort_size=2, reports_dir=tmp_path)
+        )
+    finally:
+        stop.set()
+        killer.join()
+    assert killed, "no worker was caught mid-task: the test exercised nothing"
+    assert (summary.ran, summary.failures) == (8, ())
+    assert_each_trial_exactly_once(tracking_uri, sweep)
+
+
+def _wait_started(uri: str, sweep: Path, proc: subprocess.Popen, timeout=120) -> None:
+    """Until the driver has claimed its first trials (its start-up takes seconds)."""
+    deadline = time.time() + timeout
+    while time.time() < deadline and proc.poll() is None and not _runs(uri, sweep):
+        time.sleep(0.1)
+
+
+def _wait_finished(uri: str, sweep: Path, n: int, proc: subprocess.Popen, timeout=180) -> None:
+    deadline = time.time() + timeout
+    while time.time() < deadline and proc.poll() is None:
+        if sum(r.info.status == "FINISHED" for r in _runs(uri, sweep)) >= n:
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"fewer than {n} trials finished before the driver ended or timed out")
+
+
+@pytest.mark.slow
+def test_sigkill_of_the_driver_then_rerun_runs_only_the_missing_trials(
+    tmp_path, tracking_uri, ray_cluster
+):
+    sweep = _sweep(tmp_path, 12, n_eval=20_000)
+    first = _driver(tmp_path, sweep, tracking_uri, ray_cluster, "--cohort-size", "1")
+    _wait_finished(tracking_uri, sweep, 3, first)
+    first.kill()
+    first.wait()
+    before = {r.info.run_id: r for r in _runs(tracking_uri, sweep) if r.info.status == "FINISHED"}
+    left_running = [r.info.run_id for r in _runs(tracking_uri, sweep) if r.info.status == "RUNNING"]
+    assert 3 <= len(before) < 12 and left_running
+
+    second = run_sweep(load_sweep(sweep), SweepOptions(tracking_uri, reports_dir=tmp_path))
+    assert second.ran == 12 - len(before)
+    runs = assert_each_trial_exactly_once(tracking_uri, sweep)
+    now = {r.info.run_id: r for r in runs}
+    for run_id, old in before.items():  # finished runs untouched
+        assert now[run_id].info.end_time == old.info.end_time
+        assert now[run_id].data.metrics == old.data.metrics
+    assert sorted(r.info.status for r in _runs(tracking_uri, sweep, role="sweep")) == [
+        "FAILED",
+        "FINISHED",
+    ]
+    client = _client(tracking_uri)
+    for run_id in left_running:
+        assert client.get_run(run_id).info.lifecycle_stage == "deleted"
+
+
+@pytest.mark.slow
+def test_two_concurrent_invocations_never_duplicate_a_trial(tmp_path, tracking_uri, ray_cluster):
+    sweep = _sweep(tmp_path, 12, n_eval=5_000)
+    open_store(tracking_uri, load_sweep(sweep).name)  # the store exists, as on any second run
+    other = _driver(tmp_path, sweep, tracking_uri, ray_cluster, "--cohort-size", "2")
+    _wait_started(tracking_uri, sweep, other)
+    here = run_sweep(
+        load_sweep(sweep), SweepOptions(tracking_uri, cohort_size=2, reports_dir=tmp_path)
+    )
+    _finish(other, tmp_path)
+    assert "12 finished trials (0 missing" in here.report.markdown
+    assert_each_trial_exactly_once(tracking_uri, sweep)
+    assert sum(_parent_metric(tracking_uri, sweep, "ran")) == 12
+
+
+def test_a_bad_sweep_file_writes_nothing_and_exits_2(tmp_path, tracking_uri):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: bad_sweep_file\nbase: surrogate\naxes:\n  K: [2, 1000]\n")
+    work = tmp_path / "work"
+    work.mkdir()
+    db = Path(tracking_uri.removeprefix("sqlite:///"))
+    db_before = db.read_bytes() if db.is_file() else None
+    cmd = [sys.executable, "-m", "orchestrator", "sweep", str(bad), "--tracking-uri", tracking_uri]
+    out = subprocess.run(cmd, cwd=work, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert (
+        len(lines) == 1 and "bad.yaml" in lines[0] and "'K'" in lines[0] and "K <= N_A" in lines[0]
+    )
+    assert list(work.iterdir()) == []
+    assert (db.read_bytes() if db.is_file() else None) == db_before
+    assert _client(tracking_uri).get_experiment_by_name("bad_sweep_file") is None

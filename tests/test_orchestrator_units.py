@@ -1,0 +1,260 @@
+"""Orchestrator parts without Ray: cohort planning, the ledger and its claims, run contents,
+report tables, and the CLI's bad-input contract."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orchestrator.cli import main
+from orchestrator.cohorts import plan_cohorts
+from orchestrator.ledger import TAG_BEAT, TAG_HOST, TAG_PID, Invocation, claim, clean, read_ledger
+from orchestrator.report import record, write_report
+from orchestrator.sweepfile import load_sweep
+from orchestrator.tracking import (
+    TAG_ERROR,
+    TAG_ROLE,
+    create_trial_run,
+    fail_trial_run,
+    finish_trial_run,
+    open_store,
+    trial_runs,
+)
+from workers.spec import TrialResult, TrialSpec
+
+
+def _spec(**kw) -> TrialSpec:
+    kw = {"kind": "surrogate", "task": "surrogate", "method": "anchor", "N": 40, "K": 4} | kw
+    return TrialSpec(**kw)
+
+
+def _fixed(n: int):
+    return lambda kind, device: n
+
+
+def test_cohorts_respect_capacity_and_keep_every_trial_once_in_order():
+    specs = [_spec(seed=s) for s in range(10)]
+    cohorts = plan_cohorts(specs, "cpu", slots=1, capacity=_fixed(4))
+    assert [len(c) for c in cohorts] == [4, 3, 3]
+    assert [s for c in cohorts for s in c] == specs
+
+
+def test_cohorts_split_to_fill_device_slots():
+    specs = [_spec(seed=s) for s in range(8)]
+    cohorts = plan_cohorts(specs, "cuda", slots=4, capacity=_fixed(64))
+    assert sorted(len(c) for c in cohorts) == [2, 2, 2, 2]
+    assert sorted(s.seed for c in cohorts for s in c) == list(range(8))
+
+
+def test_cohorts_never_mix_incompatible_trials_and_cohort_size_overrides():
+    a = [_spec(seed=s) for s in range(3)]
+    b = [_spec(seed=s, surrogate={"n_eval": 64}) for s in range(3)]
+    c = [_spec(seed=s, d=3) for s in range(3)]
+    cohorts = plan_cohorts(a + b + c, "cpu", slots=1, cohort_size=2, capacity=_fixed(64))
+    for cohort in cohorts:
+        assert len(cohort) <= 2
+        assert len({(s.d, s.surrogate.n_eval) for s in cohort}) == 1
+    assert sum(map(len, cohorts)) == 9
+
+
+def _result(spec: TrialSpec, curves=None) -> TrialResult:
+    metrics = {"S_1": 0.5, "S_2": 0.4, "S_3": 0.3, "S_mean": 0.4}
+    metrics |= {f"{k}_lo": v - 0.1 for k, v in list(metrics.items())}
+    arrays = {"anchors": np.full((spec.K, spec.d), 0.5), "repeats": np.full(spec.K, 2)}
+    arrays |= {
+        "probe_points": np.random.default_rng(0).random((6, spec.d)),
+        "deviation": np.arange(6.0),
+    }
+    return TrialResult(spec, metrics, "cpu", 16, curves or {}, {"total_s": 0.1}, arrays)
+
+
+def _children(store):
+    return {r.trial_id: r for r in trial_runs(store)}
+
+
+def test_a_trial_run_holds_params_metrics_curves_tags_and_artifacts(tracking_uri):
+    store = open_store(tracking_uri, f"units_run_{os.getpid()}_{time.time_ns()}")
+    inv = Invocation.start(store, "parent", {})
+    spec = _spec(method="aca", N=40, K=4)
+    run_id = create_trial_run(store, spec, inv.run_id)
+    finish_trial_run(store, run_id, _result(spec, {"stage1_loss": [3.0, 2.0, 1.0]}))
+    run = store.client.get_run(run_id)
+    assert run.info.status == "FINISHED" and run.info.run_name == spec.trial_id
+    assert run.data.params == {k: str(v) for k, v in spec.flat_params().items()}
+    assert run.data.metrics["S_mean"] == 0.4 and run.data.metrics["S_1_lo"] == pytest.approx(0.4)
+    history = store.client.get_metric_history(run_id, "stage1_loss")
+    assert [(m.step, m.value) for m in history] == [(0, 3.0), (1, 2.0), (2, 1.0)]
+    tags = run.data.tags
+    assert tags["trial_id"] == spec.trial_id and tags["method"] == "aca"
+    assert tags["task"] == "surrogate" and tags["mlflow.parentRunId"] == inv.run_id
+    assert len(tags["git_commit"]) >= 7
+    names = {a.path for a in store.client.list_artifacts(run_id)}
+    assert {"spec.json", "arrays.npz", "anchor_map.png", "deviation_map.png"} <= names
+
+    failed = create_trial_run(store, _spec(seed=1), inv.run_id)
+    fail_trial_run(store, failed, "ValueError: boom", "Traceback ...\nValueError: boom")
+    run = store.client.get_run(failed)
+    assert run.info.status == "FAILED" and run.data.tags[TAG_ERROR] == "ValueError: boom"
+    assert "error.txt" in {a.path for a in store.client.list_artifacts(failed)}
+    inv.end("FINISHED")
+
+
+def _parent(store, host: str, pid: int, beat: float) -> str:
+    tags = {TAG_ROLE: "sweep", TAG_HOST: host, TAG_PID: str(pid), TAG_BEAT: str(beat)}
+    return store.client.create_run(store.experiment_id, run_name="fake", tags=tags).info.run_id
+
+
+def _dead_pid() -> int:
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
+
+
+def test_the_ledger_tells_finished_busy_and_stale_apart(sqlite_uri):
+    store = open_store(sqlite_uri, "ledger")
+    me = Invocation.start(store, "me", {})
+    here, now = socket.gethostname(), time.time()
+    owners = {
+        "live_elsewhere": _parent(store, "elsewhere", 1, now),
+        "dead_pid_here": _parent(store, here, _dead_pid(), now),
+        "silent_elsewhere": _parent(store, "elsewhere", 1, now - 3600),
+    }
+    specs = {name: _spec(seed=i) for i, name in enumerate([*owners, "done", "failed"])}
+    runs = {name: create_trial_run(store, specs[name], owners[name]) for name in owners}
+    done = create_trial_run(store, specs["done"], owners["live_elsewhere"])
+    finish_trial_run(store, done, _result(specs["done"]))
+    failed = create_trial_run(store, specs["failed"], owners["live_elsewhere"])
+    store.client.set_terminated(failed, "FAILED")
+
+    ledger = read_ledger(store, me.run_id)
+    assert set(ledger.finished) == {specs["done"].trial_id}
+    assert ledger.busy == {specs["live_elsewhere"].trial_id}
+    stale = {r.run_id for r in ledger.stale}
+    assert stale == {runs["dead_pid_here"], runs["silent_elsewhere"], failed}
+    assert ledger.dead_owners == {owners["dead_pid_here"], owners["silent_elsewhere"]}
+
+    clean(store, ledger)  # lost claims go; the failed attempt stays until its trial reruns
+    for run_id in stale - {failed}:
+        info = store.client.get_run(run_id).info
+        assert info.lifecycle_stage == "deleted" and info.status == "FAILED"
+    assert store.client.get_run(failed).info.lifecycle_stage == "active"
+    clean(store, read_ledger(store, me.run_id), rerun=[specs["failed"].trial_id])
+    assert store.client.get_run(failed).info.lifecycle_stage == "deleted"
+    assert store.client.get_run(owners["dead_pid_here"]).info.status == "FAILED"
+    assert store.client.get_run(owners["live_elsewhere"]).info.status == "RUNNING"
+    me.end("FINISHED")
+
+
+def test_claims_never_let_two_invocations_hold_one_trial(sqlite_uri):
+    store = open_store(sqlite_uri, "claims")
+    a, b = Invocation.start(store, "a", {}), Invocation.start(store, "b", {})
+    specs = [_spec(seed=s) for s in range(4)]
+    assert claim(a, specs[:2]) == specs[:2]
+    assert claim(b, specs) == specs[2:]  # a holds the first two
+    # A race: b created its claim on a new trial just before a looks; a must back off.
+    race = _spec(seed=9)
+    create_trial_run(store, race, b.run_id)
+    assert claim(a, [race]) == []
+    held = [set(a.claims), set(b.claims)]
+    assert not held[0] & held[1]
+    active = [r.trial_id for r in trial_runs(store)]
+    assert sorted(active) == sorted([s.trial_id for s in specs] + [race.trial_id])
+    a.end("KILLED")  # an interrupted invocation's open claims are discarded
+    assert {r.trial_id for r in trial_runs(store)} == {s.trial_id for s in specs[2:]} | {
+        race.trial_id
+    }
+    b.end("KILLED")
+
+
+def test_report_tables_cover_regions_methods_ablations_and_k_star(tmp_path):
+    path = tmp_path / "r.yaml"
+    path.write_text(
+        "base: surrogate\naxes:\n  N: [40, 80]\n  K: [2, 4, 8]\n  method: [anchor, aca, aca_random]\nseeds: 2\n"
+    )
+    sweep = load_sweep(path)
+    rng = np.random.default_rng(0)
+    rows = []
+    for spec in sweep.specs:
+        peak = 1 - abs(np.log2(spec.K) - 2) * 0.2  # best at K = 4
+        m = {
+            k: float(np.clip(peak + 0.01 * rng.standard_normal(), 0, 1))
+            for k in ("S_1", "S_2", "S_3")
+        }
+        rows.append(record(spec, m | {"S_mean": float(np.mean(list(m.values())))}))
+    report = write_report(sweep, rows, tmp_path / "out")
+    md = report.markdown
+    for title in (
+        "Success by region and budget",
+        "Methods side by side",
+        "Ablations",
+        "K* per budget",
+    ):
+        assert f"## {title}" in md
+    assert "| 40 | 2 | anchor | 2 |" in md
+    assert "random probes" in md and "full fine-tune" not in md
+    best = {
+        (r["method"], r["N"]): r["K_best"] for r in report.kstar_rows if r["metric"] == "S_mean"
+    }
+    assert set(best.values()) == {4} and len(best) == 6
+    files = {p.name for p in (tmp_path / "out").iterdir()}
+    assert {"summary.md", "results.csv", "kstar.csv"} <= files
+    assert any(f.startswith("success_vs_K_") for f in files)
+
+
+def _one_line_error(capsys, argv) -> str:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err
+    return err
+
+
+def test_bad_flags_and_uris_are_one_line_and_exit_2(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    smoke = str(Path(__file__).resolve().parents[1] / "sweeps" / "smoke.yaml")
+    with pytest.raises(SystemExit) as exit_:
+        main(["sweep", smoke, "--cohort-size", "0"])
+    assert exit_.value.code == 2
+    assert "--cohort-size" in capsys.readouterr().err
+    assert "--tracking-uri" in _one_line_error(
+        capsys, ["sweep", smoke, "--tracking-uri", "ftp://x"]
+    )
+    err = _one_line_error(capsys, ["sweep", smoke, "--tracking-uri", "http://127.0.0.1:9"])
+    assert "no MLflow server" in err
+    assert "does not exist" in _one_line_error(
+        capsys, ["sweep", smoke, "--tracking-uri", "sqlite:///no/such/dir/m.db"]
+    )
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_expand_lists_trials_and_writes_nothing(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    path = tmp_path / "e.yaml"
+    path.write_text("base: surrogate\naxes: {K: [2, 4]}\nseeds: 2\n")
+    assert main(["expand", str(path)]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 4 and all(len(line.split()[0]) == 12 for line in lines)
+    assert [p.name for p in tmp_path.iterdir()] == ["e.yaml"]
+
+
+def _report_of(tmp_path, text: str) -> str:
+    path = tmp_path / "m.yaml"
+    path.write_text(text)
+    sweep = load_sweep(path)
+    metrics = {"S_1": 0.5, "S_2": 0.5, "S_3": 0.5, "S_mean": 0.5}
+    return write_report(sweep, [record(s, metrics) for s in sweep.specs], tmp_path / "out").markdown
+
+
+def test_methods_sit_side_by_side_without_what_the_method_decides(tmp_path):
+    zipped_k = "base: surrogate\naxes: {N: [40, 80]}\nzip: [{method: [diverse, aca], K: [0, 6]}]\n"
+    md = _report_of(tmp_path, zipped_k)
+    assert "| N | diverse | aca |" in md  # K follows the method, so it is no row key
+    zipped_budget = "base: surrogate\nset: {N: 100, K: 6}\nzip: [{N_A: [60, 80, 100], method: [aca, aca, anchor]}]\n"
+    md = _report_of(tmp_path, zipped_budget)
+    assert "| N_A | aca | anchor |" in md and "| 60 | 0.500 | - |" in md

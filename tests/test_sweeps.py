@@ -1,0 +1,140 @@
+"""Sweep files: every shipped file expands, the zip/cross semantics, and errors that name the fix."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from orchestrator.bases import BASE_NAMES, get_base
+from orchestrator.errors import BadInput
+from orchestrator.sweepfile import expand, load_sweep
+from workers.spec import TrialSpec
+
+SWEEPS = sorted((Path(__file__).resolve().parents[1] / "sweeps").glob("*.yaml"))
+STUDY = ["main_table", "anchor_count", "layout", "anchor_budget", "ablation", "theory_check"]
+
+
+def test_the_study_and_the_defaults_are_shipped():
+    names = {p.stem for p in SWEEPS}
+    assert {"default", "smoke", *STUDY} <= names
+
+
+@pytest.mark.parametrize("path", SWEEPS, ids=lambda p: p.stem)
+def test_every_sweep_file_expands(path):
+    specs = expand(path)
+    assert len(specs) >= 1
+    ids = [s.trial_id for s in specs]
+    assert len(set(ids)) == len(ids)
+    for spec in specs:
+        again = TrialSpec.model_validate(json.loads(json.dumps(spec.model_dump(mode="json"))))
+        assert again == spec and again.trial_id == spec.trial_id
+
+
+def test_default_sweep_shows_k_star_for_two_budgets():
+    sweep = load_sweep(Path(SWEEPS[0]).with_name("default.yaml"))
+    assert ("K",) in sweep.groups
+    assert len({s.N for s in sweep.specs}) >= 2
+    assert len({s.K for s in sweep.specs if s.K > 0}) >= 3
+
+
+def test_theory_check_runs_on_the_surrogate():
+    specs = expand(Path(SWEEPS[0]).with_name("theory_check.yaml"))
+    assert {s.kind for s in specs} == {"surrogate"}
+    assert {s.d for s in specs} == {1, 2, 3}
+
+
+@pytest.mark.parametrize("name", BASE_NAMES)
+def test_bases_are_valid_and_handed_out_as_copies(name):
+    TrialSpec.model_validate(get_base(name))
+    first = get_base(name)
+    first["N"] = -1
+    first.setdefault("train", {})["hidden"] = -1
+    assert get_base(name)["N"] != -1
+    assert get_base(name).get("train", {}).get("hidden") != -1
+
+
+def _write(tmp_path: Path, text: str, name: str = "s.yaml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def test_axes_cross_zip_groups_zip_and_seeds_are_innermost(tmp_path):
+    path = _write(
+        tmp_path,
+        "base: surrogate\naxes:\n  N: [40, 80]\nzip:\n  - {method: [anchor, aca], K: [2, 4]}\nseeds: [5, 7]\n",
+    )
+    sweep = load_sweep(path)
+    got = [(s.N, s.method, s.K, s.seed) for s in sweep.specs]
+    assert got == [
+        (n, m, k, seed) for n in (40, 80) for m, k in (("anchor", 2), ("aca", 4)) for seed in (5, 7)
+    ]
+    assert sweep.groups == (("N",), ("method", "K"))
+    assert sweep.trials[0].cell == {"N": 40, "method": "anchor", "K": 2}
+
+
+def test_set_overrides_the_base_and_nested_keys_work_both_ways(tmp_path):
+    path = _write(
+        tmp_path,
+        "base: surrogate\nset:\n  sigma: 0.5\n  surrogate: {L: 2.0}\naxes:\n  surrogate.n_eval: [64, 128]\nseeds: 2\n",
+    )
+    specs = expand(path)
+    assert len(specs) == 4
+    assert {s.sigma for s in specs} == {0.5} and {s.surrogate.L for s in specs} == {2.0}
+    assert [s.surrogate.n_eval for s in specs] == [64, 64, 128, 128]
+    assert [s.seed for s in specs] == [0, 1, 0, 1]
+
+
+def test_the_name_defaults_to_the_file_stem(tmp_path):
+    assert load_sweep(_write(tmp_path, "base: surrogate\n", "my_sweep.yaml")).name == "my_sweep"
+
+
+BAD = {
+    "unknown base": ("base: nope\n", "base", "use one of"),
+    "missing base": ("axes: {N: [10]}\n", "base", "use one of"),
+    "unknown field": (
+        "base: surrogate\naxes: {layot: [spread]}\n",
+        "axes.layot",
+        "did you mean 'layout'",
+    ),
+    "unknown top key": ("base: surrogate\naxis: {N: [10]}\n", "axis", "use name"),
+    "empty axis": ("base: surrogate\naxes: {N: []}\n", "axes.N", "non-empty list"),
+    "zip lengths": ("base: surrogate\nzip: [{K: [1, 2], N: [50]}]\n", "zip[0]", "same number"),
+    "seed in axes": ("base: surrogate\naxes: {seed: [1, 2]}\n", "axes.seed", "seeds: 3"),
+    "bad seeds": ("base: surrogate\nseeds: -1\n", "seeds", "seeds: 3"),
+    "twice": ("base: surrogate\nset: {K: 2}\naxes: {K: [3]}\n", "'K'", "keep one"),
+    "K > N_A": ("base: surrogate\naxes: {K: [4, 500]}\n", "'K'", "K <= N_A"),
+    "unknown layout": ("base: surrogate\nset: {layout: spiral}\n", "'layout'", "use one of"),
+    "diverse with anchors": ("base: surrogate\naxes: {method: [diverse]}\n", "'K'", "K = 0"),
+    "k > N_probe": (
+        "base: surrogate\nset: {method: aca, N_probe: 2, N_bd: 8, k: 3}\n",
+        "'k'",
+        "N_probe",
+    ),
+    "duplicate trials": (
+        "base: surrogate\naxes: {sigma: [1.0, 1.0]}\n",
+        "sigma",
+        "remove the duplicate",
+    ),
+    "yaml syntax": ("base: surrogate\naxes: {N: [1\n", "", "invalid YAML"),
+    "not a mapping": ("- base\n", "", "YAML mapping"),
+}
+
+
+@pytest.mark.parametrize("case", BAD, ids=list(BAD))
+def test_bad_files_name_the_file_the_key_and_the_fix(tmp_path, case):
+    text, key, fix = BAD[case]
+    path = _write(tmp_path, text, "bad.yaml")
+    with pytest.raises(BadInput) as err:
+        expand(path)
+    message = str(err.value)
+    assert "\n" not in message
+    assert message.startswith(str(path))
+    assert key in message and fix in message
+
+
+def test_a_missing_file_is_bad_input(tmp_path):
+    with pytest.raises(BadInput, match="no such sweep file"):
+        expand(tmp_path / "absent.yaml")
