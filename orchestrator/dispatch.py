@@ -6,8 +6,10 @@ writes nothing anywhere (the caller logs what it yields).
 
 from __future__ import annotations
 
+import os
+import time
 from collections.abc import Iterable, Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from orchestrator.cluster import Cluster
 from orchestrator.cohorts import plan_cohorts
@@ -37,8 +39,17 @@ Outcome = TrialResult | TrialFailure
 
 
 def anchorsweep_cohort(specs: list[TrialSpec]) -> list[TrialResult]:
-    """The Ray task body; Ray titles the worker process `ray::anchorsweep_cohort` while it runs."""
-    return run_cohort(specs)
+    """The Ray task body; Ray titles the worker process `ray::anchorsweep_cohort` while it runs.
+    Each result records where and when its cohort ran, for the multi-GPU accounting."""
+    import ray
+
+    start = time.time()
+    results = run_cohort(specs)
+    placement = {
+        "gpu_ids": [str(g) for g in ray.get_gpu_ids()], "pid": os.getpid(),
+        "node": ray.get_runtime_context().get_node_id(), "start": start, "end": time.time(),
+    }  # fmt: skip
+    return [replace(r, placement=placement) for r in results]
 
 
 def _outcomes(ray, ref, cohort: list[TrialSpec]) -> list[Outcome]:

@@ -184,6 +184,8 @@ class TrialResult:
     curves: dict[str, list[float]] = field(default_factory=dict)
     timings: dict[str, float] = field(default_factory=dict)
     artifacts: dict[str, np.ndarray] = field(default_factory=dict)
+    placement: dict[str, Any] = field(default_factory=dict)
+    """Where the cohort ran (set by the orchestrator's task): gpu_ids, pid, start, end."""
 
     @property
     def trial_id(self) -> str:
