@@ -4,23 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-Z_95 = 1.959963984540054
-"""Two-sided 95 % standard-normal quantile."""
-
-
-def wilson_interval(successes: float, n: int, z: float = Z_95) -> tuple[float, float]:
-    """Wilson score interval for a binomial rate successes / n; (0, 1) when n = 0.
-
-    Unlike the normal interval it stays inside [0, 1] and is not degenerate at 0 or n successes,
-    which matters for success rates near 1 measured on a few hundred episodes.
-    """
-    if n <= 0:
-        return 0.0, 1.0
-    p = successes / n
-    denom = 1.0 + z**2 / n
-    centre = (p + z**2 / (2 * n)) / denom
-    half = z * np.sqrt(p * (1 - p) / n + z**2 / (4 * n**2)) / denom
-    return float(max(0.0, centre - half)), float(min(1.0, centre + half))
+# One Wilson interval for the whole project: sim's evaluation owns it, the analysis reuses it.
+from sim.evaluate import Z_95, wilson_interval  # noqa: E402, F401
 
 
 def bootstrap_indices(n: int, n_boot: int, rng: np.random.Generator) -> np.ndarray:

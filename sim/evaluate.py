@@ -16,9 +16,17 @@ PolicyFn = Callable[[torch.Tensor], torch.Tensor]
 """obs (W, OBS_DIM) -> action chunks (W, H, 7)."""
 
 
-def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """Wilson score 95 % interval for a binomial rate."""
-    if n == 0:
+Z_95 = 1.959963984540054
+"""Two-sided 95 % standard-normal quantile."""
+
+
+def wilson_interval(successes: float, n: int, z: float = Z_95) -> tuple[float, float]:
+    """Wilson score interval for a binomial rate successes / n; (0, 1) when n = 0.
+
+    Unlike the normal interval it stays inside [0, 1] and is not degenerate at 0 or n successes,
+    which matters for success rates near 1 measured on a few hundred episodes.
+    """
+    if n <= 0:
         return 0.0, 1.0
     p = successes / n
     denom = 1 + z**2 / n
