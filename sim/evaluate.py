@@ -32,7 +32,10 @@ def wilson_interval(successes: float, n: int, z: float = Z_95) -> tuple[float, f
     denom = 1 + z**2 / n
     centre = (p + z**2 / (2 * n)) / denom
     half = z * np.sqrt(p * (1 - p) / n + z**2 / (4 * n**2)) / denom
-    return float(max(0.0, centre - half)), float(min(1.0, centre + half))
+    # At 0 or n successes the bound is exactly 0 or 1; rounding must not move it off.
+    lo = 0.0 if successes <= 0 else float(max(0.0, centre - half))
+    hi = 1.0 if successes >= n else float(min(1.0, centre + half))
+    return lo, hi
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,50 @@
+"""The sim trial through workers/: every method runs end to end, and a trial's result does not
+depend on which trials share its cohort."""
+
+import numpy as np
+import pytest
+
+from workers.cohort import run_cohort
+from workers.spec import EvalSettings, TrainSettings, TrialSpec
+
+TINY = {
+    "train": TrainSettings(hidden=32, depth=1, stage1_steps=20, warmup_steps=0, stage2_steps=10),
+    "eval": EvalSettings(episodes_per_region=2),
+}
+
+
+def _spec(method: str, K: int = 2, seed: int = 0) -> TrialSpec:
+    return TrialSpec(N=10, K=K, method=method, seed=seed, radius=0.1, **TINY)
+
+
+def test_a_trial_gives_the_same_result_alone_and_in_a_cohort():
+    alone = run_cohort([_spec("aca")])[0]
+    shared = run_cohort([_spec("anchor", K=3, seed=1), _spec("aca")])[1]
+    assert alone.metrics == shared.metrics
+    assert alone.curves == shared.curves
+    for key, value in alone.artifacts.items():
+        np.testing.assert_array_equal(value, shared.artifacts[key])
+
+
+@pytest.mark.parametrize("method", ["diverse", "anchor", "aca", "aca_random", "aca_fullft"])
+def test_every_method_runs_and_reports_regions(method):
+    spec = _spec(method, K=0 if method == "diverse" else 2)
+    r = run_cohort([spec])[0]
+    for key in ("S_1", "S_2", "S_3", "S_mean"):
+        assert 0.0 <= r.metrics[f"{key}_lo"] <= r.metrics[key] <= r.metrics[f"{key}_hi"] <= 1.0
+    assert r.episodes_per_region == 2 and r.metrics["demo_attempts"] >= spec.N
+    assert len(r.curves["stage1_loss"]) > 1
+    if spec.has_stage2:
+        art = r.artifacts
+        assert art["deviation"].shape == (spec.N_probe,)
+        assert art["boundary"].shape == (spec.k, 2)
+        assert art["expansion_points"].shape == (spec.N_bd, 2)
+        gap = np.linalg.norm(art["expansion_points"][:, None] - art["boundary"][None], axis=-1)
+        assert (gap.min(axis=1) <= spec.radius + 1e-9).all()
+        if method != "aca_random":
+            top = np.sort(art["deviation"])[-spec.k :]
+            picked = [np.flatnonzero((art["probe_points"] == b).all(1))[0] for b in art["boundary"]]
+            np.testing.assert_allclose(np.sort(art["deviation"][picked]), top)
+        assert "stage2_loss" in r.curves
+    else:
+        assert "stage2_loss" not in r.curves
