@@ -224,3 +224,12 @@ def test_bad_registry_input_names_the_field():
         collect("stack", CENTRE, -1.0, seed=0)
     with pytest.raises(ValueError, match="backend"):
         TabletopEnv("stack", 1, backend="bullet")
+
+
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_expert_handles_yaw_conditions(task):
+    """d = 3: the object starts turned; the expert turns the jaw to it (or the push to its face)."""
+    p = _grid_conditions(32, d=3, seed=2)
+    demos = collect(task, p, 0.0, seed=0, max_attempts=1)
+    assert demos.success.mean() >= 0.95
+    assert demos.conditions.shape == (32, 3)
