@@ -33,6 +33,9 @@ PUSH_SPEED = 0.1
 PUSH_Z = 0.013
 """TCP height (m) while pushing: the pads meet the object below its centre, so it does not tip."""
 LATERAL_GAIN = 0.5
+RETRY_DIST = 0.02
+"""A push that stops farther than this (m) from the goal is started over, at most MAX_RETRIES times."""
+MAX_RETRIES = 2
 AR_RHO = 0.9
 
 
@@ -93,6 +96,8 @@ class ScriptedExpert:
         self.timer = torch.zeros(w, dtype=torch.long, device=dev)
         self.grip_yaw = _wrap_quarter(self._object_yaw())
         self.push_dir = torch.zeros(w, 2, device=dev)
+        self.backoff = torch.zeros(w, 2, device=dev)
+        self.retries = torch.zeros(w, dtype=torch.long, device=dev)
 
     def _object_yaw(self) -> torch.Tensor:
         r = self.env.object_mat
@@ -108,11 +113,12 @@ class ScriptedExpert:
     def act(self) -> torch.Tensor:
         env = self.env
         if env.task.kind == "push":
-            goal, grip, speed, yaw, reached = self._push_waypoint()
+            goal, grip, speed, yaw, reached, nxt = self._push_waypoint()
         else:
             goal, grip, speed, yaw, reached = self._pick_place_waypoint()
+            nxt = self.phase + 1
         self.timer = torch.where(reached, torch.zeros_like(self.timer), self.timer + 1)
-        self.phase = self.phase + reached.long()
+        self.phase = torch.where(reached, nxt, self.phase)
         # Deltas are taken from the commanded pose, like a teleoperator moving a target marker:
         # stepping from the lagging measured pose would wind the command up and overshoot.
         delta = goal - env.tcp_pos_des
@@ -162,7 +168,8 @@ class ScriptedExpert:
         return goal, grip, speed, self.grip_yaw, reached
 
     def _push_waypoint(self):
-        """Phases: 0 above the stand-off point, 1 descend, 2 push along object->goal, 3 retreat."""
+        """Phases: 0 above the stand-off point, 1 descend, 2 push along object->goal, 3 retreat;
+        a push that ends short of the goal backs off and lifts (4), then starts over from 0."""
         env, ph = self.env, self.phase
         obj, tcp = env.object_pos, env.tcp_pos
         task = env.task
@@ -184,12 +191,13 @@ class ScriptedExpert:
                 torch.cat([standoff, z_high[:, None]], 1),
                 torch.cat([standoff, z_push[:, None]], 1),
                 torch.cat([push_to, z_push[:, None]], 1),
-                torch.cat([tcp[:, :2] - direction * 0.05, z_high[:, None]], 1),
+                torch.cat([tcp[:, :2] - self.push_dir * 0.05, z_high[:, None]], 1),
+                torch.cat([self.backoff, z_high[:, None]], 1),
             ],
             dim=1,
-        )[torch.arange(env.nworld, device=env.device), ph.clamp(max=3)]
+        )[torch.arange(env.nworld, device=env.device), ph]
         dist = (goal - tcp).norm(dim=-1)
-        tol = torch.tensor([0.01, 0.005, 0.0, 0.0], device=env.device)[ph.clamp(max=3)]
+        tol = torch.tensor([0.01, 0.005, 0.0, 0.0, 0.01], device=env.device)[ph]
         # Stop pushing near the goal, or once the object has passed it along the push line.
         passed = (to_goal * self.push_dir).sum(-1) < 0.005
         reached = torch.where(ph == 2, (dist_goal < 0.015) | passed, dist < tol) | (
@@ -197,8 +205,12 @@ class ScriptedExpert:
         )
         entering = (ph == 1) & reached
         self.push_dir = torch.where(entering[:, None], direction, self.push_dir)
-        reached &= ph < 3
+        reached &= ph != 3
+        retry = (ph == 2) & reached & (dist_goal > RETRY_DIST) & (self.retries < MAX_RETRIES)
+        self.retries += retry.long()
+        self.backoff = torch.where(retry[:, None], tcp[:, :2] - self.push_dir * 0.04, self.backoff)
+        nxt = torch.where(retry, 4, torch.where(ph == 4, 0, ph + 1))
         # The jaw's wide face (along the finger slide axis) must face the push direction.
         yaw = _wrap_quarter(torch.atan2(-direction[:, 0], direction[:, 1]))
         speed = torch.where(ph == 2, PUSH_SPEED, SPEED)
-        return goal, torch.ones_like(dist), speed, yaw, reached
+        return goal, torch.ones_like(dist), speed, yaw, reached, nxt
