@@ -33,8 +33,9 @@ smoke: $(STAMP)
 ui: $(STAMP)
 	$(BIN)/python -m orchestrator ui
 
+# On a CPU machine pass BASE=franka_stack_cpu (the default base is sized for a GPU).
 search: $(STAMP)
-	$(BIN)/python -m orchestrator search --N $(N) --trials $(TRIALS) --task $(TASK)
+	$(BIN)/python -m orchestrator search --N $(N) --trials $(TRIALS) --task $(TASK) $(if $(BASE),--base $(BASE),)
 
 optuna-ui: $(STAMP)
 	$(BIN)/python -m orchestrator optuna-ui

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-# One Wilson interval for the whole project: sim's evaluation owns it, the analysis reuses it.
-from sim.evaluate import Z_95, wilson_interval  # noqa: E402, F401
+# One Wilson interval for the whole project; sim.stats imports no physics.
+from sim.stats import Z_95, wilson_interval  # noqa: E402, F401
 
 
 def bootstrap_indices(n: int, n_boot: int, rng: np.random.Generator) -> np.ndarray:

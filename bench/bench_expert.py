@@ -9,7 +9,7 @@ import numpy as np
 
 from bench.common import write
 from sim.dataset import collect
-from sim.evaluate import wilson_interval
+from sim.stats import wilson_interval
 from sim.tasks import TASK_NAMES
 from sim.workspace import to_world
 from workers.cohort import pick_device

@@ -1,4 +1,4 @@
-"""`python -m orchestrator <command>`: sweep, expand, ui, plan.
+"""`python -m orchestrator <command>`: sweep, expand, ui, plan, search, optuna-ui.
 
 Exit codes: 0 done; 1 some trials failed (rerun to retry them); 2 bad input (one line on stderr:
 where, key, fix; nothing written, nothing started); 130 interrupted.
@@ -66,6 +66,10 @@ def _parser() -> argparse.ArgumentParser:
         help="a finished sweep (its reports/) or a results .jsonl",
     )
     pl.add_argument("--reports-dir", type=Path, default=Path("reports"), help="default: reports/")
+
+    from orchestrator.search import add_search_commands  # Optuna is imported only from here on
+
+    add_search_commands(sub)
     return p
 
 
@@ -151,7 +155,8 @@ COMMANDS = {"sweep": _cmd_sweep, "expand": _cmd_expand, "ui": _cmd_ui, "plan": _
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        return COMMANDS[args.command](args)
+        handler = COMMANDS.get(args.command) or args.func
+        return handler(args)
     except BadInput as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -314,8 +314,9 @@ def check_storage(url: str, flag: str = "--storage") -> None:
                 flag, "", f"folder {str(folder)!r} does not exist", "create it or fix the path"
             )
         return
-    engine = sqlalchemy.create_engine(url, connect_args={"connect_timeout": 5})
+    engine = None
     try:
+        engine = sqlalchemy.create_engine(url, connect_args={"connect_timeout": 5})
         engine.connect().close()
     except Exception as e:  # noqa: BLE001 - driver errors have no common base
         first = (str(e).strip().splitlines() or [type(e).__name__])[0]
@@ -323,7 +324,8 @@ def check_storage(url: str, flag: str = "--storage") -> None:
             flag, "", f"cannot connect to {redact(url)} ({first})", "check host, port and database"
         ) from None
     finally:
-        engine.dispose()
+        if engine is not None:
+            engine.dispose()
 
 
 @contextmanager
@@ -340,18 +342,27 @@ def _no_experimental_warnings() -> Iterator[None]:
 def open_storage(url: str):
     """Optuna's RDB storage with heartbeats on: a lost driver's trials go stale, then requeue."""
     from optuna.storages import RDBStorage
+    from sqlalchemy.exc import IntegrityError, ProgrammingError
 
     engine = {}
     if not url.startswith("sqlite"):
         engine = {"pool_pre_ping": True, "connect_args": {"connect_timeout": 5}}
-    with _no_experimental_warnings():
-        return RDBStorage(
-            url,
-            engine_kwargs=engine,
-            heartbeat_interval=HEARTBEAT_S,
-            grace_period=STALE_S,
-            heartbeat_stale_trial_callback=_requeue,
-        )
+    for attempt in range(3):
+        try:
+            with _no_experimental_warnings():
+                return RDBStorage(
+                    url,
+                    engine_kwargs=engine,
+                    heartbeat_interval=HEARTBEAT_S,
+                    grace_period=STALE_S,
+                    heartbeat_stale_trial_callback=_requeue,
+                )
+        except (IntegrityError, ProgrammingError):
+            # Two drivers creating the schema of a fresh database at once: one wins the
+            # CREATE and the other fails; a moment later the schema is simply there.
+            if attempt == 2:
+                raise
+            time.sleep(0.5 + attempt)
 
 
 def check_sampler(name: str) -> None:
@@ -392,18 +403,22 @@ def open_study(opts: SearchOptions, storage):
         storage=storage, study_name=opts.study, direction="maximize", load_if_exists=True
     )
     where = f"study {opts.study!r} in {redact(opts.storage)}"
+    # Trials before attrs: a driver sets the attrs before its first ask, so a study seen with
+    # trials and, after that, without a fingerprint was not made by this search.
+    has_trials = bool(study.get_trials(deepcopy=False))
     attrs = study.user_attrs
     plan = opts.plan
     if ATTR_FP not in attrs:
-        if study.get_trials(deepcopy=False):
+        if has_trials:
             raise BadInput(
                 "--study",
                 "",
                 f"{where} holds trials but no anchorsweep search space",
                 "name a new study with --study",
             )
-        own = {ATTR_FP: plan.fingerprint(), ATTR_PLAN: plan.describe(), ATTR_FAMILY: plan.family()}
-        own |= {ATTR_BASE: opts.base, ATTR_TASK: opts.task, ATTR_N: plan.space.N}
+        own = {ATTR_PLAN: plan.describe(), ATTR_FAMILY: plan.family(), ATTR_BASE: opts.base}
+        # The fingerprint last: it marks the attrs complete.
+        own |= {ATTR_TASK: opts.task, ATTR_N: plan.space.N, ATTR_FP: plan.fingerprint()}
         for key, value in own.items():
             study.set_user_attr(key, value)
     elif attrs[ATTR_FP] != plan.fingerprint():
@@ -505,8 +520,9 @@ def recover(study, me: str) -> list[int]:
             lost.append(t.number)
     with _no_experimental_warnings():
         fail_stale_trials(study)  # other hosts' drivers: no heartbeat for STALE_S; requeues too
-    failed = {t.number for t in study.get_trials(deepcopy=False, states=(TrialState.FAIL,))}
-    lost += [t.number for t in running if t.number in failed and t.number not in lost]
+    waiting = study.get_trials(deepcopy=False, states=(TrialState.WAITING,))
+    requeued = {t.user_attrs.get(ATTR_RETRY_OF) for t in waiting}
+    lost += [t.number for t in running if t.number in requeued and t.number not in lost]
     return sorted(lost)
 
 
@@ -647,7 +663,11 @@ class _Search:
         """spec trial_id -> numbers of the trials waiting for it (a spec runs once)."""
         self.cache = _seed_cache(study)
         self.ran = self.failed = 0
+        self.lost: list[int] = []
+        """Trials of lost drivers this invocation failed and re-enqueued."""
         self.bar = None
+        self._round = (0, 0)
+        """(ran, failed) when the current round began."""
         self._stop = threading.Event()
         threading.Thread(
             target=self._beat, name="anchorsweep-search-heartbeat", daemon=True
@@ -706,7 +726,7 @@ class _Search:
 
         while True:
             missing = self.opts.trials - _count(self.study, *HELD)
-            if missing <= 0:
+            if missing <= 0 or self._failing():
                 return
             todo = [spec for _ in range(min(missing, self.batch)) for spec in self._ask()]
             yield from plan_cohorts(todo, self.cluster.device, 1, self.capacity)
@@ -758,6 +778,11 @@ class _Search:
         self.failed += 1
         self._progress()
 
+    def _failing(self) -> bool:
+        """A batch of this round's trials failed and none completed: asking more would fail
+        them too (the trial code is seeded), so the round stops."""
+        return self.failed - self._round[1] >= self.batch and self.ran == self._round[0]
+
     def _progress(self) -> None:
         if self.bar is not None:
             self.bar.set(_count(self.study, "COMPLETE"), self.failed)
@@ -771,7 +796,8 @@ class _Search:
         while True:
             lost = recover(self.study, self.me)
             if lost:
-                print(f"re-enqueued lost trials {lost}", file=sys.stderr)
+                self.lost += lost
+                print(f"re-enqueued lost trials {lost}", file=sys.stderr, flush=True)
             complete, held = _count(self.study, "COMPLETE"), _count(self.study, *HELD)
             bar.set(complete, self.failed)
             if complete >= self.opts.trials:
@@ -779,10 +805,10 @@ class _Search:
             if held >= self.opts.trials:  # other live drivers hold the rest
                 time.sleep(POLL_S)
                 continue
-            ran, failed = self.ran, self.failed
+            self._round = (self.ran, self.failed)
             for outcome in run_cohorts(self._cohorts(), self.cluster, self.cluster.slots):
                 self._on_outcome(outcome)
-            if self.failed > failed and self.ran == ran:
+            if self.failed > self._round[1] and self.ran == self._round[0]:
                 return False
 
     def close(self) -> None:
@@ -1046,8 +1072,9 @@ def write_search_report(study, opts: SearchOptions, storage) -> tuple[Path, list
         "interval over trials. Grid: analysis.kstar on a sweep's reports/<sweep>/results.jsonl "
         "with the same fixed settings. Theory: analysis.theory.k_star with C = c = 1, a scale "
         "rather than a prediction (the success threshold and constants are not in it).",
-        "![K*](kstar.png)",
     ]
+    if rows:
+        text.append("![K*](kstar.png)")
     if _count(study, "COMPLETE"):
         text += ["## Best trial", _best_table(study)]
         _write_trials_csv(study, folder / "trials.csv")
@@ -1100,7 +1127,6 @@ def run_search(opts: SearchOptions) -> SearchSummary:
     parent = _start_parent(store, opts, me)
     status, search = "KILLED", None  # stays KILLED on KeyboardInterrupt / SIGTERM
     try:
-        lost = recover(study, me)
         reconcile_runs(store, study, me)
         with ray_cluster(opts.num_cpus) as cluster:
             search = _Search(opts, study, storage, store, parent, cluster, me)
@@ -1119,7 +1145,7 @@ def run_search(opts: SearchOptions) -> SearchSummary:
             opts.trials,
             search.ran,
             search.failed,
-            tuple(lost),
+            tuple(search.lost),
             reached,
             folder,
             tuple(rows),
@@ -1258,23 +1284,3 @@ def add_search_commands(subparsers) -> None:
     )
     u.add_argument("--port", type=int, default=DEFAULT_UI_PORT)
     u.set_defaults(func=cmd_optuna_ui)
-
-
-class _Parser(argparse.ArgumentParser):
-    """A bad flag is one line and exit code 2, like every other bad input."""
-
-    def error(self, message: str) -> None:
-        sys.stderr.write(f"error: {self.prog}: {message}\n")
-        raise SystemExit(2)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """`python -m orchestrator.search search|optuna-ui ...`, until cli.py registers them."""
-    parser = _Parser(prog="python -m orchestrator.search")
-    add_search_commands(parser.add_subparsers(dest="command", required=True, parser_class=_Parser))
-    args = parser.parse_args(argv)
-    return args.func(args)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -140,7 +140,10 @@ class SearchSpace:
 
 @dataclass(frozen=True)
 class Objective:
-    """What a trial maximises: sum_i weights[i] * S@i, each S@i averaged over the seeds."""
+    """What a trial maximises: sum_i w_i S@i / sum_i w_i, each S@i averaged over the seeds.
+
+    Weights stay unnormalised (mean: 1, 1, 1), so equal success counts give bit-equal values
+    and ties between trials stay ties rather than rounding noise."""
 
     name: str
     weights: tuple[float, float, float]
@@ -152,16 +155,17 @@ class Objective:
         if weights is not None and name != "weighted":
             raise ValueError("weights apply to the 'weighted' objective only")
         if name == "mean":
-            return cls(name, (1 / 3, 1 / 3, 1 / 3))
+            return cls(name, (1.0, 1.0, 1.0))
         if name == "s3":
             return cls(name, (0.0, 0.0, 1.0))
         w = tuple(float(x) for x in (weights if weights is not None else REGION_AREAS))
         if len(w) != 3 or min(w) < 0 or sum(w) <= 0:
             raise ValueError(f"weights: need three values >= 0 with a positive sum, got {w}")
-        return cls(name, tuple(x / sum(w) for x in w))
+        return cls(name, w)
 
     def value(self, metrics: Mapping[str, float]) -> float:
-        return float(sum(w * float(metrics[key]) for w, key in zip(self.weights, REGION_KEYS)))
+        total = sum(w * float(metrics[key]) for w, key in zip(self.weights, REGION_KEYS))
+        return float(total / sum(self.weights))
 
 
 def merge(base: Mapping[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
@@ -199,14 +203,16 @@ class SearchPlan:
         return [TrialSpec(**fields, seed=s) for s in self.seeds]
 
     def describe(self) -> dict[str, Any]:
-        """Everything that gives a trial's value its meaning (JSON-able)."""
-        return {
+        """Everything that gives a trial's value its meaning, as the JSON a study stores (tuples
+        become lists, so a stored copy compares equal to a fresh one)."""
+        plain = {
             "version": SPACE_VERSION,
             "space": asdict(self.space),
-            "fixed": json.loads(json.dumps(dict(self.fixed))),
+            "fixed": dict(self.fixed),
             "objective": asdict(self.objective),
-            "seeds": list(self.seeds),
+            "seeds": self.seeds,
         }
+        return json.loads(json.dumps(plain))
 
     def fingerprint(self) -> str:
         return _digest(self.describe())

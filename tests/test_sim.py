@@ -7,10 +7,11 @@ import torch
 
 from sim.dataset import Demos, collect
 from sim.env import ACTION_DIM, OBS_DIM, TabletopEnv, make_model
-from sim.evaluate import evaluate, wilson_interval
+from sim.evaluate import evaluate
 from sim.expert import ScriptedExpert
 from sim.layouts import LAYOUTS, fill_distance, layout
 from sim.regions import REGION_FRACTIONS, in_region, region_bounds, sample_region
+from sim.stats import wilson_interval
 from sim.tasks import TASK_NAMES, get_task
 from sim.workspace import extent, to_unit, to_world
 

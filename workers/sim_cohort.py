@@ -29,7 +29,8 @@ from policies import (
 )
 from sim.dataset import Demos, collect
 from sim.env import OBS_DIM, TabletopEnv
-from sim.evaluate import region_conditions, rollout_policy, wilson_interval
+from sim.evaluate import region_conditions, rollout_policy
+from sim.stats import wilson_interval
 from sim.workspace import to_world
 from workers.allocate import allocate
 from workers.spec import REGION_KEYS, TrialResult, TrialSpec

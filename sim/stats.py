@@ -1,0 +1,26 @@
+"""Success-rate intervals: pure numpy, so analysis/ and workers can use them without physics."""
+
+from __future__ import annotations
+
+import numpy as np
+
+Z_95 = 1.959963984540054
+"""Two-sided 95 % standard-normal quantile."""
+
+
+def wilson_interval(successes: float, n: int, z: float = Z_95) -> tuple[float, float]:
+    """Wilson score interval for a binomial rate successes / n; (0, 1) when n = 0.
+
+    Unlike the normal interval it stays inside [0, 1] and is not degenerate at 0 or n successes,
+    which matters for success rates near 1 measured on a few hundred episodes.
+    """
+    if n <= 0:
+        return 0.0, 1.0
+    p = successes / n
+    denom = 1 + z**2 / n
+    centre = (p + z**2 / (2 * n)) / denom
+    half = z * np.sqrt(p * (1 - p) / n + z**2 / (4 * n**2)) / denom
+    # At 0 or n successes the bound is exactly 0 or 1; rounding must not move it off.
+    lo = 0.0 if successes <= 0 else float(max(0.0, centre - half))
+    hi = 1.0 if successes >= n else float(min(1.0, centre + half))
+    return lo, hi
