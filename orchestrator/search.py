@@ -1184,18 +1184,14 @@ def _interrupt(signum, frame) -> None:
 
 
 def cmd_search(args: argparse.Namespace) -> int:
+    """Bad input and interrupts propagate to orchestrator.cli.main, which turns them into exit
+    codes 2 and 130 like every other command."""
     previous = None
     try:
         opts = options_from_args(args)
         if threading.current_thread() is threading.main_thread():
             previous = signal.signal(signal.SIGTERM, _interrupt)
         summary = run_search(opts)
-    except BadInput as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted: rerun the same command to resume", file=sys.stderr)
-        return 130
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
