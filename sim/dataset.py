@@ -81,19 +81,6 @@ class Demos:
                 meta=meta,
             )
 
-    @staticmethod
-    def concat(parts: list[Demos]) -> Demos:
-        t = max(p.obs.shape[1] for p in parts)
-
-        def pad(a):
-            return np.pad(a, ((0, 0), (0, t - a.shape[1]), (0, 0)))
-
-        return Demos(
-            np.concatenate([pad(p.obs) for p in parts]), np.concatenate([pad(p.actions) for p in parts]),
-            *(np.concatenate([getattr(p, k) for p in parts]) for k in ("lengths", "conditions", "placed", "success", "attempts")),
-            meta=dict(parts[0].meta),
-        )  # fmt: skip
-
 
 def _seed(*parts) -> int:
     """A 63-bit seed from any hashable parts, stable across processes (unlike hash())."""

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from sim.dataset import Demos, collect
-from sim.env import ACTION_DIM, OBS_DIM, TabletopEnv, make_model
+from sim.env import ACTION_DIM, OBS_DIM, OBS_LAYOUT, TabletopEnv, make_model
 from sim.evaluate import evaluate
 from sim.expert import ScriptedExpert
 from sim.layouts import LAYOUTS, fill_distance, layout
@@ -234,3 +234,16 @@ def test_expert_handles_yaw_conditions(task):
     demos = collect(task, p, 0.0, seed=0, max_attempts=1)
     assert demos.success.mean() >= 0.95
     assert demos.conditions.shape == (32, 3)
+
+
+def test_perception_noise_moves_only_the_reported_object_pose():
+    env = TabletopEnv("stack", 2, obs_noise=0.01)
+    obs = env.reset(np.repeat(CENTRE, 2, axis=0), seed=4)
+    names = [name for name, _ in OBS_LAYOUT]
+    start = sum(size for _, size in OBS_LAYOUT[: names.index("object_pos")])
+    reported = obs[:, start : start + 3]
+    true = env.object_pos
+    offset = (reported - true).norm(dim=1)
+    assert (offset > 1e-4).all() and (offset < 0.06).all()
+    assert not torch.equal(reported[0], reported[1])
+    np.testing.assert_allclose(true[:, :2].numpy(), np.repeat(CENTRE, 2, axis=0), atol=1e-6)
