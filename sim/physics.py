@@ -24,6 +24,8 @@ import warp as wp
 
 from sim.model import HOME_QPOS
 
+CUDA_GRAPH = os.environ.get("ANCHORSWEEP_CUDA_GRAPH", "1") == "1"
+"""Replay the captured substep graph on CUDA (ANCHORSWEEP_CUDA_GRAPH=0: launch kernel by kernel)."""
 NCONMAX = 48
 """Contacts per world: pads-object, pads-table and object-table/fixture boxes give at most ~30."""
 NJMAX = 4 * NCONMAX + 16
@@ -103,7 +105,7 @@ class WarpPhysics:
     def step(self):
         """Advances every world by `substeps` physics steps with the current ctrl."""
         with self._scope():
-            if self.wp_device.is_cuda:
+            if self.wp_device.is_cuda and CUDA_GRAPH:
                 if self._graph is None:
                     with wp.ScopedCapture() as capture:
                         self._substeps_and_jac()
