@@ -30,6 +30,16 @@ _CPU_TRAIN = {
     "stage2_steps": 1000,
 }
 
+_STACK = {
+    "kind": "sim",
+    "task": "stack",
+    "method": "aca",
+    "N": 100,
+    "K": 6,
+    "layout": "center_rect",
+}
+"""The Panda stack trial every sim base starts from."""
+
 BASES: tuple[Base, ...] = (
     _base(
         "surrogate",
@@ -45,34 +55,19 @@ BASES: tuple[Base, ...] = (
     _base(
         "franka_stack",
         "Panda stack task at the DESIGN defaults (GPU-sized training and evaluation).",
-        kind="sim",
-        task="stack",
-        method="aca",
-        N=100,
-        K=6,
-        layout="center_rect",
+        **_STACK,
     ),
     _base(
         "franka_stack_cpu",
         "Panda stack sized for the 2-core CPU machine (what `make sweep` runs).",
-        kind="sim",
-        task="stack",
-        method="aca",
-        N=100,
-        K=6,
-        layout="center_rect",
+        **_STACK,
         train=_CPU_TRAIN,
         eval={"episodes_per_region": 16},
     ),
     _base(
         "franka_debug",
         "The smallest sim trial that still runs every stage (smoke tests, not science).",
-        kind="sim",
-        task="stack",
-        method="aca",
-        N=20,
-        K=2,
-        layout="center_rect",
+        **{**_STACK, "N": 20, "K": 2},
         train={"hidden": 32, "depth": 1, "stage1_steps": 20, "warmup_steps": 0, "stage2_steps": 10},
         eval={"episodes_per_region": 8},
     ),
