@@ -15,6 +15,7 @@ import mujoco
 import numpy as np
 import torch
 
+import sim.physics
 from bench.common import write
 from sim.env import TabletopEnv, make_model
 from sim.expert import ScriptedExpert
@@ -35,25 +36,39 @@ def c_mujoco_baseline(seconds: float = 3.0) -> float:
     return n / (time.perf_counter() - t0)
 
 
-def expert_loop(W: int, device: str, backend: str, control_steps: int) -> dict:
+def _sync(device: str) -> None:
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+
+
+def expert_loop(
+    W: int, device: str, backend: str, control_steps: int, loop: str = "expert", graph: bool = True
+) -> dict:
+    """loop 'expert': expert + IK + physics every control step; 'physics': the physics substeps
+    alone with the control held, which shows what the control loop around them costs."""
+    sim.physics.CUDA_GRAPH = graph
     t0 = time.perf_counter()
     env = TabletopEnv("stack", W, device=device, backend=backend)
     env.reset(to_world(np.random.default_rng(0).random((W, 2))))
     expert = ScriptedExpert(env, 0.5, np.arange(W))
-    env.step(expert.act())  # first step: kernel compile (and graph capture on CUDA)
-    if device.startswith("cuda"):
-        torch.cuda.synchronize()
+    # The first two steps: kernel compile, then graph capture on CUDA.
+    for _ in range(2):
+        env.step(expert.act())
+    _sync(device)
     setup = time.perf_counter() - t0
     t0 = time.perf_counter()
     for _ in range(control_steps):
-        env.step(expert.act())
-    if device.startswith("cuda"):
-        torch.cuda.synchronize()
+        if loop == "expert":
+            env.step(expert.act())
+        else:
+            env.physics.step()
+    _sync(device)
     dt = time.perf_counter() - t0
     sub = env.physics.substeps
     return {
-        "W": W, "backend": backend, "setup_s": setup,
-        "control_steps_per_s": W * control_steps / dt, "world_steps_per_s": W * control_steps * sub / dt,
+        "W": W, "backend": backend, "loop": loop, "cuda_graph": env.physics.graph_captured,
+        "setup_s": setup, "control_steps_per_s": W * control_steps / dt,
+        "world_steps_per_s": W * control_steps * sub / dt,
     }  # fmt: skip
 
 
@@ -63,8 +78,10 @@ def cold_compile_s(W: int, device: str) -> float:
     with tempfile.TemporaryDirectory() as cache:
         out = subprocess.run(
             [sys.executable, "-c", code], env={**os.environ, "WARP_CACHE_PATH": cache},
-            capture_output=True, text=True, check=True,
+            capture_output=True, text=True,
         )  # fmt: skip
+    if out.returncode:
+        raise RuntimeError(f"cold-compile run failed ({out.returncode}):\n{out.stderr[-4000:]}")
     return float(out.stdout.strip().splitlines()[-1])
 
 
@@ -80,19 +97,28 @@ def main() -> None:
     cold = cold_compile_s(worlds[0], device)
     warm = expert_loop(worlds[0], device, "warp", 1)["setup_s"]
     base = c_mujoco_baseline()
-    rows = [expert_loop(w, device, "warp", args.control_steps) for w in worlds]
-    if not gpu:
-        rows += [expert_loop(w, device, "mujoco", args.control_steps) for w in worlds]
+    steps = args.control_steps
+    rows = [expert_loop(w, device, "warp", steps) for w in worlds]
+    if gpu:
+        # Before/after for the graph, and the physics alone, at the largest W.
+        rows += [
+            expert_loop(worlds[-1], device, "warp", steps, graph=False),
+            expert_loop(worlds[-1], device, "warp", steps, loop="physics"),
+            expert_loop(worlds[-1], device, "warp", steps, loop="physics", graph=False),
+        ]
+    else:
+        rows += [expert_loop(w, device, "mujoco", steps) for w in worlds]
     print(
         f"device {device}; C MuJoCo single thread: {base:,.0f} steps/s; Warp compile cold {cold:.1f} s, warm {warm:.1f} s"
     )
     print(
-        f"{'backend':>8} {'W':>6} {'world-steps/s':>15} {'control steps/s':>16} {'x C MuJoCo':>11}"
+        f"{'backend':>8} {'loop':>8} {'graph':>5} {'W':>6} {'world-steps/s':>15} {'control steps/s':>16} {'x C MuJoCo':>11}"
     )
     for r in rows:
         r["x_c_mujoco"] = r["world_steps_per_s"] / base
+        graph = "yes" if r["cuda_graph"] else "no"
         print(
-            f"{r['backend']:>8} {r['W']:>6} {r['world_steps_per_s']:>15,.0f} {r['control_steps_per_s']:>16,.0f} {r['x_c_mujoco']:>11.2f}"
+            f"{r['backend']:>8} {r['loop']:>8} {graph:>5} {r['W']:>6} {r['world_steps_per_s']:>15,.0f} {r['control_steps_per_s']:>16,.0f} {r['x_c_mujoco']:>11.2f}"
         )
     path = write("sim", device, {"c_mujoco_steps_per_s": base, "compile_cold_s": cold, "compile_warm_s": warm,
                                  "rows": rows, "wall_s": time.perf_counter() - t0})  # fmt: skip

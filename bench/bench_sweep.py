@@ -30,6 +30,7 @@ from orchestrator.cohorts import plan_cohorts
 from orchestrator.sweep import SweepOptions, run_sweep
 from orchestrator.sweepfile import load_sweep
 from workers.cohort import pick_device, run_cohort, run_naive
+from workers.spec import TrialSpec
 
 SWEEPS = Path(__file__).resolve().parents[1] / "sweeps"
 
@@ -53,20 +54,39 @@ def _row(path: str, trials: int, wall_s: float) -> dict:
     }
 
 
+def _warm_up(spec: TrialSpec) -> TrialSpec:
+    """The smallest trial of spec's kind that runs every stage: compiles kernels and starts the
+    CUDA context without charging either path for it."""
+    if spec.kind == "surrogate":
+        return spec
+    fields = spec.model_dump(exclude={"N_A", "N_probe", "N_bd", "k"})
+    fields.update(N=10, K=1, train={**fields["train"], "stage1_steps": 5, "warmup_steps": 0,
+                  "stage2_steps": 5}, eval={**fields["eval"], "episodes_per_region": 1})  # fmt: skip
+    return TrialSpec(**fields)
+
+
+def _phases(results) -> dict:
+    """Seconds per phase summed over cohorts (each trial carries its cohort's timings)."""
+    out: dict[str, float] = {}
+    for timings in {tuple(sorted(r.timings.items())) for r in results}:
+        for k, v in timings:
+            if k.endswith("_s"):
+                out[k] = out.get(k, 0.0) + v
+    return out
+
+
 def _naive(specs, device: str) -> dict:
-    run_naive(specs[0], device)  # warm-up
+    run_naive(_warm_up(specs[0]), device)
     start = time.perf_counter()
-    for spec in specs:
-        run_naive(spec, device)
-    return _row("naive", len(specs), time.perf_counter() - start)
+    results = [run_naive(spec, device) for spec in specs]
+    return {**_row("naive", len(specs), time.perf_counter() - start), "phases_s": _phases(results)}
 
 
 def _cohort(specs, device: str) -> dict:
-    run_cohort(specs[:1], device)  # warm-up
+    run_cohort([_warm_up(specs[0])], device)
     start = time.perf_counter()
-    for cohort in plan_cohorts(specs, device):
-        run_cohort(cohort, device)
-    return _row("cohort", len(specs), time.perf_counter() - start)
+    results = [r for cohort in plan_cohorts(specs, device) for r in run_cohort(cohort, device)]
+    return {**_row("cohort", len(specs), time.perf_counter() - start), "phases_s": _phases(results)}
 
 
 def _fresh(fn, *args) -> dict:
@@ -92,19 +112,24 @@ def _print(rows: list[dict], device: str, sweep_name: str) -> None:
         print(
             f"{r['path']:<8} {r['trials']:>7} {r['wall_s']:>9.2f} {r['trials_per_hour']:>12.0f} {speed:>8.1f}"
         )
+        if r.get("phases_s"):
+            print("         " + ", ".join(f"{k[:-2]} {v:.1f} s" for k, v in r["phases_s"].items()))
 
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--kind", choices=("sim", "surrogate"), default=_default_kind())
     p.add_argument("--sweep", type=Path, help="default: the kind's (and device's) bench sweep")
-    p.add_argument("--naive-trials", type=int, help="default: 2 for sim, every trial for surrogate")
+    p.add_argument(
+        "--naive-trials", type=int, help="default: 1 for sim on a GPU, 2 on a CPU, every surrogate"
+    )
     p.add_argument("--no-engine", action="store_true", help="skip the Ray + MLflow row")
     args = p.parse_args(argv)
     device = pick_device()
     sweep = load_sweep(args.sweep or _default_sweep(args.kind, device))
     specs = sweep.specs
-    n_naive = args.naive_trials or (2 if args.kind == "sim" else len(specs))
+    sim_naive = 1 if device.startswith("cuda") else 2
+    n_naive = args.naive_trials or (sim_naive if args.kind == "sim" else len(specs))
     rows = [_fresh(_naive, specs[:n_naive], device), _fresh(_cohort, specs, device)]
     if not args.no_engine:
         rows.append(_engine(sweep))

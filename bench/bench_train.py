@@ -6,7 +6,9 @@
 Each ensemble row times `train_ensemble` with M members (own synthetic dataset and seed each).
 The sequential column is the one-by-one baseline, `train` called per member: it is measured on
 `--sequential-members` members and scaled to M (training time does not depend on the member's
-data), which the JSON records. Writes bench/results/train_cpu.json or train_gpu.json.
+data), which the JSON records. On CUDA every row is timed with each training step replayed as a
+CUDA graph and launched kernel by kernel (`graph` column), in the same run.
+Writes bench/results/train_cpu.json or train_gpu.json.
 """
 
 from __future__ import annotations
@@ -18,7 +20,15 @@ from dataclasses import asdict
 import torch
 
 from bench.common import device_info, write
-from policies import ChunkDataset, Ensemble, PolicyConfig, TrainConfig, train, train_ensemble
+from policies import (
+    ChunkDataset,
+    Ensemble,
+    PolicyConfig,
+    TrainConfig,
+    train,
+    train_ensemble,
+    training,
+)
 
 
 def _datasets(cfg: PolicyConfig, members: int, windows: int) -> list[ChunkDataset]:
@@ -35,7 +45,8 @@ def _timed(fn) -> float:
     return time.perf_counter() - start
 
 
-def _row(cfg, tc, members: int, windows: int, sequential: int, device: str) -> dict:
+def _row(cfg, tc, members: int, windows: int, sequential: int, device: str, graph: bool) -> dict:
+    training.CUDA_GRAPH = graph
     datasets = _datasets(cfg, members, windows)
     seeds = list(range(members))
     ens_s = _timed(lambda: train_ensemble(cfg, tc, datasets, seeds, device=device))
@@ -47,6 +58,7 @@ def _row(cfg, tc, members: int, windows: int, sequential: int, device: str) -> d
     samples = tc.steps * tc.batch_size
     return {
         "members": members,
+        "cuda_graph": graph,
         "ensemble_s": ens_s,
         "ensemble_samples_per_s": members * samples / ens_s,
         "sequential_s": one_s * members,
@@ -82,7 +94,12 @@ def run(args: argparse.Namespace) -> dict:
     # Warm-up run: library initialisation and allocator growth stay out of the timings.
     warm = TrainConfig(steps=3, warmup_steps=0)
     train_ensemble(cfg, warm, _datasets(cfg, 2, 64), [0, 1], device=args.device)
-    rows = [_row(cfg, tc, m, args.windows, args.sequential_members, args.device) for m in members]
+    graphs = (True, False) if on_gpu else (False,)
+    rows = [
+        _row(cfg, tc, m, args.windows, args.sequential_members, args.device, g)
+        for g in graphs
+        for m in members
+    ]
     return {
         "threads": torch.get_num_threads(),
         "policy": asdict(cfg),
@@ -103,11 +120,11 @@ def _print(report: dict, device: str) -> None:
         f"batch {tc['batch_size']}, {tc['steps']} steps"
     )
     print(
-        f"{'M':>5} {'ensemble s':>11} {'samples/s':>11} {'sequential s':>13} {'seq samples/s':>14} {'speedup':>8}"
+        f"{'graph':>5} {'M':>5} {'ensemble s':>11} {'samples/s':>11} {'sequential s':>13} {'seq samples/s':>14} {'speedup':>8}"
     )
     for r in report["rows"]:
         print(
-            f"{r['members']:>5} {r['ensemble_s']:>11.2f} {r['ensemble_samples_per_s']:>11.0f} "
+            f"{'yes' if r['cuda_graph'] else 'no':>5} {r['members']:>5} {r['ensemble_s']:>11.2f} {r['ensemble_samples_per_s']:>11.0f} "
             f"{r['sequential_s']:>13.2f} {r['sequential_samples_per_s']:>14.0f} {r['speedup']:>8.2f}"
         )
 

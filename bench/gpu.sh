@@ -1,16 +1,35 @@
 #!/usr/bin/env bash
-# make bench-gpu: every benchmark in one call on a GPU machine (see bench/README.md for how the
-# wheels get there). Results land in bench/results/*_gpu.json and, on the lent machine, in $OUT.
+# make bench-gpu: the GPU campaign in one go (bench/README.md says how the wheels get there).
+#   1. bench.check_graph: CUDA graph replay equals kernel-by-kernel launches (else graphs off);
+#   2. each of STEPS in order (default: bench_sim bench_train bench_sweep sweeps/anchor_count.yaml):
+#      a bench module, or a sweep file run through the real engine (MLflow in a SQLite store,
+#      report under bench/results/<sweep>/), each timed into bench/results/steps_gpu.txt.
+# GPU utilisation and memory are sampled every 2 s into bench/results/gpu_util.log, and
+# everything lands in bench/results/gpu_campaign.tgz (and in $OUT on the lent machine).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-python3}
-nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
-( while sleep 2; do nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv,noheader,nounits; done ) > bench/results/gpu_util.log 2>&1 &
+R=bench/results
+mkdir -p "$R"
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$R/gpu_info.txt"
+nvidia-smi --query-gpu=timestamp,utilization.gpu,memory.used --format=csv,nounits -l 2 > "$R/gpu_util.log" 2>&1 &
 mon=$!
-for b in ${BENCHES:-bench_sim bench_train bench_sweep}; do
-    echo "== $b"
-    timeout "${BENCH_TIMEOUT:-300}" $PY -m bench.$b ${BENCH_ARGS:-} || echo "$b exited $?"
+stamp() { echo "== $(date +%T) $*"; }
+stamp check_graph
+$PY -m bench.check_graph || { echo "CUDA graphs off for this campaign"; export ANCHORSWEEP_CUDA_GRAPH=0; }
+for step in ${STEPS:-bench_sim bench_train bench_sweep sweeps/anchor_count.yaml}; do
+    stamp "$step"
+    start=$SECONDS
+    if [[ $step == *.yaml ]]; then
+        timeout "${STEP_TIMEOUT:-1200}" $PY -m orchestrator sweep "$step" \
+            --tracking-uri "sqlite:///$R/mlflow_gpu.db" --reports-dir "$R" || echo "$step exited $?"
+    else
+        timeout "${STEP_TIMEOUT:-1200}" $PY -m "bench.$step" || echo "$step exited $?"
+    fi
+    echo "$step wall $((SECONDS - start)) s" | tee -a "$R/steps_gpu.txt"
 done
+stamp done
 kill $mon 2>/dev/null
-[ -n "${OUT:-}" ] && cp bench/results/*_gpu.json bench/results/gpu_util.log "$OUT"/ 2>/dev/null
+tar czf "$R/gpu_campaign.tgz" -C "$R" --exclude gpu_campaign.tgz .
+[ -n "${OUT:-}" ] && cp "$R/gpu_campaign.tgz" "$OUT"/
 exit 0

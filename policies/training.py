@@ -8,6 +8,7 @@ compares against is this same loop called M times.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -20,6 +21,8 @@ from policies.flow_matching import sample_time
 from policies.model import Trainable, streams
 from policies.policy import Ensemble, FlowPolicy
 
+CUDA_GRAPH = os.environ.get("ANCHORSWEEP_CUDA_GRAPH", "1") == "1"
+"""Replay each training step as a CUDA graph on CUDA (ANCHORSWEEP_CUDA_GRAPH=0: eager)."""
 DRAW_BLOCK = 32
 """Steps of minibatch indices, times and noise drawn per generator call. Fixed (never derived
 from M) so that every member's random stream is the same whatever ensemble it trains in."""
@@ -56,20 +59,68 @@ class StackedAdam:
     force one learning rate on every member, and members may follow different schedules."""
 
     def __init__(self, params: list[Tensor], betas=(0.9, 0.999), eps: float = 1e-8) -> None:
-        self.params, self.betas, self.eps, self.t = params, betas, eps, 0
+        self.params, self.betas, self.eps = params, betas, eps
+        # The step count lives on the device, so a captured step reads the current count.
+        self.t = torch.zeros((), dtype=torch.float64, device=params[0].device)
         self.m = [torch.zeros_like(p) for p in params]
         self.v = [torch.zeros_like(p) for p in params]
 
     @torch.no_grad()
     def step(self, grads: Sequence[Tensor], lr: Tensor) -> None:
         """grads like params; lr (M,)."""
-        self.t += 1
+        self.t.add_(1)
         (b1, b2), t = self.betas, self.t
         for p, g, m, v in zip(self.params, grads, self.m, self.v, strict=True):
             m.lerp_(g, 1 - b1)
             v.mul_(b2).addcmul_(g, g, value=1 - b2)
             denom = (v / (1 - b2**t)).sqrt_().add_(self.eps)
             p.sub_(lr.view(-1, *[1] * (p.dim() - 1)) / (1 - b1**t) * m / denom)
+
+
+class _Step:
+    """One optimizer step of every member: (idx (M, B), t (M, B), noise (M, B, H, A), lr (M,))
+    -> per-member loss (M,). On CUDA the step (some hundred small kernels, bound by their launch
+    cost) is captured in a CUDA graph after WARMUP eager steps and replayed from then on."""
+
+    WARMUP = 3
+
+    def __init__(self, ens: Ensemble, params: list[Tensor], data: _StackedData) -> None:
+        self.ens, self.params, self.data = ens, params, data
+        self.adam = StackedAdam(params)
+        self.rows = torch.arange(ens.size, device=ens.device)[:, None]
+        self.graph = ens.device.type == "cuda" and CUDA_GRAPH
+        self._calls, self._graph, self._static = 0, None, None
+
+    def _eager(self, idx: Tensor, t: Tensor, noise: Tensor, lr: Tensor) -> Tensor:
+        d = self.data
+        loss = self.ens.normalised_loss(d.obs[self.rows, idx], d.actions[self.rows, idx], t, noise)
+        per_member = loss.mean(dim=(1, 2))  # (M,)
+        grads = torch.autograd.grad(per_member.sum(), self.params)
+        self.adam.step(grads, lr)
+        return per_member.detach()
+
+    def __call__(self, *inputs: Tensor) -> Tensor:
+        if not self.graph:
+            return self._eager(*inputs)
+        self._calls += 1
+        if self._calls <= self.WARMUP:
+            # Real training steps, on a side stream as torch asks of the steps before a capture.
+            main = torch.cuda.current_stream(self.ens.device)
+            side = torch.cuda.Stream(self.ens.device)
+            side.wait_stream(main)
+            with torch.cuda.stream(side):
+                out = self._eager(*inputs)
+            main.wait_stream(side)
+            return out
+        if self._graph is None:
+            self._static = [x.clone() for x in inputs]
+            self._graph = torch.cuda.CUDAGraph()
+            with torch.cuda.graph(self._graph):
+                self._out = self._eager(*self._static)
+        for buf, x in zip(self._static, inputs, strict=True):
+            buf.copy_(x)
+        self._graph.replay()
+        return self._out
 
 
 @dataclass(frozen=True)
@@ -175,24 +226,18 @@ def train_ensemble(
     _check_inputs(cfg, tcs, datasets, seeds, init)
     ens = _start(cfg, datasets, seeds, init, trainable, lora).to(device)
     data = _stack_data(ens, datasets)
-    params = ens.set_trainable(trainable)
-    adam = StackedAdam(params)
+    step_fn = _Step(ens, ens.set_trainable(trainable), data)
     steps, B = tcs[0].steps, tcs[0].batch_size
     lrs = torch.tensor([[lr_at(t, s) for t in tcs] for s in range(steps)], device=ens.device)
     gens = [torch.Generator(ens.device).manual_seed(streams(s).data) for s in seeds]
-    rows = torch.arange(ens.size, device=ens.device)[:, None]
     losses = torch.zeros(steps, ens.size, device=ens.device)
     for step in range(steps):
         if step % DRAW_BLOCK == 0:
             n = min(DRAW_BLOCK, steps - step)
             block = _draw(gens, data.sizes, n, (B, cfg.horizon, cfg.action_dim))
         idx, t, noise = (x[step % DRAW_BLOCK] for x in block)
-        loss = ens.normalised_loss(data.obs[rows, idx], data.actions[rows, idx], t, noise)
-        per_member = loss.mean(dim=(1, 2))  # (M,)
-        grads = torch.autograd.grad(per_member.sum(), params)
-        adam.step(grads, lrs[step])
         # Kept on the device: reading it every step would be a CPU-GPU sync point.
-        losses[step] = per_member.detach()
+        losses[step] = step_fn(idx, t, noise, lrs[step])
     ens.requires_grad_(False)
     return EnsembleTrainResult(ens, losses.T.cpu())
 

@@ -103,23 +103,30 @@ def rollout_expert(env: TabletopEnv, placed: np.ndarray, sigma: np.ndarray, seed
     """One batched expert episode per world; returns (obs (W,T,D), actions (W,T,7), lengths, success)."""
     env.reset(placed)
     expert = ScriptedExpert(env, sigma, seeds)
-    w, steps = env.nworld, env.max_steps
-    obs = torch.zeros(w, steps, OBS_DIM)
-    acts = torch.zeros(w, steps, 7)
-    lengths = torch.zeros(w, dtype=torch.long)
-    done = torch.zeros(w, dtype=torch.bool, device=env.device)
+    w, steps, dev = env.nworld, env.max_steps, env.device
+    # Recorded on the env's device and copied once at the end: a copy per step would make the
+    # host wait for the GPU every control step.
+    obs = torch.zeros(w, steps, OBS_DIM, device=dev)
+    acts = torch.zeros(w, steps, 7, device=dev)
+    lengths = torch.zeros(w, dtype=torch.long, device=dev)
+    done = torch.zeros(w, dtype=torch.bool, device=dev)
     o = env.observe()
     for t in range(steps):
         a = expert.act()
-        live = (~done).cpu()
-        obs[live, t], acts[live, t] = o[~done].cpu(), a[~done].cpu()
+        live = ~done
+        obs[:, t] = torch.where(live[:, None], o, 0.0)
+        acts[:, t] = torch.where(live[:, None], a, 0.0)
         lengths += live.long()
         r = env.step(a)
         o, done = r.obs, done | r.done
         if bool(done.all()):
             break
     env.check_overflow()
-    return obs.numpy(), acts.numpy(), lengths.numpy(), r.success.cpu().numpy()
+    t = int(lengths.max())
+    return (
+        obs[:, :t].cpu().numpy(), acts[:, :t].cpu().numpy(), lengths.cpu().numpy(),
+        r.success.cpu().numpy(),
+    )  # fmt: skip
 
 
 def collect(

@@ -247,8 +247,11 @@ class TabletopEnv:
         err = (torch.cat([dpos, drot], dim=1) + FEEDBACK_GAIN * gap)[:, :, None]
         jac = torch.cat([self.physics.jacp, self.physics.jacr], dim=1)[:, :, self._arm_v].float()
         eye6 = torch.eye(6, device=self.device).expand(len(jac), 6, 6)
-        pinv = jac.transpose(1, 2) @ torch.linalg.solve(
-            jac @ jac.transpose(1, 2) + IK_DAMPING**2 * eye6, eye6
+        # solve_ex: the damped matrix is positive definite, and skipping solve's error check
+        # spares a host synchronisation per control step on CUDA.
+        pinv = (
+            jac.transpose(1, 2)
+            @ torch.linalg.solve_ex(jac @ jac.transpose(1, 2) + IK_DAMPING**2 * eye6, eye6)[0]
         )
         null = torch.eye(7, device=self.device) - pinv @ jac
         pull = NULLSPACE_GAIN * (self._q_home - self.arm_q)

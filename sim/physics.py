@@ -13,6 +13,7 @@ site_xmat (W, nsite, 9 or 3x3), jacp / jacr (W, 3, nv) of the TCP, and step / fo
 
 from __future__ import annotations
 
+import contextlib
 import os
 from concurrent.futures import ThreadPoolExecutor
 
@@ -74,17 +75,25 @@ class WarpPhysics:
         self.site_xpos, self.site_xmat = t(self.d.site_xpos), t(self.d.site_xmat)
         self.jacp, self.jacr = t(self._jacp), t(self._jacr)
         self._graph = None
-        # Warp launches on torch's stream, so the torch writes of ctrl and reads of qpos order
-        # with the physics without any host synchronisation.
-        self._stream = (
-            wp.stream_from_torch(torch.cuda.current_stream()) if self.wp_device.is_cuda else None
-        )
+        # Warp runs on a stream it created: torch's default stream is CUDA's legacy stream, which
+        # cannot be captured (Warp raises "unknown stream" at capture_begin).
+        self._stream = wp.Stream(self.wp_device) if self.wp_device.is_cuda else None
+        self._torch_stream = wp.stream_to_torch(self._stream) if self._stream else None
         self.forward()
 
+    @contextlib.contextmanager
     def _scope(self):
+        """Warp work on this device; on CUDA ordered after and before torch's current stream by
+        events, so torch's writes of ctrl and reads of qpos need no host synchronisation."""
         if self._stream is None:
-            return wp.ScopedDevice(self.wp_device)
-        return wp.ScopedStream(self._stream)
+            with wp.ScopedDevice(self.wp_device):
+                yield
+            return
+        torch_stream = torch.cuda.current_stream(self.torch_device)
+        self._torch_stream.wait_stream(torch_stream)
+        with wp.ScopedStream(self._stream):
+            yield
+        torch_stream.wait_stream(self._torch_stream)
 
     def _substeps_and_jac(self):
         for _ in range(self.substeps):
@@ -105,14 +114,21 @@ class WarpPhysics:
     def step(self):
         """Advances every world by `substeps` physics steps with the current ctrl."""
         with self._scope():
-            if self.wp_device.is_cuda and CUDA_GRAPH:
-                if self._graph is None:
-                    with wp.ScopedCapture() as capture:
-                        self._substeps_and_jac()
-                    self._graph = capture.graph
+            if self._graph is not None:
                 wp.capture_launch(self._graph)
-            else:
-                self._substeps_and_jac()
+                return
+            # The first step runs kernel by kernel, which loads every module before the capture
+            # (a capture only records: the graph's first replay is the second step).
+            self._substeps_and_jac()
+            if self.wp_device.is_cuda and CUDA_GRAPH:
+                with wp.ScopedCapture() as capture:
+                    self._substeps_and_jac()
+                self._graph = capture.graph
+
+    @property
+    def graph_captured(self) -> bool:
+        """Whether `step` replays a CUDA graph (true on CUDA after the first step)."""
+        return self._graph is not None
 
     def forward(self):
         """Recomputes derived quantities (positions, Jacobian) after the state was written."""
@@ -148,6 +164,7 @@ class MujocoPhysics:
     """W worlds of one MjModel in C MuJoCo (CPU only), same interface as WarpPhysics."""
 
     name = "mujoco"
+    graph_captured = False
 
     def __init__(self, mjm: mujoco.MjModel, nworld: int, substeps: int, device: str = "cpu"):
         if device != "cpu":

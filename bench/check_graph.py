@@ -1,0 +1,101 @@
+"""CUDA graphs on this GPU: does replaying them compute what launching kernel by kernel does?
+
+    python -m bench.check_graph      # CUDA only; bench/gpu.sh runs it first
+
+Two checks, each run twice from the same start, once with graphs and once without:
+- sim: `stack` under the expert (IK in the loop) for 30 control steps in W = 64 worlds; the
+  physics substeps replay one captured Warp graph. Compares qpos.
+- training: 60 Stage-1 steps of an ensemble of 4; each step replays one captured torch graph.
+  Compares every loss and parameter.
+Exits 1 (and says which) when a capture fails or the results differ, so the caller can fall back
+to ANCHORSWEEP_CUDA_GRAPH=0. Writes bench/results/graph_check_gpu.json.
+"""
+
+from __future__ import annotations
+
+import sys
+import traceback
+
+import numpy as np
+import torch
+
+import sim.physics
+from bench.common import write
+from policies import ChunkDataset, PolicyConfig, TrainConfig, train_ensemble, training
+from sim.env import TabletopEnv
+from sim.expert import ScriptedExpert
+from sim.workspace import to_world
+
+SIM_TOL = 1e-4
+"""qpos tolerance (rad or m): graph replay runs the same kernels in the same order."""
+TRAIN_RTOL = 1e-4
+
+
+def _sim(graph: bool, worlds: int = 64, steps: int = 30) -> tuple[np.ndarray, bool]:
+    sim.physics.CUDA_GRAPH = graph
+    env = TabletopEnv("stack", worlds, device="cuda")
+    env.reset(to_world(np.random.default_rng(0).random((worlds, 2))))
+    expert = ScriptedExpert(env, 0.5, np.arange(worlds))
+    for _ in range(steps):
+        env.step(expert.act())
+    return env.physics.qpos.cpu().numpy(), env.physics.graph_captured
+
+
+def _train(graph: bool) -> tuple[np.ndarray, list[np.ndarray]]:
+    training.CUDA_GRAPH = graph
+    cfg = PolicyConfig(obs_dim=33)
+    gen = torch.Generator().manual_seed(0)
+    data = [
+        ChunkDataset(torch.randn(300, 33, generator=gen), torch.randn(300, 16, 7, generator=gen))
+        for _ in range(4)
+    ]
+    res = train_ensemble(
+        cfg, TrainConfig(steps=60, warmup_steps=10), data, [0, 1, 2, 3], device="cuda"
+    )
+    return res.losses.numpy(), [p.detach().cpu().numpy() for p in res.ensemble.parameters()]
+
+
+def _check(name: str, fn) -> dict:
+    try:
+        return {"name": name, **fn()}
+    except Exception as exc:  # noqa: BLE001 - the report says what failed and how
+        traceback.print_exc()
+        return {"name": name, "ok": False, "error": f"{type(exc).__name__}: {exc}"}
+
+
+def check_sim() -> dict:
+    eager, _ = _sim(False)
+    again, _ = _sim(False)
+    replay, captured = _sim(True)
+    # Contact solving may sum in a different order run to run: the graph may differ from an
+    # eager run by no more than a second eager run does (or by SIM_TOL, whichever is larger).
+    repeat = float(np.abs(again - eager).max())
+    diff = float(np.abs(replay - eager).max())
+    ok = captured and diff <= max(SIM_TOL, 10 * repeat)
+    return {"ok": ok, "captured": captured, "max_abs_qpos_diff": diff, "eager_repeat_diff": repeat}
+
+
+def check_train() -> dict:
+    loss_e, params_e = _train(False)
+    loss_g, params_g = _train(True)
+    loss_rel = float(np.abs(loss_g - loss_e).max() / np.abs(loss_e).max())
+    param_rel = max(
+        float(np.abs(a - b).max() / max(np.abs(a).max(), 1e-12)) for a, b in zip(params_e, params_g)
+    )
+    ok = loss_rel < TRAIN_RTOL and param_rel < TRAIN_RTOL
+    return {"ok": ok, "max_rel_loss_diff": loss_rel, "max_rel_param_diff": param_rel}
+
+
+def main() -> int:
+    if not torch.cuda.is_available():
+        print("check_graph: no CUDA device here; CUDA graphs exist only on a GPU")
+        return 2
+    rows = [_check("sim", check_sim), _check("train", check_train)]
+    for r in rows:
+        print(r)
+    write("graph_check", "cuda", {"checks": rows})
+    return 0 if all(r["ok"] for r in rows) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
