@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import platform
 import subprocess
 from importlib import metadata
@@ -20,20 +21,21 @@ def device_info(device: str) -> dict:
         if device.startswith("cuda")
         else platform.processor() or platform.machine()
     )
-    try:
-        commit = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
-        ).stdout.strip()
-    except OSError:
-        commit = "unknown"
+    # The GPU machine gets the working tree without .git: the caller names the commit there.
+    commit = os.environ.get("ANCHORSWEEP_COMMIT", "")
+    if not commit:
+        try:
+            commit = subprocess.run(
+                ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+            ).stdout.strip()
+        except OSError:
+            commit = "unknown"
     versions = {}
     for pkg in ("torch", "mujoco", "mujoco-warp", "warp-lang", "ray", "mlflow", "optuna"):
         try:
             versions[pkg] = metadata.version(pkg)
         except metadata.PackageNotFoundError:
             versions[pkg] = None
-    import os
-
     return {
         "device": device,
         "device_name": name,
