@@ -123,7 +123,10 @@ def test_fit_uncertainty_covers_the_truth_under_noise():
     assert lo[0] < k_star(100.0, L=0.3, sigma=0.5, d=1) < hi[0]
 
 
-def _surrogate_records(d, sigma, budgets, K_grid, seeds, n_eval, L=1.0):
+def _surrogate_records(budgets, K_grid, seeds, *, d, sigma, layouts=("spread",), **surrogate):
+    """Records of method-`anchor` surrogate trials at every (N, K <= N, layout, seed), as a
+    sweep's results.jsonl holds them (flat spec fields and metrics); `surrogate` sets the
+    surrogate's own fields."""
     specs = [
         TrialSpec(
             kind="surrogate",
@@ -132,20 +135,22 @@ def _surrogate_records(d, sigma, budgets, K_grid, seeds, n_eval, L=1.0):
             N=N,
             K=K,
             d=d,
-            layout="spread",
+            layout=lay,
             sigma=sigma,
             seed=s,
-            surrogate={"L": L, "n_eval": n_eval, "estimator": "nearest"},
+            surrogate=surrogate,
         )
         for N in budgets
         for K in K_grid
         if K <= N
+        for lay in layouts
         for s in seeds
     ]
-    return [
-        {"N": r.spec.N, "K": r.spec.K, "seed": r.spec.seed, **r.metrics}
-        for r in run_surrogate_cohort(specs)
-    ]
+    return [{**r.spec.flat_params(), **r.metrics} for r in run_surrogate_cohort(specs)]
+
+
+NEAREST = {"L": 1.0, "estimator": "nearest"}
+"""The known-answer surrogate: L = 1 and the nearest-anchor estimator."""
 
 
 def _geometric_grid(k_max: int, n: int) -> list[int]:
@@ -156,7 +161,8 @@ def _geometric_grid(k_max: int, n: int) -> list[int]:
 def known_answer(request):
     d = request.param
     grid = _geometric_grid(200, 18) if d == 1 else _geometric_grid(120, 16)
-    return d, _surrogate_records(d, 0.1, BUDGETS, grid, SEEDS, n_eval=256 if d == 1 else 512)
+    n_eval = 256 if d == 1 else 512
+    return d, _surrogate_records(BUDGETS, grid, SEEDS, d=d, sigma=0.1, n_eval=n_eval, **NEAREST)
 
 
 @pytest.mark.parametrize("metric", ["err_max", "err_mean"])
@@ -179,7 +185,7 @@ def test_k_star_interior_with_noise_and_tends_to_N_without():
     N, Ks = 24, range(1, 25)
     k_by_sigma = {}
     for sigma in (0.3, 0.1, 0.03, 0.0):
-        recs = _surrogate_records(1, sigma, [N], Ks, range(16), n_eval=256)
+        recs = _surrogate_records([N], Ks, range(16), d=1, sigma=sigma, n_eval=256, **NEAREST)
         ks = k_star_for_budget(recs, N, "err_mean", higher_is_better=False, n_boot=200)
         k_by_sigma[sigma] = ks.k_best
         if sigma > 0:
@@ -193,9 +199,13 @@ def test_small_noise_is_interior_once_the_budget_is_large_enough():
     # "Interior whenever sigma > 0" holds for N above a floor: the closed form reaches N below
     # sigma_min(N) ~ N^(-1/d). At sigma = 0.01 the surrogate's K* is N at N = 24 but interior at
     # N = 400 (seeds 0..11, geometric K grid).
-    small = _surrogate_records(1, 0.01, [24], range(1, 25), range(12), n_eval=256)
+    small = _surrogate_records(
+        [24], range(1, 25), range(12), d=1, sigma=0.01, n_eval=256, **NEAREST
+    )
     assert k_star_for_budget(small, 24, "err_mean", False, n_boot=100).k_best == 24
-    large = _surrogate_records(1, 0.01, [400], _geometric_grid(400, 16), range(12), n_eval=256)
+    large = _surrogate_records(
+        [400], _geometric_grid(400, 16), range(12), d=1, sigma=0.01, n_eval=256, **NEAREST
+    )
     ks = k_star_for_budget(large, 400, "err_mean", False, n_boot=200)
     assert 24 < ks.k_best < 400 and ks.interior, ks.row()
 
@@ -216,25 +226,16 @@ def test_plan_from_stated_defaults():
 
 
 def _sweep_records(layouts=("spread",)):
-    specs = [
-        TrialSpec(
-            kind="surrogate",
-            task="surrogate",
-            method="anchor",
-            N=N,
-            K=K,
-            d=2,
-            layout=lay,
-            sigma=0.1,
-            seed=s,
-            surrogate={"threshold": 0.05, "n_eval": 256},
-        )
-        for N in (50, 100, 200)
-        for K in (1, 2, 4, 6, 9, 13, 19, 27, 40)
-        for lay in layouts
-        for s in range(4)
-    ]
-    return [{**r.spec.flat_params(), **r.metrics} for r in run_surrogate_cohort(specs)]
+    return _surrogate_records(
+        (50, 100, 200),
+        (1, 2, 4, 6, 9, 13, 19, 27, 40),
+        range(4),
+        d=2,
+        sigma=0.1,
+        layouts=layouts,
+        threshold=0.05,
+        n_eval=256,
+    )
 
 
 def test_plan_from_a_finished_sweep(tmp_path, monkeypatch):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from operator import attrgetter
 from pathlib import Path
 
 import pytest
@@ -61,30 +62,38 @@ def _write(tmp_path: Path, text: str, name: str = "s.yaml") -> Path:
     return path
 
 
-def test_axes_cross_zip_groups_zip_and_seeds_are_innermost(tmp_path):
-    path = _write(
-        tmp_path,
+EXPANSIONS = {
+    "axes cross, zip groups zip, seeds innermost": (
         "base: surrogate\naxes:\n  N: [40, 80]\nzip:\n  - {method: [anchor, aca], K: [2, 4]}\nseeds: [5, 7]\n",
-    )
-    sweep = load_sweep(path)
-    got = [(s.N, s.method, s.K, s.seed) for s in sweep.specs]
-    assert got == [
-        (n, m, k, seed) for n in (40, 80) for m, k in (("anchor", 2), ("aca", 4)) for seed in (5, 7)
-    ]
-    assert sweep.groups == (("N",), ("method", "K"))
-    assert sweep.trials[0].cell == {"N": 40, "method": "anchor", "K": 2}
-
-
-def test_set_overrides_the_base_and_nested_keys_work_both_ways(tmp_path):
-    path = _write(
-        tmp_path,
+        ("N", "method", "K", "seed"),
+        [
+            (n, m, k, seed)
+            for n in (40, 80)
+            for m, k in (("anchor", 2), ("aca", 4))
+            for seed in (5, 7)
+        ],
+        (("N",), ("method", "K")),
+        {"N": 40, "method": "anchor", "K": 2},
+    ),
+    "set overrides the base, nested keys work both ways": (
         "base: surrogate\nset:\n  sigma: 0.5\n  surrogate: {L: 2.0}\naxes:\n  surrogate.n_eval: [64, 128]\nseeds: 2\n",
-    )
-    specs = expand(path)
-    assert len(specs) == 4
-    assert {s.sigma for s in specs} == {0.5} and {s.surrogate.L for s in specs} == {2.0}
-    assert [s.surrogate.n_eval for s in specs] == [64, 64, 128, 128]
-    assert [s.seed for s in specs] == [0, 1, 0, 1]
+        ("sigma", "surrogate.L", "surrogate.n_eval", "seed"),
+        [(0.5, 2.0, n, seed) for n in (64, 128) for seed in (0, 1)],
+        (("surrogate.n_eval",),),
+        {"surrogate.n_eval": 64},
+    ),
+}
+"""Case -> (sweep file, spec fields read, those fields of every spec in expansion order, the
+sweep's groups, the first trial's cell)."""
+
+
+@pytest.mark.parametrize("case", EXPANSIONS, ids=list(EXPANSIONS))
+def test_files_expand_in_order_with_their_groups_and_cells(tmp_path, case):
+    text, fields, rows, groups, cell = EXPANSIONS[case]
+    sweep = load_sweep(_write(tmp_path, text))
+    assert [attrgetter(*fields)(s) for s in sweep.specs] == rows
+    assert sweep.groups == groups
+    assert sweep.trials[0].cell == cell
 
 
 def test_the_name_defaults_to_the_file_stem(tmp_path):

@@ -1,0 +1,173 @@
+"""The commands: `search` and `optuna-ui` registered on the orchestrator's parser,
+options_from_args checking every flag before anything starts, cmd_search running the search
+and printing its summary, and cmd_optuna_ui serving optuna-dashboard on 127.0.0.1."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import threading
+from pathlib import Path
+
+from orchestrator.errors import BadInput
+from orchestrator.search.loop import SearchSummary, run_search
+from orchestrator.search.options import SearchOptions, _base_name, build_plan, study_name
+from orchestrator.search.report import kstar_table
+from orchestrator.search.storage import SAMPLERS, check_sampler, check_storage, redact
+
+DEFAULT_STORAGE = "sqlite:///optuna.db"
+DEFAULT_UI_PORT = 8080
+
+
+def options_from_args(args: argparse.Namespace) -> SearchOptions:
+    """Every check that can fail, in flag order, before anything is written or started."""
+    from orchestrator.tracking import check_uri, resolve_uri
+
+    if args.trials < 1:
+        raise BadInput("--trials", "", f"TRIALS = {args.trials} is below 1", "pass --trials 40")
+    if args.seeds < 1:
+        raise BadInput("--seeds", "", f"{args.seeds} seeds: need at least 1", "pass --seeds 2")
+    if args.batch is not None and args.batch < 1:
+        raise BadInput("--batch", "", f"{args.batch} is below 1", "leave it out for the default")
+    check_sampler(args.sampler)
+    base = _base_name(args.task, args.base)
+    plan = build_plan(
+        args.N, base, args.task, args.set, args.objective, args.weights, args.seeds, args.ranks
+    )
+    check_storage(args.storage)
+    uri = resolve_uri(args.tracking_uri)
+    check_uri(uri)
+    name = args.study or study_name(base, args.task, args.N)
+    return SearchOptions(
+        plan=plan,
+        study=name,
+        base=base,
+        task=args.task,
+        trials=args.trials,
+        storage=args.storage,
+        tracking_uri=uri,
+        sampler=args.sampler,
+        seed=args.seed,
+        batch=args.batch,
+        num_cpus=args.num_cpus,
+        reports_dir=args.reports_dir,
+    )
+
+
+def print_summary(s: SearchSummary, opts: SearchOptions) -> None:
+    print(
+        f"study '{s.study}': {s.finished} finished trials (target {s.target}), {s.ran} run now, "
+        f"{s.failed} failed, {len(s.lost)} lost trials re-enqueued, {s.wall_s:.0f} s"
+    )
+    if s.rows:
+        print(kstar_table(s.rows))
+    print(f"Report: {s.report / 'summary.md'}")
+    print(
+        f"Optuna dashboard: make optuna-ui (http://127.0.0.1:{DEFAULT_UI_PORT}), study '{s.study}'"
+    )
+    print(f"MLflow: experiment '{s.study}' in {redact(opts.tracking_uri)} (make ui)")
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt  # the same orderly stop as Ctrl-C: running trials requeued
+
+
+def cmd_search(args: argparse.Namespace) -> int:
+    """Bad input and interrupts propagate to orchestrator.cli.main, which turns them into exit
+    codes 2 and 130 like every other command."""
+    previous = None
+    try:
+        opts = options_from_args(args)
+        if threading.current_thread() is threading.main_thread():
+            previous = signal.signal(signal.SIGTERM, _interrupt)
+        summary = run_search(opts)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+    print_summary(summary, opts)
+    return 0 if summary.reached else 1
+
+
+def cmd_optuna_ui(args: argparse.Namespace) -> int:
+    """Serves optuna-dashboard for the storage on 127.0.0.1 (replaces this process)."""
+    try:
+        check_storage(args.storage)
+    except BadInput as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(
+        f"Optuna dashboard: http://127.0.0.1:{args.port}  (storage {redact(args.storage)}; Ctrl-C stops it)",
+        flush=True,
+    )
+    exe = str(Path(sys.executable).with_name("optuna-dashboard"))
+    os.execv(exe, [exe, args.storage, "--host", "127.0.0.1", "--port", str(args.port)])
+
+
+def add_search_commands(subparsers) -> None:
+    """Registers `search` and `optuna-ui` on an argparse subparsers object; each sets
+    args.func(args) -> exit code."""
+    s = subparsers.add_parser(
+        "search", help="Optuna search over the budget split (creates or resumes the study)"
+    )
+    s.add_argument("--N", type=int, required=True, help="the budget N")
+    s.add_argument(
+        "--trials",
+        type=int,
+        default=40,
+        help="finished trials the study should hold (TRIALS; default 40)",
+    )
+    s.add_argument(
+        "--task",
+        default="stack",
+        help="stack (default), place, push, or surrogate (the analytic surrogate base)",
+    )
+    s.add_argument(
+        "--base", help="named base (default: surrogate for --task surrogate, else franka_stack)"
+    )
+    s.add_argument(
+        "--seeds", type=int, default=2, help="seeds each trial is averaged over (S; default 2)"
+    )
+    s.add_argument("--sampler", default="tpe", help=f"one of {', '.join(SAMPLERS)} (default tpe)")
+    s.add_argument(
+        "--objective", default="mean", help="mean of S@1..S@3 (default), s3, or weighted"
+    )
+    s.add_argument(
+        "--weights",
+        help="S@1,S@2,S@3 weights of --objective weighted (default: region areas 0.25,0.5,0.9)",
+    )
+    s.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="hold a spec field fixed (repeatable): e.g. sigma=0.1, method=aca; fixing layout, radius or lora.rank takes it out of the space",
+    )
+    s.add_argument(
+        "--ranks",
+        help="also search the Stage-2 LoRA rank over these values, e.g. 4,8,16,32 (sim, ACA)",
+    )
+    s.add_argument(
+        "--storage", default=DEFAULT_STORAGE, help=f"Optuna storage URL (default {DEFAULT_STORAGE})"
+    )
+    s.add_argument(
+        "--tracking-uri",
+        help="MLflow tracking URI (default: $MLFLOW_TRACKING_URI, else sqlite:///mlflow.db)",
+    )
+    s.add_argument(
+        "--batch", type=int, help="trials asked together (default: cohort capacity // seeds)"
+    )
+    s.add_argument("--seed", type=int, default=0, help="sampler seed (default 0)")
+    s.add_argument("--study", help="study name (default: <base>-<task>-N<N>)")
+    s.add_argument("--num-cpus", type=int, help="CPUs of a local Ray cluster (default: all)")
+    s.add_argument("--reports-dir", type=Path, default=Path("reports"), help="default: reports/")
+    s.set_defaults(func=cmd_search)
+    u = subparsers.add_parser(
+        "optuna-ui", help="serve optuna-dashboard for the study storage on 127.0.0.1"
+    )
+    u.add_argument(
+        "--storage", default=DEFAULT_STORAGE, help=f"Optuna storage URL (default {DEFAULT_STORAGE})"
+    )
+    u.add_argument("--port", type=int, default=DEFAULT_UI_PORT)
+    u.set_defaults(func=cmd_optuna_ui)

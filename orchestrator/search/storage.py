@@ -1,0 +1,199 @@
+"""The study is the record: the names its attributes carry, storage URLs checked (nothing
+printed carries a password), Optuna's RDB storage opened with heartbeats, the samplers, and
+open_study, which creates a study or resumes one made for the same search space and refuses
+any other."""
+
+from __future__ import annotations
+
+import importlib.util
+import time
+import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from orchestrator.errors import BadInput
+from orchestrator.search.options import SearchOptions
+from orchestrator.search_space import differences
+
+SAMPLERS = ("tpe", "gp", "cmaes")
+HEARTBEAT_S = 10
+"""Seconds between a driver's storage heartbeats for its running trials."""
+STALE_S = 60
+"""A trial without a heartbeat for this long belongs to a lost driver (on another host)."""
+
+ATTR_FP, ATTR_PLAN, ATTR_FAMILY = (
+    "anchorsweep.fingerprint",
+    "anchorsweep.plan",
+    "anchorsweep.family",
+)
+ATTR_BASE, ATTR_TASK, ATTR_N = "anchorsweep.base", "anchorsweep.task", "anchorsweep.N"
+ATTR_DRIVER, ATTR_RETRY_OF = "anchorsweep.driver", "anchorsweep.retry_of"
+ATTR_ERROR, ATTR_RUN = "anchorsweep.error", "mlflow_run_id"
+ATTR_PER_SEED = "per_seed"
+METRIC_KEYS = ("S_1", "S_2", "S_3", "S_mean")
+
+_STORAGE_FIX = "use sqlite:///optuna.db or postgresql+psycopg2://USER@HOST:PORT/DB"
+
+
+def redact(url: str) -> str:
+    """The URL with any password masked (nothing printed or logged carries credentials)."""
+    from sqlalchemy.engine import make_url
+
+    try:
+        return make_url(url).render_as_string(hide_password=True)
+    except Exception:  # noqa: BLE001 - an unparseable URL is shown by its scheme only
+        return url.split(":", 1)[0] + "://..."
+
+
+def check_storage(url: str, flag: str = "--storage") -> None:
+    """Rejects a storage URL that cannot work: bad scheme, missing folder, no server."""
+    import sqlalchemy
+    from sqlalchemy.engine import make_url
+    from sqlalchemy.exc import ArgumentError
+
+    try:
+        u = make_url(url)
+    except ArgumentError:
+        raise BadInput(flag, "", f"{url!r} is not a database URL", _STORAGE_FIX) from None
+    backend = u.get_backend_name()
+    if backend not in ("sqlite", "postgresql", "mysql"):
+        raise BadInput(flag, "", f"unsupported database {backend!r} in {redact(url)}", _STORAGE_FIX)
+    if backend == "sqlite":
+        if u.database in (None, "", ":memory:"):
+            raise BadInput(flag, "", "an in-memory SQLite study cannot be resumed", _STORAGE_FIX)
+        folder = Path(u.database).parent
+        if not folder.is_dir():
+            raise BadInput(
+                flag, "", f"folder {str(folder)!r} does not exist", "create it or fix the path"
+            )
+        return
+    engine = None
+    try:
+        engine = sqlalchemy.create_engine(url, connect_args={"connect_timeout": 5})
+        engine.connect().close()
+    except Exception as e:  # noqa: BLE001 - driver errors have no common base
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+        raise BadInput(
+            flag, "", f"cannot connect to {redact(url)} ({first})", "check host, port and database"
+        ) from None
+    finally:
+        if engine is not None:
+            engine.dispose()
+
+
+@contextmanager
+def _no_experimental_warnings() -> Iterator[None]:
+    """Heartbeats and fail_stale_trials are marked experimental; the driver relies on them
+    knowingly, so their warnings would only clutter the progress bar."""
+    from optuna.exceptions import ExperimentalWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ExperimentalWarning)
+        yield
+
+
+def open_storage(url: str):
+    """Optuna's RDB storage with heartbeats on: a lost driver's trials go stale, then requeue."""
+    from optuna.storages import RDBStorage
+    from sqlalchemy.exc import IntegrityError, ProgrammingError
+
+    engine = {}
+    if not url.startswith("sqlite"):
+        engine = {"pool_pre_ping": True, "connect_args": {"connect_timeout": 5}}
+    for attempt in range(3):
+        try:
+            with _no_experimental_warnings():
+                return RDBStorage(
+                    url,
+                    engine_kwargs=engine,
+                    heartbeat_interval=HEARTBEAT_S,
+                    grace_period=STALE_S,
+                    heartbeat_stale_trial_callback=_requeue,
+                )
+        except (IntegrityError, ProgrammingError):
+            # Two drivers creating the schema of a fresh database at once: one wins the
+            # CREATE and the other fails; a moment later the schema is simply there.
+            if attempt == 2:
+                raise
+            time.sleep(0.5 + attempt)
+
+
+def check_sampler(name: str) -> None:
+    if name not in SAMPLERS:
+        raise BadInput(
+            "--sampler", "", f"unknown sampler {name!r}", f"use one of {', '.join(SAMPLERS)}"
+        )
+    if name == "cmaes" and importlib.util.find_spec("cmaes") is None:
+        raise BadInput(
+            "--sampler",
+            "",
+            "cmaes needs the 'cmaes' package, which is not installed",
+            "pip install cmaes, or use tpe or gp",
+        )
+
+
+def make_sampler(name: str, seed: int):
+    """TPE (multivariate, constant liar) by default; GP and CMA-ES handle running trials their
+    own way (CMA-ES samples the categorical layout independently)."""
+    import optuna
+
+    with _no_experimental_warnings():
+        if name == "tpe":
+            return optuna.samplers.TPESampler(multivariate=True, constant_liar=True, seed=seed)
+        if name == "gp":
+            return optuna.samplers.GPSampler(seed=seed)
+        return optuna.samplers.CmaEsSampler(seed=seed, warn_independent_sampling=False)
+
+
+def open_study(opts: SearchOptions, storage):
+    """Creates the study or resumes it; refuses one made for another space or by something else.
+
+    The sampler is seeded with --seed plus the trials the study already holds, so a resumed run
+    does not replay the first run's random draws."""
+    import optuna
+
+    study = optuna.create_study(
+        storage=storage, study_name=opts.study, direction="maximize", load_if_exists=True
+    )
+    where = f"study {opts.study!r} in {redact(opts.storage)}"
+    # Trials before attrs: a driver sets the attrs before its first ask, so a study seen with
+    # trials and, after that, without a fingerprint was not made by this search.
+    has_trials = bool(study.get_trials(deepcopy=False))
+    attrs = study.user_attrs
+    plan = opts.plan
+    if ATTR_FP not in attrs:
+        if has_trials:
+            raise BadInput(
+                "--study",
+                "",
+                f"{where} holds trials but no anchorsweep search space",
+                "name a new study with --study",
+            )
+        own = {ATTR_PLAN: plan.describe(), ATTR_FAMILY: plan.family(), ATTR_BASE: opts.base}
+        # The fingerprint last: it marks the attrs complete.
+        own |= {ATTR_TASK: opts.task, ATTR_N: plan.space.N, ATTR_FP: plan.fingerprint()}
+        for key, value in own.items():
+            study.set_user_attr(key, value)
+    elif attrs[ATTR_FP] != plan.fingerprint():
+        diff = differences(attrs.get(ATTR_PLAN, {}), plan.describe())
+        raise BadInput(
+            "--study",
+            "",
+            f"{where} was created with a different search space ({diff})",
+            "rerun with the flags it was created with, or start a new study with --study NAME",
+        )
+    study.sampler = make_sampler(opts.sampler, opts.seed + len(study.get_trials(deepcopy=False)))
+    return study
+
+
+def _count(study, *states: str) -> int:
+    """Trials in the named states ('COMPLETE', 'RUNNING', ...)."""
+    from optuna.trial import TrialState
+
+    return len(study.get_trials(deepcopy=False, states=tuple(TrialState[s] for s in states)))
+
+
+def _requeue(study, trial) -> None:
+    """Puts a lost trial's parameters back in the queue: the next ask() runs them again."""
+    study.enqueue_trial(dict(trial.params), user_attrs={ATTR_RETRY_OF: trial.number})
