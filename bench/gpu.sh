@@ -24,9 +24,9 @@ for step in ${STEPS:-bench_sim bench_train bench_sweep sweeps/anchor_count.yaml}
         timeout "${STEP_TIMEOUT:-1200}" $PY -m orchestrator sweep "$step" \
             --tracking-uri "sqlite:///$R/mlflow_gpu.db" --reports-dir "$R" || echo "$step exited $?"
     else
-        # bench_sweep:--no-engine passes --no-engine to bench.bench_sweep.
+        # Arguments follow the name, ':' for each space: bench_sim:--worlds:1024:8192.
         args=""
-        [[ $step == *:* ]] && args=${step#*:}
+        [[ $step == *:* ]] && args=${step#*:} && args=${args//:/ }
         timeout "${STEP_TIMEOUT:-1200}" $PY -m "bench.${step%%:*}" $args || echo "$step exited $?"
     fi
     echo "$step wall $((SECONDS - start)) s" | tee -a "$R/steps_gpu.txt"
