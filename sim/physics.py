@@ -31,6 +31,10 @@ NCONMAX = 48
 """Contacts per world: pads-object, pads-table and object-table/fixture boxes give at most ~30."""
 NJMAX = 4 * NCONMAX + 16
 """Constraint rows per world: 4 per pyramidal condim-3 contact, plus equality and limits."""
+SOLVER_LIMITS = mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS
+"""Overflow bits that only say the solver or its line search stopped at its iteration cap: the
+step is less converged, not missing contacts (C MuJoCo merely warns). They neither raise nor
+print; every other bit means dropped contacts or constraint rows."""
 
 
 @wp.kernel
@@ -65,6 +69,7 @@ class WarpPhysics:
         self._hand_body = mjm.body("hand").id
         with wp.ScopedDevice(self.wp_device):
             self.m = mjw.put_model(mjm)
+            self.m.opt.warn_overflow &= ~SOLVER_LIMITS
             self.d = mjw.put_data(mjm, mjd, nworld=nworld, nconmax=NCONMAX, njmax=NJMAX)
             self._point = wp.zeros(nworld, dtype=wp.vec3)
             self._body = wp.zeros(nworld, dtype=int)
@@ -149,9 +154,14 @@ class WarpPhysics:
         self.ctrl[world_ids, 7] = 0.04
         self.forward()
 
+    @property
+    def overflow_flags(self) -> torch.Tensor:
+        """(W,) int32 mujoco_warp OverflowType bits raised in each world since its reset."""
+        return wp.to_torch(self.d.overflow)
+
     def check_overflow(self):
         """Raises if any world dropped contacts or constraints since the last reset."""
-        flags = wp.to_torch(self.d.overflow)
+        flags = self.overflow_flags & ~int(SOLVER_LIMITS)
         bad = torch.nonzero(flags).flatten()
         if bad.numel():
             raise RuntimeError(

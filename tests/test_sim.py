@@ -73,6 +73,20 @@ def test_backends_agree_on_a_recorded_expert_trajectory():
     np.testing.assert_allclose(trajs["warp"], trajs["mujoco"], atol=5e-3)
 
 
+def test_only_dropped_contacts_or_rows_count_as_overflow():
+    """A solver that stops at its iteration cap is less converged, not wrong: no error. A world
+    that ran out of contact or constraint room is: the error names the sizes to raise."""
+    import mujoco_warp as mjw
+
+    env = TabletopEnv("stack", 2, backend="warp")
+    flags = env.physics.overflow_flags
+    flags[0] = int(mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS)
+    env.check_overflow()
+    flags[1] = int(mjw.OverflowType.NEFC)
+    with pytest.raises(RuntimeError, match=r"in 1 world\(s\): raise NCONMAX/NJMAX"):
+        env.check_overflow()
+
+
 def test_identical_worlds_give_identical_results():
     env = TabletopEnv("stack", 3, backend="warp")
     env.reset(np.repeat(CENTRE, 3, axis=0))
