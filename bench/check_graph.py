@@ -22,7 +22,7 @@ import torch
 import sim.physics
 from bench.common import write
 from policies import ChunkDataset, PolicyConfig, TrainConfig, train_ensemble, training
-from sim.env import TabletopEnv
+from sim.env import OBS_DIM, TabletopEnv
 from sim.expert import ScriptedExpert
 from sim.workspace import to_world
 
@@ -43,10 +43,13 @@ def _sim(graph: bool, worlds: int = 64, steps: int = 30) -> tuple[np.ndarray, bo
 
 def _train(graph: bool) -> tuple[np.ndarray, list[np.ndarray]]:
     training.CUDA_GRAPH = graph
-    cfg = PolicyConfig(obs_dim=33)
+    cfg = PolicyConfig(obs_dim=OBS_DIM)
     gen = torch.Generator().manual_seed(0)
     data = [
-        ChunkDataset(torch.randn(300, 33, generator=gen), torch.randn(300, 16, 7, generator=gen))
+        ChunkDataset(
+            torch.randn(300, OBS_DIM, generator=gen),
+            torch.randn(300, cfg.horizon, cfg.action_dim, generator=gen),
+        )
         for _ in range(4)
     ]
     res = train_ensemble(
