@@ -14,14 +14,12 @@ bench/results/scaling_<cpu|gpu>.json with the card and the slot count.
 from __future__ import annotations
 
 import argparse
-import multiprocessing
 import os
-import tempfile
-import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+from bench.bench_sweep import engine_row, fresh
 from bench.common import write
+from orchestrator.sweepfile import load_sweep
 
 SWEEPS = Path(__file__).resolve().parents[1] / "sweeps"
 
@@ -35,30 +33,15 @@ def _slots() -> tuple[str, int]:
 
 
 def _run(sweep_path: str, slots: int, device: str, cohort_size: int | None) -> dict:
-    """One engine run on `slots` slots, in this (fresh) interpreter."""
+    """One engine run on `slots` slots, in this (fresh) interpreter: Ray reads
+    CUDA_VISIBLE_DEVICES when the sweep starts its cluster."""
     if device == "cuda":
         os.environ["CUDA_VISIBLE_DEVICES"] = ",".join(str(i) for i in range(slots))
-    from orchestrator.sweep import SweepOptions, run_sweep
-    from orchestrator.sweepfile import load_sweep
-
-    sweep = load_sweep(Path(sweep_path))
-    with tempfile.TemporaryDirectory() as tmp:
-        opts = SweepOptions(
-            f"sqlite:///{tmp}/mlflow.db",
-            cohort_size=cohort_size,
-            reports_dir=Path(tmp) / "reports",
-            num_cpus=slots if device == "cpu" else None,
-        )
-        start = time.perf_counter()
-        summary = run_sweep(sweep, opts)
-        wall = time.perf_counter() - start
-    return {"trials": summary.ran, "failed": len(summary.failures), "wall_s": wall,
-            "trials_per_hour": 3600 * summary.ran / wall}  # fmt: skip
-
-
-def _fresh(*args) -> dict:
-    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
-        return pool.submit(_run, *args).result()
+    return engine_row(
+        load_sweep(Path(sweep_path)),
+        cohort_size=cohort_size,
+        num_cpus=slots if device == "cpu" else None,
+    )
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -72,8 +55,8 @@ def main(argv: list[str] | None = None) -> None:
     sweep = args.sweep or SWEEPS / (
         "anchor_count.yaml" if device == "cuda" else "bench_surrogate.yaml"
     )
-    one = {"slots": 1, **_fresh(str(sweep), 1, device, args.cohort_size)}
-    every = {"slots": slots, **_fresh(str(sweep), slots, device, args.cohort_size)}
+    one = {"slots": 1, **fresh(_run, str(sweep), 1, device, args.cohort_size)}
+    every = {"slots": slots, **fresh(_run, str(sweep), slots, device, args.cohort_size)}
     efficiency = every["trials_per_hour"] / (slots * one["trials_per_hour"])
     print(f"sweep {sweep.name} on {device}: {slots} slot(s)")
     print(f"{'slots':>5} {'trials':>7} {'wall s':>9} {'trials/hour':>12}")

@@ -89,18 +89,23 @@ def _cohort(specs, device: str) -> dict:
     return {**_row("cohort", len(specs), time.perf_counter() - start), "phases_s": _phases(results)}
 
 
-def _fresh(fn, *args) -> dict:
+def fresh(fn, *args) -> dict:
     """fn(*args) in a new interpreter (spawned, so no state is inherited from this one)."""
     with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
         return pool.submit(fn, *args).result()
 
 
-def _engine(sweep) -> dict:
+def engine_row(sweep, **options) -> dict:
+    """The whole engine (Ray, MLflow in a temporary SQLite store, report) on every trial;
+    options are further SweepOptions fields."""
     with tempfile.TemporaryDirectory() as tmp:
-        opts = SweepOptions(f"sqlite:///{tmp}/mlflow.db", reports_dir=Path(tmp) / "reports")
+        opts = SweepOptions(
+            f"sqlite:///{tmp}/mlflow.db", reports_dir=Path(tmp) / "reports", **options
+        )
         start = time.perf_counter()
         summary = run_sweep(sweep, opts)
-        return _row("engine", summary.ran, time.perf_counter() - start)
+        row = _row("engine", summary.ran, time.perf_counter() - start)
+    return {**row, "failed": len(summary.failures)}
 
 
 def _print(rows: list[dict], device: str, sweep_name: str) -> None:
@@ -130,9 +135,9 @@ def main(argv: list[str] | None = None) -> None:
     specs = sweep.specs
     sim_naive = 1 if device.startswith("cuda") else 2
     n_naive = args.naive_trials or (sim_naive if args.kind == "sim" else len(specs))
-    rows = [_fresh(_naive, specs[:n_naive], device), _fresh(_cohort, specs, device)]
+    rows = [fresh(_naive, specs[:n_naive], device), fresh(_cohort, specs, device)]
     if not args.no_engine:
-        rows.append(_engine(sweep))
+        rows.append(engine_row(sweep))
     _print(rows, device, sweep.name)
     payload = {
         "benchmark": "sweep",
