@@ -10,6 +10,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import warnings
 
 import mujoco
 import numpy as np
@@ -41,34 +42,57 @@ def _sync(device: str) -> None:
         torch.cuda.synchronize()
 
 
+def _control_step(env: TabletopEnv, expert: ScriptedExpert, t: int) -> None:
+    """One step of a collection rollout: expert, IK, physics, and the rollout's done test."""
+    env.finished(env.step(expert.act()).done, t)
+
+
+def host_syncs(env: TabletopEnv, expert: ScriptedExpert, steps: int) -> float | None:
+    """Synchronising torch calls per control step over `steps` steps, as torch's sync debug
+    mode counts them (each stalls the host until the GPU drains); None off CUDA."""
+    if env.device.type != "cuda":
+        return None
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        torch.cuda.set_sync_debug_mode("warn")
+        try:
+            for t in range(steps):
+                _control_step(env, expert, t)
+        finally:
+            torch.cuda.set_sync_debug_mode(0)
+    return sum("synchroniz" in str(w.message) for w in caught) / steps
+
+
 def expert_loop(
     W: int, device: str, backend: str, control_steps: int, loop: str = "expert", graph: bool = True
 ) -> dict:
-    """loop 'expert': expert + IK + physics every control step; 'physics': the physics substeps
-    alone with the control held, which shows what the control loop around them costs."""
+    """loop 'expert': expert + IK + physics + done test every control step, as in collection;
+    'physics': the physics substeps alone with the control held, which shows what the control
+    loop around them costs."""
     sim.physics.CUDA_GRAPH = graph
     t0 = time.perf_counter()
     env = TabletopEnv("stack", W, device=device, backend=backend)
     env.reset(to_world(np.random.default_rng(0).random((W, 2))))
     expert = ScriptedExpert(env, 0.5, np.arange(W))
     # The first two steps: kernel compile, then graph capture on CUDA.
-    for _ in range(2):
-        env.step(expert.act())
+    for t in range(2):
+        _control_step(env, expert, t)
     _sync(device)
     setup = time.perf_counter() - t0
     t0 = time.perf_counter()
-    for _ in range(control_steps):
+    for t in range(2, 2 + control_steps):
         if loop == "expert":
-            env.step(expert.act())
+            _control_step(env, expert, t)
         else:
             env.physics.step()
     _sync(device)
     dt = time.perf_counter() - t0
     sub = env.physics.substeps
+    syncs = host_syncs(env, expert, env.sync_every) if loop == "expert" else None
     return {
         "W": W, "backend": backend, "loop": loop, "cuda_graph": env.physics.graph_captured,
         "setup_s": setup, "control_steps_per_s": W * control_steps / dt,
-        "world_steps_per_s": W * control_steps * sub / dt,
+        "world_steps_per_s": W * control_steps * sub / dt, "host_syncs_per_step": syncs,
     }  # fmt: skip
 
 
@@ -112,13 +136,14 @@ def main() -> None:
         f"device {device}; C MuJoCo single thread: {base:,.0f} steps/s; Warp compile cold {cold:.1f} s, warm {warm:.1f} s"
     )
     print(
-        f"{'backend':>8} {'loop':>8} {'graph':>5} {'W':>6} {'world-steps/s':>15} {'control steps/s':>16} {'x C MuJoCo':>11}"
+        f"{'backend':>8} {'loop':>8} {'graph':>5} {'W':>6} {'world-steps/s':>15} {'control steps/s':>16} {'x C MuJoCo':>11} {'syncs/step':>10}"
     )
     for r in rows:
         r["x_c_mujoco"] = r["world_steps_per_s"] / base
         graph = "yes" if r["cuda_graph"] else "no"
+        syncs = "-" if r["host_syncs_per_step"] is None else f"{r['host_syncs_per_step']:.2f}"
         print(
-            f"{r['backend']:>8} {r['loop']:>8} {graph:>5} {r['W']:>6} {r['world_steps_per_s']:>15,.0f} {r['control_steps_per_s']:>16,.0f} {r['x_c_mujoco']:>11.2f}"
+            f"{r['backend']:>8} {r['loop']:>8} {graph:>5} {r['W']:>6} {r['world_steps_per_s']:>15,.0f} {r['control_steps_per_s']:>16,.0f} {r['x_c_mujoco']:>11.2f} {syncs:>10}"
         )
     path = write("sim", device, {"c_mujoco_steps_per_s": base, "compile_cold_s": cold, "compile_warm_s": warm,
                                  "rows": rows, "wall_s": time.perf_counter() - t0})  # fmt: skip

@@ -6,8 +6,9 @@
 Each ensemble row times `train_ensemble` with M members (own synthetic dataset and seed each).
 The sequential column is the one-by-one baseline, `train` called per member: it is measured on
 `--sequential-members` members and scaled to M (training time does not depend on the member's
-data), which the JSON records. On CUDA every row is timed with each training step replayed as a
-CUDA graph and launched kernel by kernel (`graph` column), in the same run.
+data), which the JSON records. On CUDA the run is Stage 1 as a trial runs it (STAGE1: 4000
+steps), each step replayed as a CUDA graph in `--matmul` precision; at M = 64 it adds a row in
+the other precision and, with --eager, one launched kernel by kernel, all in the same run.
 Writes bench/results/train_cpu.json or train_gpu.json.
 """
 
@@ -21,14 +22,19 @@ import torch
 
 from bench.common import device_info, write
 from policies import (
+    STAGE1,
     ChunkDataset,
     Ensemble,
     PolicyConfig,
     TrainConfig,
+    matmul_precision,
     train,
     train_ensemble,
     training,
 )
+
+COMPARE_M = 64
+"""The ensemble size of the goal (64 members >= 20x one by one), where the variants are timed."""
 
 
 def _datasets(cfg: PolicyConfig, members: int, windows: int) -> list[ChunkDataset]:
@@ -45,20 +51,24 @@ def _timed(fn) -> float:
     return time.perf_counter() - start
 
 
-def _row(cfg, tc, members: int, windows: int, sequential: int, device: str, graph: bool) -> dict:
+def _row(
+    cfg, tc, members: int, windows: int, sequential: int, device: str, graph: bool, matmul: str
+) -> dict:
     training.CUDA_GRAPH = graph
     datasets = _datasets(cfg, members, windows)
     seeds = list(range(members))
-    ens_s = _timed(lambda: train_ensemble(cfg, tc, datasets, seeds, device=device))
-    n_seq = min(members, sequential)
-    one_s = sum(
-        _timed(lambda m=m: train(cfg, tc, datasets[m], m, device=device)) for m in range(n_seq)
-    )
+    with matmul_precision(matmul):
+        ens_s = _timed(lambda: train_ensemble(cfg, tc, datasets, seeds, device=device))
+        n_seq = min(members, sequential)
+        one_s = sum(
+            _timed(lambda m=m: train(cfg, tc, datasets[m], m, device=device)) for m in range(n_seq)
+        )
     one_s /= n_seq
     samples = tc.steps * tc.batch_size
     return {
         "members": members,
         "cuda_graph": graph,
+        "matmul": matmul,
         "ensemble_s": ens_s,
         "ensemble_samples_per_s": members * samples / ens_s,
         "sequential_s": one_s * members,
@@ -79,6 +89,8 @@ def _parse() -> argparse.Namespace:
     parser.add_argument("--windows", type=int, default=2000, help="windows per member dataset")
     parser.add_argument("--obs-dim", type=int, default=32)
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--matmul", choices=("tf32", "fp32"), default="tf32", help="CUDA matmuls")
+    parser.add_argument("--eager", action="store_true", help="CUDA: add a kernel-by-kernel row")
     return parser.parse_args()
 
 
@@ -88,17 +100,22 @@ def run(args: argparse.Namespace) -> dict:
     members = [int(m) for m in (args.members or default_members).split(",")]
     on_gpu = args.device.startswith("cuda")
     cfg = PolicyConfig(obs_dim=args.obs_dim)
-    tc = TrainConfig(
-        steps=args.steps or (20 if args.quick else 200 if on_gpu else 40), warmup_steps=0
-    )
+    if args.steps or args.quick or not on_gpu:
+        tc = TrainConfig(steps=args.steps or (20 if args.quick else 40), warmup_steps=0)
+    else:
+        tc = STAGE1
     # Warm-up run: library initialisation and allocator growth stay out of the timings.
     warm = TrainConfig(steps=3, warmup_steps=0)
     train_ensemble(cfg, warm, _datasets(cfg, 2, 64), [0, 1], device=args.device)
-    graphs = (True, False) if on_gpu else (False,)
+    variants = [(on_gpu, args.matmul if on_gpu else "fp32")]
+    if on_gpu:
+        variants.append((True, "fp32" if args.matmul == "tf32" else "tf32"))
+        if args.eager:
+            variants.append((False, args.matmul))
     rows = [
-        _row(cfg, tc, m, args.windows, args.sequential_members, args.device, g)
-        for g in graphs
-        for m in members
+        _row(cfg, tc, m, args.windows, args.sequential_members, args.device, graph, matmul)
+        for i, (graph, matmul) in enumerate(variants)
+        for m in (members if i == 0 else [COMPARE_M])
     ]
     return {
         "threads": torch.get_num_threads(),
@@ -120,11 +137,11 @@ def _print(report: dict, device: str) -> None:
         f"batch {tc['batch_size']}, {tc['steps']} steps"
     )
     print(
-        f"{'graph':>5} {'M':>5} {'ensemble s':>11} {'samples/s':>11} {'sequential s':>13} {'seq samples/s':>14} {'speedup':>8}"
+        f"{'graph':>5} {'matmul':>6} {'M':>5} {'ensemble s':>11} {'samples/s':>11} {'sequential s':>13} {'seq samples/s':>14} {'speedup':>8}"
     )
     for r in report["rows"]:
         print(
-            f"{'yes' if r['cuda_graph'] else 'no':>5} {r['members']:>5} {r['ensemble_s']:>11.2f} {r['ensemble_samples_per_s']:>11.0f} "
+            f"{'yes' if r['cuda_graph'] else 'no':>5} {r['matmul']:>6} {r['members']:>5} {r['ensemble_s']:>11.2f} {r['ensemble_samples_per_s']:>11.0f} "
             f"{r['sequential_s']:>13.2f} {r['sequential_samples_per_s']:>14.0f} {r['speedup']:>8.2f}"
         )
 

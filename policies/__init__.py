@@ -5,6 +5,7 @@ anchorsweep package."""
 from policies.checkpoint import load_checkpoint, save_checkpoint
 from policies.config import STAGE1, STAGE2, LoraSpec, PolicyConfig, TrainConfig
 from policies.data import ChunkDataset
+from policies.model import matmul_precision
 from policies.policy import Ensemble, FlowPolicy
 from policies.scoring import deviation, expansion_sampler, top_k
 from policies.training import EnsembleTrainResult, TrainResult, lr_at, train, train_ensemble
@@ -24,6 +25,7 @@ __all__ = [
     "expansion_sampler",
     "load_checkpoint",
     "lr_at",
+    "matmul_precision",
     "save_checkpoint",
     "top_k",
     "train",

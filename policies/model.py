@@ -10,7 +10,8 @@ why an ensemble member matches the same policy trained alone.
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from typing import Literal, NamedTuple
 
 import numpy as np
@@ -20,6 +21,22 @@ from torch import Tensor, nn
 from policies.config import LoraSpec
 
 Trainable = Literal["all", "lora"]
+MatmulPrecision = Literal["tf32", "fp32"]
+
+
+@contextmanager
+def matmul_precision(precision: MatmulPrecision) -> Iterator[None]:
+    """CUDA float32 matmuls inside the block in `precision`: 'tf32' on tensor cores (10-bit
+    mantissa, float32 range and accumulation; what JAX does by default on GPUs) or 'fp32'.
+    The CPU computes in fp32 either way. The setting is global to torch, so it is restored."""
+    if precision not in ("tf32", "fp32"):
+        raise ValueError(f"precision: use 'tf32' or 'fp32', got {precision!r}")
+    before = torch.backends.cuda.matmul.allow_tf32
+    torch.backends.cuda.matmul.allow_tf32 = precision == "tf32"
+    try:
+        yield
+    finally:
+        torch.backends.cuda.matmul.allow_tf32 = before
 
 
 class Streams(NamedTuple):

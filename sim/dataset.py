@@ -119,9 +119,9 @@ def rollout_expert(env: TabletopEnv, placed: np.ndarray, sigma: np.ndarray, seed
         lengths += live.long()
         r = env.step(a)
         o, done = r.obs, done | r.done
-        if bool(done.all()):
+        if env.finished(done, t):
             break
-    env.check_overflow()
+    env.check()
     t = int(lengths.max())
     return (
         obs[:, :t].cpu().numpy(), acts[:, :t].cpu().numpy(), lengths.cpu().numpy(),

@@ -59,6 +59,10 @@ NULLSPACE_GAIN = 0.05
 """Pull toward the home posture in the Jacobian's null space, so the elbow does not wander."""
 REST_SPEED = 0.05
 """An object slower than this (m/s) counts as at rest."""
+SYNC_EVERY_CUDA = 8
+"""Control steps between host reads of device flags on CUDA. A read waits for the GPU to drain
+and then leaves it idle while the host launches the next step's few hundred kernels; without
+reads the host runs ahead and the launches overlap the GPU's work. 8 is one action chunk."""
 
 
 def make_model(task: Task):
@@ -90,15 +94,24 @@ class TabletopEnv:
         backend: str | None = None,
         control_hz: float = 20.0,
         obs_noise: float = 0.0,
+        sync_every: int | None = None,
     ):
+        """sync_every: control steps between host reads of the device (see `finished`);
+        None: SYNC_EVERY_CUDA on CUDA, 1 (every step) on the CPU, where a read costs nothing."""
         self.task = get_task(task) if isinstance(task, str) else task
         if nworld < 1:
             raise ValueError(f"nworld: {nworld} must be >= 1")
+        if sync_every is not None and sync_every < 1:
+            raise ValueError(f"sync_every: {sync_every} must be >= 1 (or None for the default)")
         self.nworld, self.control_hz, self.obs_noise = nworld, control_hz, obs_noise
         self.mjm = make_model(self.task)
         substeps = round(1.0 / (control_hz * TIMESTEP))
         self.physics = make_physics(self.mjm, nworld, substeps, device, backend)
         self.device = self.physics.torch_device
+        if sync_every is None:
+            sync_every = SYNC_EVERY_CUDA if self.device.type == "cuda" else 1
+        self.sync_every = sync_every
+        self._nonfinite = torch.zeros((), dtype=torch.bool, device=self.device)
         self.max_steps = round(self.task.episode_s * control_hz)
         self.hold_steps = math.ceil(self.task.hold_s * control_hz)
         self._resolve_ids()
@@ -226,10 +239,31 @@ class TabletopEnv:
             )
         if not a.is_floating_point():
             raise ValueError(f"actions: dtype {a.dtype} is not floating point")
-        # One small host read per control step (not per substep) keeps NaN out of the physics.
-        if not bool(torch.isfinite(a).all()):
-            raise ValueError("actions: contains NaN or inf; every action must be finite")
+        # Latched on the device and read at the next sync point (every step when sync_every = 1,
+        # so then a NaN never reaches the physics).
+        self._nonfinite |= ~torch.isfinite(a).all()
+        if self.sync_every == 1:
+            self._raise_on_nonfinite()
         return a.float()
+
+    def _raise_on_nonfinite(self) -> None:
+        if bool(self._nonfinite):
+            self._nonfinite.zero_()
+            raise ValueError(
+                "actions: contains NaN or inf; every action must be finite (check the policy)"
+            )
+
+    def finished(self, done: torch.Tensor, t: int) -> bool:
+        """Whether every world is done (done: (W,) bool) after control step t, counted from 0.
+
+        Reads the device only every `sync_every` steps, answering False in between, and raises
+        there if a non-finite action was given since the last read. Worlds step on for at most
+        sync_every - 1 steps after the last one is done, which changes no result: success is
+        latched and a done world is no longer recorded."""
+        if (t + 1) % self.sync_every:
+            return False
+        self._raise_on_nonfinite()
+        return bool(done.all())
 
     def _ik(self, a: torch.Tensor) -> torch.Tensor:
         """Joint targets (W, 7) by damped least squares: the action's delta is fed forward onto
@@ -286,5 +320,8 @@ class TabletopEnv:
         released = self.finger_opening > 2 * max(t.object_half[:2]) + 0.01
         return near & still & on_target & released
 
-    def check_overflow(self):
+    def check(self) -> None:
+        """End of a rollout: raises on a non-finite action not yet reported, or on contacts or
+        constraint rows the physics dropped."""
+        self._raise_on_nonfinite()
         self.physics.check_overflow()

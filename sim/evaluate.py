@@ -48,9 +48,9 @@ def rollout_policy(
                 )
         r = env.step(chunk[:, t % actions_per_chunk % chunk.shape[1]])
         obs, done = r.obs, done | r.done
-        if bool(done.all()):
+        if env.finished(done, t):
             break
-    env.check_overflow()
+    env.check()
     return r.success.cpu().numpy()
 
 

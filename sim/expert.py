@@ -56,10 +56,21 @@ class NoiseScales:
 
 NOISE = NoiseScales()
 
+HOME_DOWN = ((0.0, 1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, -1.0))
+"""The home TCP orientation: pointing down."""
+PICK_PLACE_TOL = (0.01, 0.004, 0.0, 0.02, 0.012, 0.004, 0.0, 0.0)
+"""Per pick-and-place phase: distance (m) to the waypoint that counts as reached."""
+PICK_PLACE_WAIT = (0, 0, 8, 0, 0, 0, 6, 0)
+"""Per phase: control steps to stay before moving on (the gripper closing, opening)."""
+PICK_PLACE_TIMEOUT = (60, 30, 8, 30, 60, 30, 6, 10**6)
+"""Per phase: control steps after which the expert moves on regardless."""
+PUSH_TOL = (0.01, 0.005, 0.0, 0.0, 0.01)
+PLACE_LIFT = 0.004
+"""Release height (m) above the place height, so the object drops rather than being pressed."""
 
-def _down_mat(yaw: torch.Tensor) -> torch.Tensor:
-    """(W,) -> (W, 3, 3): the home TCP orientation (pointing down) turned by yaw about z."""
-    home = torch.tensor([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]], device=yaw.device)
+
+def _down_mat(yaw: torch.Tensor, home: torch.Tensor) -> torch.Tensor:
+    """(W,) -> (W, 3, 3): the home TCP orientation `home` (3, 3) turned by yaw about z."""
     return rot_z(yaw) @ home
 
 
@@ -98,6 +109,17 @@ class ScriptedExpert:
         self.push_dir = torch.zeros(w, 2, device=dev)
         self.backoff = torch.zeros(w, 2, device=dev)
         self.retries = torch.zeros(w, dtype=torch.long, device=dev)
+        # Constants live on the device from here: a torch.tensor(...) built on CUDA inside act()
+        # is a host-to-device copy that waits for the GPU, several per control step.
+        t = env.task
+        f32 = {"device": dev, "dtype": torch.float32}
+        self._home = torch.tensor(HOME_DOWN, **f32)
+        self._place = torch.tensor([*t.target, t.place_z], **f32)
+        self._release = torch.tensor([0.0, 0.0, PLACE_LIFT], **f32)
+        self._goal_xy = torch.tensor(t.target, **f32)
+        self._tol = torch.tensor(PUSH_TOL if t.kind == "push" else PICK_PLACE_TOL, **f32)
+        self._wait = torch.tensor(PICK_PLACE_WAIT, device=dev)
+        self._timeout = torch.tensor(PICK_PLACE_TIMEOUT, device=dev)
 
     def _object_yaw(self) -> torch.Tensor:
         r = self.env.object_mat
@@ -124,7 +146,7 @@ class ScriptedExpert:
         delta = goal - env.tcp_pos_des
         limit = (speed * self.speed / env.control_hz)[:, None]
         dpos = delta * (limit / delta.norm(dim=-1, keepdim=True).clamp_min(1e-9)).clamp(max=1.0)
-        drot = log_map(_down_mat(yaw) @ env.tcp_mat_des.transpose(1, 2))
+        drot = log_map(_down_mat(yaw, self._home) @ env.tcp_mat_des.transpose(1, 2))
         act = torch.cat([dpos, drot], dim=1) + self._noise()
         return torch.cat([act, grip[:, None]], dim=1)
 
@@ -132,11 +154,8 @@ class ScriptedExpert:
         """Phases: 0 above object, 1 descend, 2 close, 3 lift, 4 above target, 5 lower, 6 open, 7 up."""
         env, ph = self.env, self.phase
         obj, tcp = env.object_pos, env.tcp_pos
-        task = env.task
         grasp = obj + self.grasp_off
-        target = (
-            torch.tensor([*task.target, task.place_z], device=env.device).expand_as(obj).clone()
-        )
+        target = self._place.expand_as(obj).clone()
         target[:, :2] += self.place_off
         cruise = torch.full_like(obj[:, 2], CRUISE_Z) + self.approach_dz
         goal = torch.stack(
@@ -146,21 +165,17 @@ class ScriptedExpert:
                 grasp,
                 torch.stack([tcp[:, 0], tcp[:, 1], cruise], 1),
                 torch.stack([target[:, 0], target[:, 1], cruise], 1),
-                target + torch.tensor([0.0, 0.0, 0.004], device=env.device),
+                target + self._release,
                 tcp,
                 torch.stack([tcp[:, 0], tcp[:, 1], cruise], 1),
             ],
             dim=1,
         )[torch.arange(env.nworld, device=env.device), ph.clamp(max=7)]
         dist = (goal - tcp).norm(dim=-1)
-        tol = torch.tensor([0.01, 0.004, 0.0, 0.02, 0.012, 0.004, 0.0, 0.0], device=env.device)[
-            ph.clamp(max=7)
-        ]
-        wait = torch.tensor([0, 0, 8, 0, 0, 0, 6, 0], device=env.device)[ph.clamp(max=7)]
-        timeout = torch.tensor([60, 30, 8, 30, 60, 30, 6, 10**6], device=env.device)[
-            ph.clamp(max=7)
-        ]
-        reached = ((dist < tol) & (self.timer >= wait)) | (self.timer >= timeout)
+        last = ph.clamp(max=7)
+        reached = ((dist < self._tol[last]) & (self.timer >= self._wait[last])) | (
+            self.timer >= self._timeout[last]
+        )
         reached &= ph < 7
         grip = ((ph >= 2) & (ph <= 5)).float()
         fine = (ph == 1) | (ph == 5)
@@ -173,7 +188,7 @@ class ScriptedExpert:
         env, ph = self.env, self.phase
         obj, tcp = env.object_pos, env.tcp_pos
         task = env.task
-        goal_xy = torch.tensor(task.target, device=env.device) + self.place_off
+        goal_xy = self._goal_xy + self.place_off
         to_goal = goal_xy - obj[:, :2]
         dist_goal = to_goal.norm(dim=-1)
         direction = to_goal / dist_goal[:, None].clamp_min(1e-6)
@@ -197,7 +212,7 @@ class ScriptedExpert:
             dim=1,
         )[torch.arange(env.nworld, device=env.device), ph]
         dist = (goal - tcp).norm(dim=-1)
-        tol = torch.tensor([0.01, 0.005, 0.0, 0.0, 0.01], device=env.device)[ph]
+        tol = self._tol[ph]
         # Stop pushing near the goal, or once the object has passed it along the push line.
         passed = (to_goal * self.push_dir).sum(-1) < 0.005
         reached = torch.where(ph == 2, (dist_goal < 0.015) | passed, dist < tol) | (

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from sim.dataset import Demos, collect
+from sim.dataset import Demos, collect, rollout_expert
 from sim.env import ACTION_DIM, OBS_DIM, OBS_LAYOUT, TabletopEnv, make_model
 from sim.evaluate import evaluate
 from sim.expert import ScriptedExpert
@@ -81,10 +81,10 @@ def test_only_dropped_contacts_or_rows_count_as_overflow():
     env = TabletopEnv("stack", 2, backend="warp")
     flags = env.physics.overflow_flags
     flags[0] = int(mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS)
-    env.check_overflow()
+    env.check()
     flags[1] = int(mjw.OverflowType.NEFC)
     with pytest.raises(RuntimeError, match=r"in 1 world\(s\): raise NCONMAX/NJMAX"):
-        env.check_overflow()
+        env.check()
 
 
 def test_identical_worlds_give_identical_results():
@@ -226,6 +226,34 @@ def test_bad_env_input_names_the_field(call, field):
     env.reset(np.repeat(CENTRE, 2, axis=0))
     with pytest.raises(ValueError, match=field):
         call(env)
+
+
+def test_deferred_reads_report_a_nan_action_at_the_next_sync_point():
+    """With sync_every = 4 (as on CUDA) a NaN action is latched on the device and raised at the
+    first read, the 4th step, or by the end-of-rollout check; the error clears once raised."""
+    env = TabletopEnv("stack", 2, backend="warp", sync_every=4)
+    env.reset(np.repeat(CENTRE, 2, axis=0))
+    done = torch.ones(2, dtype=torch.bool)
+    env.step(torch.full((2, 7), float("nan")))
+    assert not any(env.finished(done, t) for t in range(3))
+    with pytest.raises(ValueError, match="actions: contains NaN"):
+        env.finished(done, 3)
+    assert env.finished(done, 7)
+    env.step(torch.full((2, 7), float("inf")))
+    with pytest.raises(ValueError, match="actions: contains NaN or inf"):
+        env.check()
+    with pytest.raises(ValueError, match="sync_every"):
+        TabletopEnv("stack", 1, sync_every=0)
+
+
+def test_reading_the_device_less_often_changes_no_demonstration():
+    placed = _grid_conditions(3, seed=4)
+    runs = [
+        rollout_expert(TabletopEnv("stack", 3, sync_every=n), placed, np.full(3, 0.5), np.arange(3))
+        for n in (1, 5)
+    ]
+    for a, b in zip(*runs, strict=True):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_bad_registry_input_names_the_field():

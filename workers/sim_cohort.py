@@ -24,6 +24,7 @@ from policies import (
     TrainConfig,
     deviation,
     expansion_sampler,
+    matmul_precision,
     top_k,
     train_ensemble,
 )
@@ -277,6 +278,8 @@ def run_sim_cohort(
         groups[_group_key(s) if not naive else i].append(i)
     results: list[TrialResult | None] = [None] * len(specs)
     for idx in groups.values():
-        for i, r in zip(idx, _run_group([specs[i] for i in idx], device, naive)):
+        with matmul_precision(specs[idx[0]].train.matmul):
+            group = _run_group([specs[i] for i in idx], device, naive)
+        for i, r in zip(idx, group):
             results[i] = r
     return results

@@ -41,6 +41,9 @@ class TrainSettings(_Frozen):
     stage2_lr: float = Field(1.5e-3, gt=0, description="Stage-2 peak learning rate")
     batch_size: int = Field(64, ge=1)
     flow_steps: int = Field(10, ge=1, description="Euler steps when sampling a chunk")
+    matmul: Literal["tf32", "fp32"] = Field(
+        "tf32", description="CUDA float32 matmul precision, training and sampling (CPU: fp32)"
+    )
 
 
 class LoraSettings(_Frozen):
