@@ -9,7 +9,8 @@ sweeps/bench_sim_gpu.yaml on a GPU and the CPU-sized sweeps/bench_sim_cpu.yaml o
   first --naive-trials trials, scaled to trials/hour;
 - cohort: `workers.cohort.run_cohort` on cohorts of the device's capacity, every trial;
 - engine (unless --no-engine): the whole sweep engine (Ray task per cohort, MLflow logging to a
-  temporary SQLite store, report), every trial.
+  temporary SQLite store, report), every trial; once per --cohorts-per-gpu value on a GPU
+  (engine/2: two cohort tasks share the GPU, so one's simulation overlaps the other's training).
 naive and cohort each run in a fresh interpreter after one untimed warm-up trial, so neither is
 charged the one-off start-up (imports, CUDA context) nor helped by caches the other warmed. Writes bench/results/sweep[_surrogate]_<cpu|gpu>.json.
 """
@@ -110,12 +111,12 @@ def engine_row(sweep, **options) -> dict:
 
 def _print(rows: list[dict], device: str, sweep_name: str) -> None:
     print(f"sweep {sweep_name} on {device}")
-    print(f"{'path':<8} {'trials':>7} {'wall s':>9} {'trials/hour':>12} {'x naive':>8}")
+    print(f"{'path':<9} {'trials':>7} {'wall s':>9} {'trials/hour':>12} {'x naive':>8}")
     naive = rows[0]["trials_per_hour"]
     for r in rows:
         speed = r["trials_per_hour"] / naive
         print(
-            f"{r['path']:<8} {r['trials']:>7} {r['wall_s']:>9.2f} {r['trials_per_hour']:>12.0f} {speed:>8.1f}"
+            f"{r['path']:<9} {r['trials']:>7} {r['wall_s']:>9.2f} {r['trials_per_hour']:>12.0f} {speed:>8.1f}"
         )
         if r.get("phases_s"):
             print("         " + ", ".join(f"{k[:-2]} {v:.1f} s" for k, v in r["phases_s"].items()))
@@ -129,6 +130,9 @@ def main(argv: list[str] | None = None) -> None:
         "--naive-trials", type=int, help="default: 1 for sim on a GPU, 2 on a CPU, every surrogate"
     )
     p.add_argument("--no-engine", action="store_true", help="skip the Ray + MLflow row")
+    p.add_argument(
+        "--cohorts-per-gpu", type=int, nargs="+", default=[1], help="engine rows, GPU only"
+    )
     args = p.parse_args(argv)
     device = pick_device()
     sweep = load_sweep(args.sweep or _default_sweep(args.kind, device))
@@ -137,7 +141,10 @@ def main(argv: list[str] | None = None) -> None:
     n_naive = args.naive_trials or (sim_naive if args.kind == "sim" else len(specs))
     rows = [fresh(_naive, specs[:n_naive], device), fresh(_cohort, specs, device)]
     if not args.no_engine:
-        rows.append(engine_row(sweep))
+        shares = args.cohorts_per_gpu if device.startswith("cuda") else [1]
+        for c in shares:
+            row = engine_row(sweep, cohorts_per_gpu=c)
+            rows.append({**row, "path": "engine" if c == 1 else f"engine/{c}"})
     _print(rows, device, sweep.name)
     payload = {
         "benchmark": "sweep",

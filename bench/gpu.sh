@@ -3,7 +3,8 @@
 #   1. bench.check_graph: CUDA graph replay equals kernel-by-kernel launches (else graphs off);
 #   2. each of STEPS in order (default: bench_sim bench_train bench_sweep sweeps/anchor_count.yaml):
 #      a bench module, or a sweep file run through the real engine (MLflow in a SQLite store,
-#      report under bench/results/<sweep>/), each timed into bench/results/steps_gpu.txt.
+#      report under bench/results/<sweep>/), each timed into bench/results/steps_gpu.txt;
+#      arguments follow the name with ':' for spaces (sweeps/anchor_count.yaml:--cohorts-per-gpu:2).
 # GPU utilisation and memory are sampled every 2 s into bench/results/gpu_util.log, and
 # everything lands in bench/results/gpu_campaign.tgz (and in $OUT on the lent machine).
 set -uo pipefail
@@ -20,14 +21,15 @@ $PY -m bench.check_graph || { echo "CUDA graphs off for this campaign"; export A
 for step in ${STEPS:-bench_sim bench_train bench_sweep sweeps/anchor_count.yaml}; do
     stamp "$step"
     start=$SECONDS
-    if [[ $step == *.yaml ]]; then
-        timeout "${STEP_TIMEOUT:-1200}" $PY -m orchestrator sweep "$step" \
+    # Arguments follow the name, ':' for each space: bench_sim:--worlds:1024:8192.
+    name=${step%%:*}
+    args=""
+    [[ $step == *:* ]] && args=${step#*:} && args=${args//:/ }
+    if [[ $name == *.yaml ]]; then
+        timeout "${STEP_TIMEOUT:-1200}" $PY -m orchestrator sweep "$name" $args \
             --tracking-uri "sqlite:///$R/mlflow_gpu.db" --reports-dir "$R" || echo "$step exited $?"
     else
-        # Arguments follow the name, ':' for each space: bench_sim:--worlds:1024:8192.
-        args=""
-        [[ $step == *:* ]] && args=${step#*:} && args=${args//:/ }
-        timeout "${STEP_TIMEOUT:-1200}" $PY -m "bench.${step%%:*}" $args || echo "$step exited $?"
+        timeout "${STEP_TIMEOUT:-1200}" $PY -m "bench.$name" $args || echo "$step exited $?"
     fi
     echo "$step wall $((SECONDS - start)) s" | tee -a "$R/steps_gpu.txt"
 done

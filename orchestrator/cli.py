@@ -49,6 +49,9 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--max-in-flight", type=_positive, help="cohort tasks submitted at once")
     s.add_argument("--num-cpus", type=_positive, help="CPUs of a local Ray cluster (default: all)")
     s.add_argument("--reports-dir", type=Path, default=Path("reports"), help="default: reports/")
+    s.add_argument(
+        "--cohorts-per-gpu", type=_positive, default=1, help="cohort tasks sharing each GPU"
+    )
 
     e = sub.add_parser("expand", help="validate a sweep file and list its trials (writes nothing)")
     e.add_argument("sweep", type=Path)
@@ -109,7 +112,10 @@ def _cmd_sweep(args) -> int:
     check_uri(uri)
     from orchestrator.sweep import SweepOptions, run_sweep
 
-    opts = SweepOptions(uri, args.cohort_size, args.max_in_flight, args.num_cpus, args.reports_dir)
+    opts = SweepOptions(
+        uri, args.cohort_size, args.max_in_flight, args.num_cpus, args.reports_dir,
+        args.cohorts_per_gpu,
+    )  # fmt: skip
     signal.signal(signal.SIGTERM, _interrupt)
     summary = run_sweep(sweep, opts)
     _print_summary(summary, uri)

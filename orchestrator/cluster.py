@@ -16,19 +16,22 @@ class Cluster:
     address: str
     cpus: int
     gpus: int
+    cohorts_per_gpu: int = 1
+    """Cohort tasks sharing one GPU: while one launches its simulation kernels (host-bound),
+    another's training fills the GPU."""
 
     @property
     def device(self) -> str:
-        """The device a cohort task gets: one GPU where the cluster has any, else CPU."""
+        """The device a cohort task gets: (a share of) one GPU where the cluster has any, else CPU."""
         return "cuda" if self.gpus else "cpu"
 
     @property
     def slots(self) -> int:
-        """How many cohort tasks run at once (one per GPU, else one per CPU)."""
-        return max(1, self.gpus or self.cpus)
+        """How many cohort tasks run at once (cohorts_per_gpu per GPU, else one per CPU)."""
+        return max(1, self.gpus * self.cohorts_per_gpu or self.cpus)
 
     def task_options(self) -> dict[str, float]:
-        return {"num_gpus": 1} if self.gpus else {"num_cpus": 1}
+        return {"num_gpus": 1 / self.cohorts_per_gpu} if self.gpus else {"num_cpus": 1}
 
 
 def _bind_loopback_only() -> None:
@@ -41,14 +44,14 @@ def _bind_loopback_only() -> None:
     os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 
 
-def describe(ray) -> Cluster:
+def describe(ray, cohorts_per_gpu: int = 1) -> Cluster:
     res = ray.cluster_resources()
     address = ray.get_runtime_context().gcs_address
-    return Cluster(address, int(res.get("CPU", 0)), int(res.get("GPU", 0)))
+    return Cluster(address, int(res.get("CPU", 0)), int(res.get("GPU", 0)), cohorts_per_gpu)
 
 
 @contextmanager
-def ray_cluster(num_cpus: int | None = None) -> Iterator[Cluster]:
+def ray_cluster(num_cpus: int | None = None, cohorts_per_gpu: int = 1) -> Iterator[Cluster]:
     """Yields the cluster the sweep runs on; shuts down only a cluster (or connection) it made.
 
     An already initialised Ray (a test's shared cluster) is reused as it is. Otherwise
@@ -60,8 +63,10 @@ def ray_cluster(num_cpus: int | None = None) -> Iterator[Cluster]:
         _bind_loopback_only()
     import ray
 
+    if cohorts_per_gpu < 1:
+        raise ValueError(f"cohorts_per_gpu: {cohorts_per_gpu} must be >= 1")
     if ray.is_initialized():
-        yield describe(ray)
+        yield describe(ray, cohorts_per_gpu)
         return
     quiet = {"logging_level": logging.WARNING, "log_to_driver": False}
     if address:
@@ -69,6 +74,6 @@ def ray_cluster(num_cpus: int | None = None) -> Iterator[Cluster]:
     else:
         ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, **quiet)
     try:
-        yield describe(ray)
+        yield describe(ray, cohorts_per_gpu)
     finally:
         ray.shutdown()

@@ -39,6 +39,8 @@ class SweepOptions:
     num_cpus: int | None = None
     """CPUs of a local Ray cluster this driver starts (default: all)."""
     reports_dir: Path = Path("reports")
+    cohorts_per_gpu: int = 1
+    """Cohort tasks run at once on each GPU (Ray gives each 1 / cohorts_per_gpu of it)."""
 
 
 @dataclass(frozen=True)
@@ -130,7 +132,7 @@ def run_sweep(sweep: Sweep, opts: SweepOptions) -> SweepSummary:
     status = "KILLED"  # stays so on KeyboardInterrupt / SIGTERM
     try:
         _log_inputs(inv, sweep)
-        with ray_cluster(opts.num_cpus) as cluster:
+        with ray_cluster(opts.num_cpus, opts.cohorts_per_gpu) as cluster:
             with SweepProgress(sweep.name, len(sweep.trials)) as bar:
                 outcomes = _run_rounds(inv, sweep, cluster, opts, bar)
         report = _report(store, inv, sweep, outcomes, opts)

@@ -1,5 +1,6 @@
-"""Multi-GPU spreading without GPUs: a local Ray cluster declaring four fake GPUs must get one
-cohort task per GPU at a time, every GPU used, and all four kept busy by the driver."""
+"""Multi-GPU spreading without GPUs: a local Ray cluster declaring fake GPUs must get
+cohorts_per_gpu cohort tasks per GPU at a time, every GPU used, and every slot kept busy by the
+driver."""
 
 from __future__ import annotations
 
@@ -15,11 +16,11 @@ SCRIPT = textwrap.dedent(
     import json, os
     os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
     import ray
-    ray.init(address="local", num_cpus=4, num_gpus=4, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=4, num_gpus=GPUS, include_dashboard=False, log_to_driver=False)
     from orchestrator.cluster import describe
     from orchestrator.dispatch import run_specs
     from workers.spec import TrialSpec
-    cluster = describe(ray)
+    cluster = describe(ray, PER_GPU)
     specs = [
         TrialSpec(kind="surrogate", task="surrogate", method="anchor", N=100, K=10, seed=s,
                   surrogate={"n_eval": 60000})
@@ -31,28 +32,34 @@ SCRIPT = textwrap.dedent(
 )
 
 
-@pytest.mark.slow
-def test_cohorts_spread_one_per_gpu_and_all_gpus_stay_busy(tmp_path):
-    proc = subprocess.run(
-        [sys.executable, "-c", SCRIPT], capture_output=True, text=True, timeout=300, cwd=tmp_path
-    )
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    report = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert report["device"] == "cuda" and report["slots"] == 4
-    out = report["out"]
-    assert len(out) == 8 and len({o["id"] for o in out}) == 8
-    assert all(len(o["gpu_ids"]) == 1 for o in out)
-    per_gpu: dict[str, list] = {}
-    for o in out:
-        per_gpu.setdefault(o["gpu_ids"][0], []).append((o["start"], o["end"]))
-    assert sorted(per_gpu) == ["0", "1", "2", "3"]
-    for spans in per_gpu.values():
-        spans.sort()
-        assert all(a_end <= b_start for (_, a_end), (b_start, _) in zip(spans, spans[1:]))
-    # The driver keeps a task queued per slot: at some moment all four GPUs run a cohort.
-    events = sorted([(s, 1) for o in out for s in [o["start"]]] + [(o["end"], -1) for o in out])
+def _peak(spans) -> int:
+    """Most spans (start, end) open at one moment."""
+    events = sorted([(s, 1) for s, _ in spans] + [(e, -1) for _, e in spans])
     busy, peak = 0, 0
     for _, step in events:
         busy += step
         peak = max(peak, busy)
-    assert peak == 4
+    return peak
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("gpus, per_gpu", [(4, 1), (2, 2)])
+def test_cohorts_spread_over_gpus_and_every_slot_stays_busy(tmp_path, gpus, per_gpu):
+    script = SCRIPT.replace("GPUS", str(gpus)).replace("PER_GPU", str(per_gpu))
+    proc = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=300, cwd=tmp_path
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    report = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert report["device"] == "cuda" and report["slots"] == gpus * per_gpu == 4
+    out = report["out"]
+    assert len(out) == 8 and len({o["id"] for o in out}) == 8
+    assert all(len(o["gpu_ids"]) == 1 for o in out)
+    spans: dict[str, list] = {}
+    for o in out:
+        spans.setdefault(o["gpu_ids"][0], []).append((o["start"], o["end"]))
+    assert sorted(spans) == [str(g) for g in range(gpus)]
+    # Never more than per_gpu cohorts on one GPU, and the driver keeps a task queued per slot,
+    # so at some moment every slot runs one.
+    assert all(_peak(s) <= per_gpu for s in spans.values())
+    assert _peak([(o["start"], o["end"]) for o in out]) == 4

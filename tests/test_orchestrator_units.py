@@ -218,10 +218,11 @@ def _one_line_error(capsys, argv) -> str:
 def test_bad_flags_and_uris_are_one_line_and_exit_2(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     smoke = str(Path(__file__).resolve().parents[1] / "sweeps" / "smoke.yaml")
-    with pytest.raises(SystemExit) as exit_:
-        main(["sweep", smoke, "--cohort-size", "0"])
-    assert exit_.value.code == 2
-    assert "--cohort-size" in capsys.readouterr().err
+    for flag in ("--cohort-size", "--cohorts-per-gpu"):
+        with pytest.raises(SystemExit) as exit_:
+            main(["sweep", smoke, flag, "0"])
+        assert exit_.value.code == 2
+        assert flag in capsys.readouterr().err
     assert "--tracking-uri" in _one_line_error(
         capsys, ["sweep", smoke, "--tracking-uri", "ftp://x"]
     )
