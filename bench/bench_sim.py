@@ -64,14 +64,20 @@ def host_syncs(env: TabletopEnv, expert: ScriptedExpert, steps: int) -> float | 
 
 
 def expert_loop(
-    W: int, device: str, backend: str, control_steps: int, loop: str = "expert", graph: bool = True
+    W: int,
+    device: str,
+    backend: str,
+    control_steps: int,
+    loop: str = "expert",
+    graph: bool = True,
+    sync_every: int | None = None,
 ) -> dict:
     """loop 'expert': expert + IK + physics + done test every control step, as in collection;
     'physics': the physics substeps alone with the control held, which shows what the control
-    loop around them costs."""
+    loop around them costs. sync_every: the env's (None: its default for the device)."""
     sim.physics.CUDA_GRAPH = graph
     t0 = time.perf_counter()
-    env = TabletopEnv("stack", W, device=device, backend=backend)
+    env = TabletopEnv("stack", W, device=device, backend=backend, sync_every=sync_every)
     env.reset(to_world(np.random.default_rng(0).random((W, 2))))
     expert = ScriptedExpert(env, 0.5, np.arange(W))
     # The first two steps: kernel compile, then graph capture on CUDA.
@@ -91,6 +97,7 @@ def expert_loop(
     syncs = host_syncs(env, expert, env.sync_every) if loop == "expert" else None
     return {
         "W": W, "backend": backend, "loop": loop, "cuda_graph": env.physics.graph_captured,
+        "sync_every": env.sync_every,
         "setup_s": setup, "control_steps_per_s": W * control_steps / dt,
         "world_steps_per_s": W * control_steps * sub / dt, "host_syncs_per_step": syncs,
     }  # fmt: skip
@@ -124,8 +131,10 @@ def main() -> None:
     steps = args.control_steps
     rows = [expert_loop(w, device, "warp", steps) for w in worlds]
     if gpu:
-        # Before/after for the graph, and the physics alone, at the largest W.
+        # Before/after for the graph and for reading the device every step, and the physics
+        # alone, at the largest W.
         rows += [
+            expert_loop(worlds[-1], device, "warp", steps, sync_every=1),
             expert_loop(worlds[-1], device, "warp", steps, graph=False),
             expert_loop(worlds[-1], device, "warp", steps, loop="physics"),
             expert_loop(worlds[-1], device, "warp", steps, loop="physics", graph=False),
@@ -136,14 +145,14 @@ def main() -> None:
         f"device {device}; C MuJoCo single thread: {base:,.0f} steps/s; Warp compile cold {cold:.1f} s, warm {warm:.1f} s"
     )
     print(
-        f"{'backend':>8} {'loop':>8} {'graph':>5} {'W':>6} {'world-steps/s':>15} {'control steps/s':>16} {'x C MuJoCo':>11} {'syncs/step':>10}"
+        f"{'backend':>8} {'loop':>8} {'graph':>5} {'W':>6} {'world-steps/s':>15} {'control steps/s':>16} {'x C MuJoCo':>11} {'sync_every':>10} {'syncs/step':>10}"
     )
     for r in rows:
         r["x_c_mujoco"] = r["world_steps_per_s"] / base
         graph = "yes" if r["cuda_graph"] else "no"
         syncs = "-" if r["host_syncs_per_step"] is None else f"{r['host_syncs_per_step']:.2f}"
         print(
-            f"{r['backend']:>8} {r['loop']:>8} {graph:>5} {r['W']:>6} {r['world_steps_per_s']:>15,.0f} {r['control_steps_per_s']:>16,.0f} {r['x_c_mujoco']:>11.2f} {syncs:>10}"
+            f"{r['backend']:>8} {r['loop']:>8} {graph:>5} {r['W']:>6} {r['world_steps_per_s']:>15,.0f} {r['control_steps_per_s']:>16,.0f} {r['x_c_mujoco']:>11.2f} {r['sync_every']:>10} {syncs:>10}"
         )
     path = write("sim", device, {"c_mujoco_steps_per_s": base, "compile_cold_s": cold, "compile_warm_s": warm,
                                  "rows": rows, "wall_s": time.perf_counter() - t0})  # fmt: skip

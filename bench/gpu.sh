@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # make bench-gpu: the GPU campaign in one go (bench/README.md says how the wheels get there).
 #   1. bench.check_graph: CUDA graph replay equals kernel-by-kernel launches (else graphs off);
-#   2. each of STEPS in order (default: bench_sim bench_train bench_sweep sweeps/anchor_count.yaml):
+#   2. each of STEPS in order (default: bench_sim bench_train profile_cohort bench_sweep sweeps/anchor_count.yaml):
 #      a bench module, or a sweep file run through the real engine (MLflow in a SQLite store,
 #      report under bench/results/<sweep>/), each timed into bench/results/steps_gpu.txt;
 #      arguments follow the name with ':' for spaces (sweeps/anchor_count.yaml:--cohorts-per-gpu:2).
@@ -18,7 +18,7 @@ mon=$!
 stamp() { echo "== $(date +%T) $*"; }
 stamp check_graph
 $PY -m bench.check_graph || { echo "CUDA graphs off for this campaign"; export ANCHORSWEEP_CUDA_GRAPH=0; }
-for step in ${STEPS:-bench_sim bench_train bench_sweep sweeps/anchor_count.yaml}; do
+for step in ${STEPS:-bench_sim bench_train profile_cohort bench_sweep sweeps/anchor_count.yaml}; do
     stamp "$step"
     start=$SECONDS
     # Arguments follow the name, ':' for each space: bench_sim:--worlds:1024:8192.

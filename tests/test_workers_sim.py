@@ -34,6 +34,11 @@ def test_every_method_runs_and_reports_regions(method):
         assert 0.0 <= r.metrics[f"{key}_lo"] <= r.metrics[key] <= r.metrics[f"{key}_hi"] <= 1.0
     assert r.episodes_per_region == 2 and r.metrics["demo_attempts"] >= spec.N
     assert len(r.curves["stage1_loss"]) > 1
+    phases = {"collect_s", "stage1_s", "eval_s"} | (
+        {"deviation_s", "stage2_s"} if spec.has_stage2 else set()
+    )
+    assert {k for k in r.timings if k.endswith("_s")} == phases
+    assert all(r.timings[k] > 0 for k in phases)
     if spec.has_stage2:
         art = r.artifacts
         assert art["deviation"].shape == (spec.N_probe,)

@@ -11,7 +11,8 @@ from __future__ import annotations
 import hashlib
 import time
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 
 import numpy as np
 import torch
@@ -145,24 +146,42 @@ def _mine(spec: TrialSpec, e: np.ndarray) -> np.ndarray:
     return top_k(torch.as_tensor(e), spec.k).numpy()
 
 
+PHASE_LISTENERS: list[Callable[[str, float, float], None]] = []
+"""Called as listener(phase, start, end) after each phase visit, times from time.time()
+(bench.profile_cohort lines GPU samples up with phases this way)."""
+
+
+class _Phases:
+    """Wall seconds per phase, summed over the phase's visits."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = defaultdict(float)
+
+    @contextmanager
+    def __call__(self, name: str) -> Iterator[None]:
+        t0 = time.time()
+        yield
+        t1 = time.time()
+        self.seconds[f"{name}_s"] += t1 - t0
+        for listener in PHASE_LISTENERS:
+            listener(name, t0, t1)
+
+
 def _run_group(specs: list[TrialSpec], device: str, naive: bool) -> list[TrialResult]:
-    timings: dict[str, float] = defaultdict(float)
+    phase = _Phases()
     max_worlds = 1 if naive else None
     cfg, tc1, tc2 = _configs(specs[0])
     allocs = [allocate(s, np.random.default_rng(_seed(s.trial_id, "allocate"))) for s in specs]
 
-    t0 = time.perf_counter()
-    anchor_demos = _collect(
-        specs, [a.anchor_conditions for a in allocs], "anchor", device, max_worlds
-    )
-    timings["collect_s"] += time.perf_counter() - t0
-
-    t0 = time.perf_counter()
-    seeds = [_seed(s.trial_id, "stage1") for s in specs]
-    stage1 = train_ensemble(
-        cfg, tc1, [_dataset([dm], cfg.horizon) for dm in anchor_demos], seeds, device=device
-    )
-    timings["stage1_s"] += time.perf_counter() - t0
+    with phase("collect"):
+        anchor_demos = _collect(
+            specs, [a.anchor_conditions for a in allocs], "anchor", device, max_worlds
+        )
+    with phase("stage1"):
+        seeds = [_seed(s.trial_id, "stage1") for s in specs]
+        stage1 = train_ensemble(
+            cfg, tc1, [_dataset([dm], cfg.horizon) for dm in anchor_demos], seeds, device=device
+        )
     finals = {i: stage1.ensemble.member(i) for i in range(len(specs))}
     curves = [{"stage1_loss": _thin(stage1.losses[i])} for i in range(len(specs))]
     # Artifacts are in unit coordinates, like the surrogate's, so one map drawer serves both.
@@ -171,44 +190,44 @@ def _run_group(specs: list[TrialSpec], device: str, naive: bool) -> list[TrialRe
     two = [i for i, s in enumerate(specs) if s.has_stage2]
     if two:
         sub = [specs[i] for i in two]
-        t0 = time.perf_counter()
-        probes = _collect(
-            sub, [allocs[i].probe_conditions for i in two], "probe", device, max_worlds
-        )
-        timings["collect_s"] += time.perf_counter() - t0
-        t0 = time.perf_counter()
-        ens1 = Ensemble.stack([finals[i] for i in two])
-        eps = [
-            [(torch.from_numpy(o), torch.from_numpy(a)) for o, a in p.episodes()] for p in probes
-        ]
-        devs = [e.cpu().numpy() for e in deviation(ens1, eps, seed=0)]
-        picked = [_mine(s, e) for s, e in zip(sub, devs)]
-        timings["deviation_s"] += time.perf_counter() - t0
-        t0 = time.perf_counter()
+        with phase("collect"):
+            probes = _collect(
+                sub, [allocs[i].probe_conditions for i in two], "probe", device, max_worlds
+            )
+        with phase("deviation"):
+            ens1 = Ensemble.stack([finals[i] for i in two])
+            eps = [
+                [(torch.from_numpy(o), torch.from_numpy(a)) for o, a in p.episodes()]
+                for p in probes
+            ]
+            devs = [e.cpu().numpy() for e in deviation(ens1, eps, seed=0)]
+            picked = [_mine(s, e) for s, e in zip(sub, devs)]
         centres = [allocs[i].probe_conditions[p] for i, p in zip(two, picked)]
         boundary = [
             expansion_sampler(c, s.N_bd, s.radius, np.zeros(s.d), np.ones(s.d), _seed(s.trial_id, "expand"))
             if s.N_bd else np.zeros((0, s.d))
             for c, s in zip(centres, sub)
         ]  # fmt: skip
-        bd_demos = _collect(sub, boundary, "boundary", device, max_worlds)
-        timings["collect_s"] += time.perf_counter() - t0
-        t0 = time.perf_counter()
+        with phase("collect"):
+            bd_demos = _collect(sub, boundary, "boundary", device, max_worlds)
         for group in ("lora", "all"):
             idx = [j for j, s in enumerate(sub) if (s.method == "aca_fullft") == (group == "all")]
             if not idx:
                 continue
-            data = [_dataset([probes[j].subset(picked[j]), bd_demos[j]], cfg.horizon) for j in idx]
             s0 = sub[idx[0]]
-            res = train_ensemble(
-                cfg, tc2, data, [_seed(sub[j].trial_id, "stage2") for j in idx],
-                init=Ensemble.stack([finals[two[j]] for j in idx]), trainable=group,
-                lora=LoraSpec(s0.lora.rank, s0.lora.alpha) if group == "lora" else None, device=device,
-            )  # fmt: skip
+            with phase("stage2"):
+                data = [
+                    _dataset([probes[j].subset(picked[j]), bd_demos[j]], cfg.horizon) for j in idx
+                ]
+                res = train_ensemble(
+                    cfg, tc2, data, [_seed(sub[j].trial_id, "stage2") for j in idx],
+                    init=Ensemble.stack([finals[two[j]] for j in idx]), trainable=group,
+                    lora=LoraSpec(s0.lora.rank, s0.lora.alpha) if group == "lora" else None,
+                    device=device,
+                )  # fmt: skip
             for row, j in enumerate(idx):
                 finals[two[j]] = res.ensemble.member(row)
                 curves[two[j]]["stage2_loss"] = _thin(res.losses[row])
-        timings["stage2_s"] += time.perf_counter() - t0
         for j, i in enumerate(two):
             artifacts[i].update(
                 probe_points=allocs[i].probe_conditions, deviation=devs[j],
@@ -218,23 +237,15 @@ def _run_group(specs: list[TrialSpec], device: str, naive: bool) -> list[TrialRe
     n = specs[0].eval.episodes_per_region or (
         GPU_EPISODES if device.startswith("cuda") else CPU_EPISODES
     )
-    t0 = time.perf_counter()
     metrics = [None] * len(specs)
     for lora in (False, True):
         idx = [i for i in range(len(specs)) if (specs[i].method in ("aca", "aca_random")) == lora]
         if idx:
-            for i, mtr in zip(
-                idx,
-                _evaluate(
-                    [specs[i] for i in idx],
-                    Ensemble.stack([finals[i] for i in idx]),
-                    n,
-                    device,
-                    max_worlds,
-                ),
-            ):
+            with phase("eval"):
+                stacked = Ensemble.stack([finals[i] for i in idx])
+                found = _evaluate([specs[i] for i in idx], stacked, n, device, max_worlds)
+            for i, mtr in zip(idx, found):
                 metrics[i] = mtr
-    timings["eval_s"] += time.perf_counter() - t0
     demo_stats = []
     for i in range(len(specs)):
         parts = [anchor_demos[i]] + (
@@ -254,7 +265,7 @@ def _run_group(specs: list[TrialSpec], device: str, naive: bool) -> list[TrialRe
             device=device,
             episodes_per_region=n,
             curves=curves[i],
-            timings={**timings, "cohort_size": float(len(specs))},
+            timings={**phase.seconds, "cohort_size": float(len(specs))},
             artifacts=artifacts[i],
         )  # fmt: skip
         for i, s in enumerate(specs)

@@ -1,0 +1,158 @@
+"""Profile of one cohort on this device: wall time per phase (collection, Stage 1, deviation
+scoring, Stage 2, evaluation) with the GPU's utilisation and memory in each, then, under
+torch.profiler, the GPU's kernel and host<->device copy time over the whole cohort.
+
+    python -m bench.profile_cohort              # a GPU: the 64 trials of sweeps/bench_sim_gpu.yaml
+    python -m bench.profile_cohort --trials 1   # a CPU smoke run on sweeps/bench_sim_cpu.yaml
+
+After one untimed warm-up trial the cohort runs plain while nvidia-smi samples utilisation
+(the share of time a kernel ran) and memory every SAMPLE_MS, each sample set against the phase
+running then. On a GPU it then runs again under the profiler, which records device activity
+only (host-side op tracing of a cohort's millions of launches would not fit in memory): the
+sum of kernel and copy durations and the busy share of the run (the union of both). Ray and
+MLflow overhead is bench_sweep's engine row against its cohort row. Writes
+bench/results/profile_<cpu|gpu>.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import tempfile
+import time
+from datetime import datetime
+from pathlib import Path
+
+from torch.profiler import ProfilerActivity, profile
+
+from bench.bench_sweep import SWEEPS, _phases, _warm_up
+from bench.common import write
+from orchestrator.sweepfile import load_sweep
+from workers import sim_cohort
+from workers.cohort import pick_device, run_cohort
+
+SAMPLE_MS = 200
+SMI = ["nvidia-smi", "--query-gpu=timestamp,utilization.gpu,memory.used", "--format=csv,noheader,nounits"]  # fmt: skip
+
+
+def _union(spans: list[tuple[int, int]]) -> int:
+    """Length of the union of (start, end) spans, in their unit."""
+    total, reach = 0, None
+    for start, end in sorted(spans):
+        if reach is None or end > reach:
+            total += end - (start if reach is None else max(start, reach))
+            reach = end
+    return total
+
+
+def _samples(text: str) -> list[tuple[float, float, float]]:
+    """nvidia-smi loop output -> (unix time, utilisation %, memory MiB) per line of GPU 0."""
+    out = []
+    for line in text.splitlines():
+        parts = [p.strip() for p in line.split(",")]
+        if len(parts) == 3:
+            stamp = datetime.strptime(parts[0], "%Y/%m/%d %H:%M:%S.%f").timestamp()
+            out.append((stamp, float(parts[1]), float(parts[2])))
+    return out
+
+
+def by_phase(spans: list[tuple[str, float, float]], samples) -> dict:
+    """Per phase: mean utilisation %, peak memory MiB and sample count of the samples inside."""
+    rows: dict[str, dict] = {}
+    for name, a, b in spans:
+        for t, util, mem in samples:
+            if a <= t < b:
+                row = rows.setdefault(name, {"util_sum": 0.0, "samples": 0, "memory_mib": 0.0})
+                row["util_sum"] += util
+                row["samples"] += 1
+                row["memory_mib"] = max(row["memory_mib"], mem)
+    return {
+        k: {"gpu_util_pct": r["util_sum"] / r["samples"], "memory_mib": r["memory_mib"],
+            "samples": r["samples"]}
+        for k, r in rows.items()
+    }  # fmt: skip
+
+
+def device_time(events) -> dict:
+    """Kineto's device activity -> seconds of kernels, of copies per direction, and busy."""
+    out = {"kernel_s": 0.0, "copies": 0, "busy_s": 0.0}
+    spans = []
+    for e in events:
+        kind = e.activity_type()
+        if kind not in ("kernel", "gpu_memcpy", "gpu_memset"):
+            continue
+        spans.append((e.start_ns(), e.end_ns()))
+        if kind == "gpu_memcpy":
+            key = next((d for d in ("HtoD", "DtoH", "DtoD") if d in e.name()), "other")
+            out[f"copy_{key}_s"] = out.get(f"copy_{key}_s", 0.0) + e.duration_ns() / 1e9
+            out["copies"] += 1
+        else:
+            out["kernel_s"] += e.duration_ns() / 1e9
+    out["busy_s"] = _union(spans) / 1e9
+    out["span_s"] = (max(b for _, b in spans) - min(a for a, _ in spans)) / 1e9 if spans else 0.0
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--sweep", type=Path, help="default: the device's sim bench sweep")
+    p.add_argument("--trials", type=int, help="first trials of the sweep (default: all)")
+    args = p.parse_args(argv)
+    device = pick_device()
+    gpu = device.startswith("cuda")
+    sweep = load_sweep(args.sweep or SWEEPS / f"bench_sim_{'gpu' if gpu else 'cpu'}.yaml")
+    specs = sweep.specs[: args.trials]
+    run_cohort([_warm_up(specs[0])], device)
+
+    spans: list[tuple[str, float, float]] = []
+    sim_cohort.PHASE_LISTENERS.append(lambda *span: spans.append(span))
+    log = tempfile.TemporaryFile("w+")  # a file, not a pipe: nothing blocks nvidia-smi
+    smi = subprocess.Popen([*SMI, "-lms", str(SAMPLE_MS)], stdout=log) if gpu else None
+    start = time.perf_counter()
+    results = run_cohort(specs, device)
+    wall = time.perf_counter() - start
+    sim_cohort.PHASE_LISTENERS.clear()
+    if smi:
+        smi.terminate()
+        smi.wait()
+    log.seek(0)
+    samples = _samples(log.read())
+    phases = _phases(results)
+    util = by_phase(spans, samples)
+    profiled = None
+    if gpu:
+        with profile(activities=[ProfilerActivity.CUDA]) as prof:
+            run_cohort(specs, device)
+        profiled = device_time(prof.profiler.kineto_results.events())
+
+    print(f"{len(specs)} trials of {sweep.name} on {device}: {wall:.1f} s")
+    print(f"{'phase':<10} {'wall s':>8} {'GPU util %':>11} {'memory MiB':>11}")
+    for name, seconds in phases.items():
+        u = util.get(name[:-2])
+        cols = (
+            f"{u['gpu_util_pct']:>11.0f} {u['memory_mib']:>11.0f}" if u else f"{'-':>11} {'-':>11}"
+        )
+        print(f"{name[:-2]:<10} {seconds:>8.1f} {cols}")
+    if samples:
+        mean = sum(s[1] for s in samples) / len(samples)
+        print(
+            f"whole cohort: GPU util {mean:.0f} %, peak memory {max(s[2] for s in samples):.0f} MiB"
+        )
+    if profiled:
+        busy = profiled["busy_s"] / profiled["span_s"]
+        print(f"profiled: {profiled}; GPU busy {busy:.0%} of {profiled['span_s']:.1f} s")
+    payload = {
+        "benchmark": "profile_cohort",
+        "sweep": sweep.name,
+        "n_trials": len(specs),
+        "wall_s": wall,
+        "phases_s": phases,
+        "phase_gpu": util,
+        "gpu_samples": samples,
+        "profiled": profiled,
+    }
+    print(write("profile", device, payload))
+
+
+if __name__ == "__main__":
+    main()
