@@ -50,9 +50,11 @@ def _samples(text: str) -> list[tuple[float, float, float]]:
     out = []
     for line in text.splitlines():
         parts = [p.strip() for p in line.split(",")]
-        if len(parts) == 3:
+        try:
             stamp = datetime.strptime(parts[0], "%Y/%m/%d %H:%M:%S.%f").timestamp()
             out.append((stamp, float(parts[1]), float(parts[2])))
+        except (ValueError, IndexError):  # a partial last line, or [N/A]
+            continue
     return out
 
 
