@@ -23,6 +23,7 @@ import time
 from datetime import datetime
 from pathlib import Path
 
+from torch.autograd import DeviceType
 from torch.profiler import ProfilerActivity, profile
 
 from bench.bench_sweep import SWEEPS, _phases, _warm_up
@@ -80,11 +81,10 @@ def device_time(events) -> dict:
     out = {"kernel_s": 0.0, "copies": 0, "busy_s": 0.0}
     spans = []
     for e in events:
-        kind = e.activity_type()
-        if kind not in ("kernel", "gpu_memcpy", "gpu_memset"):
+        if e.device_type() != DeviceType.CUDA:
             continue
         spans.append((e.start_ns(), e.end_ns()))
-        if kind == "gpu_memcpy":
+        if e.name().startswith("Memcpy"):
             key = next((d for d in ("HtoD", "DtoH", "DtoD") if d in e.name()), "other")
             out[f"copy_{key}_s"] = out.get(f"copy_{key}_s", 0.0) + e.duration_ns() / 1e9
             out["copies"] += 1
@@ -121,6 +121,17 @@ def main(argv: list[str] | None = None) -> None:
     samples = _samples(log.read())
     phases = _phases(results)
     util = by_phase(spans, samples)
+    payload = {
+        "benchmark": "profile_cohort",
+        "sweep": sweep.name,
+        "n_trials": len(specs),
+        "wall_s": wall,
+        "phases_s": phases,
+        "phase_gpu": util,
+        "gpu_samples": samples,
+        "profiled": None,
+    }
+    write("profile", device, payload)  # now, so that a failed profiled run keeps the split
     profiled = None
     if gpu:
         with profile(activities=[ProfilerActivity.CUDA]) as prof:
@@ -143,17 +154,7 @@ def main(argv: list[str] | None = None) -> None:
     if profiled:
         busy = profiled["busy_s"] / profiled["span_s"]
         print(f"profiled: {profiled}; GPU busy {busy:.0%} of {profiled['span_s']:.1f} s")
-    payload = {
-        "benchmark": "profile_cohort",
-        "sweep": sweep.name,
-        "n_trials": len(specs),
-        "wall_s": wall,
-        "phases_s": phases,
-        "phase_gpu": util,
-        "gpu_samples": samples,
-        "profiled": profiled,
-    }
-    print(write("profile", device, payload))
+    print(write("profile", device, {**payload, "profiled": profiled}))
 
 
 if __name__ == "__main__":
