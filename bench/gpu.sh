@@ -16,8 +16,12 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | 
 nvidia-smi --query-gpu=timestamp,utilization.gpu,memory.used --format=csv,nounits -l 2 > "$R/gpu_util.log" 2>&1 &
 mon=$!
 stamp() { echo "== $(date +%T) $*"; }
-stamp check_graph
-$PY -m bench.check_graph || { echo "CUDA graphs off for this campaign"; export ANCHORSWEEP_CUDA_GRAPH=0; }
+# CHECK_GRAPH=0 skips the check (about 2 minutes with the cold kernel compile) when device time
+# is short and an earlier campaign on the same versions passed it.
+if [[ ${CHECK_GRAPH:-1} == 1 ]]; then
+    stamp check_graph
+    $PY -m bench.check_graph || { echo "CUDA graphs off for this campaign"; export ANCHORSWEEP_CUDA_GRAPH=0; }
+fi
 for step in ${STEPS:-bench_sim bench_train profile_cohort bench_sweep sweeps/anchor_count.yaml}; do
     stamp "$step"
     start=$SECONDS
