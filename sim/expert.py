@@ -65,6 +65,7 @@ PICK_PLACE_WAIT = (0, 0, 8, 0, 0, 0, 6, 0)
 PICK_PLACE_TIMEOUT = (60, 30, 8, 30, 60, 30, 6, 10**6)
 """Per phase: control steps after which the expert moves on regardless."""
 PUSH_TOL = (0.01, 0.005, 0.0, 0.0, 0.01)
+"""Per push phase: distance (m) to the waypoint that counts as reached."""
 PLACE_LIFT = 0.004
 """Release height (m) above the place height, so the object drops rather than being pressed."""
 
