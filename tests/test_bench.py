@@ -1,0 +1,31 @@
+"""bench/: the pure helpers that turn raw samples into the reported profile numbers."""
+
+import pytest
+
+from bench.profile_cohort import _samples, _union, by_phase
+
+
+def test_union_counts_overlapping_spans_once():
+    assert _union([(5, 20), (0, 10), (30, 40), (32, 35)]) == 30
+    assert _union([]) == 0
+
+
+def test_nvidia_smi_samples_parse_and_skip_partial_lines():
+    text = (
+        "2026/12/14 05:10:11.100, 57, 1234\n"
+        "2026/12/14 05:10:11.300, [N/A], 1300\n"
+        "2026/12/14 05:10:11.500, 100, 2000\n"
+        "2026/12/14 05:10"
+    )
+    rows = _samples(text)
+    assert [(u, m) for _, u, m in rows] == [(57.0, 1234.0), (100.0, 2000.0)]
+    assert rows[1][0] - rows[0][0] == pytest.approx(0.4)
+
+
+def test_samples_go_to_the_phase_running_at_their_time():
+    samples = [(0.5, 10.0, 100.0), (1.5, 90.0, 300.0), (2.5, 70.0, 200.0), (9.0, 0.0, 50.0)]
+    spans = [("collect", 0.0, 1.0), ("stage1", 1.0, 2.0), ("stage1", 2.0, 3.0)]
+    out = by_phase(spans, samples)
+    assert out["collect"] == {"gpu_util_pct": 10.0, "memory_mib": 100.0, "samples": 1}
+    assert out["stage1"] == {"gpu_util_pct": 80.0, "memory_mib": 300.0, "samples": 2}
+    assert set(out) == {"collect", "stage1"}
