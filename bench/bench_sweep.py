@@ -28,6 +28,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from bench.common import write
+from orchestrator.cli import positive_int
 from orchestrator.cohorts import plan_cohorts
 from orchestrator.sweep import SweepOptions, run_sweep
 from orchestrator.sweepfile import load_sweep
@@ -138,11 +139,14 @@ def main(argv: list[str] | None = None) -> None:
         "--naive-trials", type=int, help="default: 1 for sim on a GPU, 2 on a CPU, every surrogate"
     )
     p.add_argument(
-        "--cohort-size", type=int, nargs="+", help="cohort rows at these sizes (default: capacity)"
+        "--cohort-size",
+        type=positive_int,
+        nargs="+",
+        help="cohort rows at these sizes (default: capacity)",
     )
     p.add_argument("--no-engine", action="store_true", help="skip the Ray + MLflow row")
     p.add_argument(
-        "--cohorts-per-gpu", type=int, nargs="+", default=[1], help="engine rows, GPU only"
+        "--cohorts-per-gpu", type=positive_int, nargs="+", default=[1], help="engine rows, GPU only"
     )
     args = p.parse_args(argv)
     device = pick_device()
@@ -161,6 +165,7 @@ def main(argv: list[str] | None = None) -> None:
             "sweep": os.path.relpath(sweep.path, SWEEPS.parent),
             "n_trials": len(specs),
             "rows": rows,
+            # The first cohort row: the device's capacity unless --cohort-size says otherwise.
             "cohort_vs_naive": rows[1]["trials_per_hour"] / rows[0]["trials_per_hour"]
             if len(rows) > 1 else None,
             "note": "naive trials/hour is measured on the first `trials` trials of the sweep",

@@ -7,8 +7,9 @@ Each ensemble row times `train_ensemble` with M members (own synthetic dataset a
 The sequential column is the one-by-one baseline, `train` called per member: it is measured on
 `--sequential-members` members and scaled to M (training time does not depend on the member's
 data), which the JSON records. On CUDA the run is Stage 1 as a trial runs it (STAGE1: 4000
-steps), each step replayed as a CUDA graph in `--matmul` precision; at M = 64 it adds a row in
-the other precision and, with --eager, one launched kernel by kernel, all in the same run.
+steps), each step replayed as a CUDA graph in `--matmul` precision; at M = 64 (else the largest
+M) it adds a row in the other precision and, with --eager, one launched kernel by kernel, all
+in the same run.
 Writes bench/results/train_cpu.json or train_gpu.json.
 """
 
@@ -89,7 +90,7 @@ def _parse() -> argparse.Namespace:
     parser.add_argument("--windows", type=int, default=2000, help="windows per member dataset")
     parser.add_argument("--obs-dim", type=int, default=32)
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    parser.add_argument("--matmul", choices=("tf32", "fp32"), default="tf32", help="CUDA matmuls")
+    parser.add_argument("--matmul", choices=("tf32", "fp32"), default="fp32", help="CUDA matmuls")
     parser.add_argument("--eager", action="store_true", help="CUDA: add a kernel-by-kernel row")
     return parser.parse_args()
 
@@ -107,15 +108,18 @@ def run(args: argparse.Namespace) -> dict:
     # Warm-up run: library initialisation and allocator growth stay out of the timings.
     warm = TrainConfig(steps=3, warmup_steps=0)
     train_ensemble(cfg, warm, _datasets(cfg, 2, 64), [0, 1], device=args.device)
-    variants = [(on_gpu, args.matmul if on_gpu else "fp32")]
+    # ANCHORSWEEP_CUDA_GRAPH=0 (gpu.sh sets it when check_graph fails) keeps every row eager.
+    graph = on_gpu and training.CUDA_GRAPH
+    variants = [(graph, args.matmul if on_gpu else "fp32")]
     if on_gpu:
-        variants.append((True, "fp32" if args.matmul == "tf32" else "tf32"))
-        if args.eager:
+        variants.append((graph, "fp32" if args.matmul == "tf32" else "tf32"))
+        if args.eager and graph:
             variants.append((False, args.matmul))
+    compare = COMPARE_M if COMPARE_M in members else max(members)
     rows = [
-        _row(cfg, tc, m, args.windows, args.sequential_members, args.device, graph, matmul)
-        for i, (graph, matmul) in enumerate(variants)
-        for m in (members if i == 0 else [COMPARE_M])
+        _row(cfg, tc, m, args.windows, args.sequential_members, args.device, g, matmul)
+        for i, (g, matmul) in enumerate(variants)
+        for m in (members if i == 0 else [compare])
     ]
     return {
         "threads": torch.get_num_threads(),

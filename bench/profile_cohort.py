@@ -23,6 +23,7 @@ import time
 from datetime import datetime
 from pathlib import Path
 
+import torch
 from torch.autograd import DeviceType
 from torch.profiler import ProfilerActivity, profile
 
@@ -47,7 +48,7 @@ def _union(spans: list[tuple[int, int]]) -> int:
 
 
 def _samples(text: str) -> list[tuple[float, float, float]]:
-    """nvidia-smi loop output -> (unix time, utilisation %, memory MiB) per line of GPU 0."""
+    """nvidia-smi loop output -> (unix time, utilisation %, memory MiB) per line."""
     out = []
     for line in text.splitlines():
         parts = [p.strip() for p in line.split(",")]
@@ -76,23 +77,35 @@ def by_phase(spans: list[tuple[str, float, float]], samples) -> dict:
     }  # fmt: skip
 
 
-def device_time(events) -> dict:
-    """Kineto's device activity -> seconds of kernels, of copies per direction, and busy."""
-    out = {"kernel_s": 0.0, "copies": 0, "busy_s": 0.0}
+def device_time(events) -> dict | None:
+    """Kineto's device activity -> seconds of kernels, memsets and copies per direction, the
+    busy seconds (their union) and the span from first to last; None if there was none (a
+    container that withholds CUPTI, say)."""
+    out = {"kernel_s": 0.0, "memset_s": 0.0, "copies": 0}
     spans = []
     for e in events:
-        if e.device_type() != DeviceType.CUDA:
+        # is_user_annotation is newer than some torch builds the GPU machine may have.
+        annotation = getattr(e, "is_user_annotation", lambda: False)()
+        if e.device_type() != DeviceType.CUDA or annotation:
             continue
         spans.append((e.start_ns(), e.end_ns()))
-        if e.name().startswith("Memcpy"):
-            key = next((d for d in ("HtoD", "DtoH", "DtoD") if d in e.name()), "other")
-            out[f"copy_{key}_s"] = out.get(f"copy_{key}_s", 0.0) + e.duration_ns() / 1e9
+        name, seconds = e.name(), e.duration_ns() / 1e9
+        if name.startswith("Memcpy"):
+            key = f"copy_{next((d for d in ('HtoD', 'DtoH', 'DtoD') if d in name), 'other')}_s"
+            out[key] = out.get(key, 0.0) + seconds
             out["copies"] += 1
         else:
-            out["kernel_s"] += e.duration_ns() / 1e9
+            out["memset_s" if name.startswith("Memset") else "kernel_s"] += seconds
+    if not spans:
+        return None
     out["busy_s"] = _union(spans) / 1e9
-    out["span_s"] = (max(b for _, b in spans) - min(a for a, _ in spans)) / 1e9 if spans else 0.0
+    out["span_s"] = (max(b for _, b in spans) - min(a for a, _ in spans)) / 1e9
     return out
+
+
+def _gpu_id() -> str:
+    """nvidia-smi's id of the GPU torch uses (it ignores CUDA_VISIBLE_DEVICES)."""
+    return f"GPU-{torch.cuda.get_device_properties(0).uuid}"
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -107,16 +120,22 @@ def main(argv: list[str] | None = None) -> None:
     run_cohort([_warm_up(specs[0])], device)
 
     spans: list[tuple[str, float, float]] = []
-    sim_cohort.PHASE_LISTENERS.append(lambda *span: spans.append(span))
+    listener = lambda *span: spans.append(span)  # noqa: E731
+    sim_cohort.PHASE_LISTENERS.append(listener)
     log = tempfile.TemporaryFile("w+")  # a file, not a pipe: nothing blocks nvidia-smi
-    smi = subprocess.Popen([*SMI, "-lms", str(SAMPLE_MS)], stdout=log) if gpu else None
-    start = time.perf_counter()
-    results = run_cohort(specs, device)
-    wall = time.perf_counter() - start
-    sim_cohort.PHASE_LISTENERS.clear()
-    if smi:
-        smi.terminate()
-        smi.wait()
+    smi = (
+        subprocess.Popen([*SMI, "-i", _gpu_id(), "-lms", str(SAMPLE_MS)], stdout=log)
+        if gpu else None
+    )  # fmt: skip
+    try:
+        start = time.perf_counter()
+        results = run_cohort(specs, device)
+        wall = time.perf_counter() - start
+    finally:
+        sim_cohort.PHASE_LISTENERS.remove(listener)
+        if smi:
+            smi.terminate()
+            smi.wait()
     log.seek(0)
     samples = _samples(log.read())
     phases = _phases(results)
@@ -151,7 +170,7 @@ def main(argv: list[str] | None = None) -> None:
         print(
             f"whole cohort: GPU util {mean:.0f} %, peak memory {max(s[2] for s in samples):.0f} MiB"
         )
-    if profiled:
+    if profiled and profiled["span_s"] > 0:
         busy = profiled["busy_s"] / profiled["span_s"]
         print(f"profiled: {profiled}; GPU busy {busy:.0%} of {profiled['span_s']:.1f} s")
     print(write("profile", device, {**payload, "profiled": profiled}))

@@ -25,7 +25,7 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-def _positive(text: str) -> int:
+def positive_int(text: str) -> int:
     try:
         value = int(text)
     except ValueError:
@@ -44,13 +44,15 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("sweep", type=Path, help="a YAML file under sweeps/")
     s.add_argument("--tracking-uri", help=uri_help)
     s.add_argument(
-        "--cohort-size", type=_positive, help="trials per cohort task (default: device capacity)"
+        "--cohort-size", type=positive_int, help="trials per cohort task (default: device capacity)"
     )
-    s.add_argument("--max-in-flight", type=_positive, help="cohort tasks submitted at once")
-    s.add_argument("--num-cpus", type=_positive, help="CPUs of a local Ray cluster (default: all)")
+    s.add_argument("--max-in-flight", type=positive_int, help="cohort tasks submitted at once")
+    s.add_argument(
+        "--num-cpus", type=positive_int, help="CPUs of a local Ray cluster (default: all)"
+    )
     s.add_argument("--reports-dir", type=Path, default=Path("reports"), help="default: reports/")
     s.add_argument(
-        "--cohorts-per-gpu", type=_positive, default=1, help="cohort tasks sharing each GPU"
+        "--cohorts-per-gpu", type=positive_int, default=1, help="cohort tasks sharing each GPU"
     )
 
     e = sub.add_parser("expand", help="validate a sweep file and list its trials (writes nothing)")
@@ -58,10 +60,10 @@ def _parser() -> argparse.ArgumentParser:
 
     u = sub.add_parser("ui", help="serve the MLflow dashboard on 127.0.0.1")
     u.add_argument("--tracking-uri", help=uri_help)
-    u.add_argument("--port", type=_positive, default=DEFAULT_PORT)
+    u.add_argument("--port", type=positive_int, default=DEFAULT_PORT)
 
     pl = sub.add_parser("plan", help="recommend an allocation for a real budget")
-    pl.add_argument("--N", type=_positive, required=True, help="the real demonstration budget")
+    pl.add_argument("--N", type=positive_int, required=True, help="the real demonstration budget")
     pl.add_argument(
         "--from",
         dest="source",

@@ -20,6 +20,10 @@ class Cluster:
     """Cohort tasks sharing one GPU: while one launches its simulation kernels (host-bound),
     another's training fills the GPU."""
 
+    def __post_init__(self) -> None:
+        if self.cohorts_per_gpu < 1:
+            raise ValueError(f"cohorts_per_gpu: {self.cohorts_per_gpu} must be >= 1")
+
     @property
     def device(self) -> str:
         """The device a cohort task gets: (a share of) one GPU where the cluster has any, else CPU."""
@@ -63,7 +67,7 @@ def ray_cluster(num_cpus: int | None = None, cohorts_per_gpu: int = 1) -> Iterat
         _bind_loopback_only()
     import ray
 
-    if cohorts_per_gpu < 1:
+    if cohorts_per_gpu < 1:  # before Ray starts; Cluster checks it again
         raise ValueError(f"cohorts_per_gpu: {cohorts_per_gpu} must be >= 1")
     if ray.is_initialized():
         yield describe(ray, cohorts_per_gpu)

@@ -27,16 +27,25 @@ MatmulPrecision = Literal["tf32", "fp32"]
 @contextmanager
 def matmul_precision(precision: MatmulPrecision) -> Iterator[None]:
     """CUDA float32 matmuls inside the block in `precision`: 'tf32' on tensor cores (10-bit
-    mantissa, float32 range and accumulation; what JAX does by default on GPUs) or 'fp32'.
-    The CPU computes in fp32 either way. The setting is global to torch, so it is restored."""
+    mantissa, float32 range and accumulation; what JAX does by default on GPUs) or 'fp32'
+    (IEEE, torch's default). The CPU computes in fp32 either way. The setting is global to
+    torch, so it is restored."""
     if precision not in ("tf32", "fp32"):
         raise ValueError(f"precision: use 'tf32' or 'fp32', got {precision!r}")
-    before = torch.backends.cuda.matmul.allow_tf32
-    torch.backends.cuda.matmul.allow_tf32 = precision == "tf32"
+    matmul = torch.backends.cuda.matmul
+    # torch >= 2.9 has fp32_precision and refuses reads of the legacy allow_tf32 once the new
+    # setting has been used; older torch has only allow_tf32.
+    name, value = (
+        ("fp32_precision", "tf32" if precision == "tf32" else "ieee")
+        if hasattr(matmul, "fp32_precision")
+        else ("allow_tf32", precision == "tf32")
+    )
+    before = getattr(matmul, name)
+    setattr(matmul, name, value)
     try:
         yield
     finally:
-        torch.backends.cuda.matmul.allow_tf32 = before
+        setattr(matmul, name, before)
 
 
 class Streams(NamedTuple):

@@ -203,6 +203,8 @@ class TabletopEnv:
             [*HOME_QPOS, FINGER_OPEN, FINGER_OPEN], device=self.device, dtype=obj.dtype
         )
         self.physics.reset(ids, torch.cat([arm.expand(len(ids), -1), obj], dim=1))
+        if world_ids is None:  # a new rollout: a NaN latched by an aborted one is not its own
+            self._nonfinite.zero_()
         self.steps[ids], self.hold[ids], self.success[ids] = 0, 0, False
         self.tcp_pos_des[ids] = self.tcp_pos[ids]
         self.tcp_mat_des[ids] = self.tcp_mat[ids]
@@ -258,8 +260,9 @@ class TabletopEnv:
 
         Reads the device only every `sync_every` steps, answering False in between, and raises
         there if a non-finite action was given since the last read. Worlds step on for at most
-        sync_every - 1 steps after the last one is done, which changes no result: success is
-        latched and a done world is no longer recorded."""
+        sync_every - 1 steps after the last one is done, which changes no recorded result:
+        success is latched and a done world is no longer recorded (only an overflow in those
+        extra steps would still be reported by `check`)."""
         if (t + 1) % self.sync_every:
             return False
         self._raise_on_nonfinite()
@@ -294,7 +297,9 @@ class TabletopEnv:
         return self.q_cmd
 
     def step(self, actions) -> StepResult:
-        """Applies (W, 7) actions for one control period and returns the new observation."""
+        """Applies (W, 7) actions for one control period and returns the new observation. A
+        non-finite action raises here when sync_every = 1 (the CPU default), else at the next
+        `finished` read or `check`."""
         a = self._check_actions(actions)
         ctrl = self.physics.ctrl
         ctrl[:, :7] = self._ik(a).to(ctrl.dtype)

@@ -115,9 +115,7 @@ class ScriptedExpert:
         t = env.task
         f32 = {"device": dev, "dtype": torch.float32}
         self._home = torch.tensor(HOME_DOWN, **f32)
-        self._place = torch.tensor([*t.target, t.place_z], **f32)
         self._release = torch.tensor([0.0, 0.0, PLACE_LIFT], **f32)
-        self._goal_xy = torch.tensor(t.target, **f32)
         self._tol = torch.tensor(PUSH_TOL if t.kind == "push" else PICK_PLACE_TOL, **f32)
         self._wait = torch.tensor(PICK_PLACE_WAIT, device=dev)
         self._timeout = torch.tensor(PICK_PLACE_TIMEOUT, device=dev)
@@ -156,7 +154,7 @@ class ScriptedExpert:
         env, ph = self.env, self.phase
         obj, tcp = env.object_pos, env.tcp_pos
         grasp = obj + self.grasp_off
-        target = self._place.expand_as(obj).clone()
+        target = env.target_pos.expand_as(obj).clone()
         target[:, :2] += self.place_off
         cruise = torch.full_like(obj[:, 2], CRUISE_Z) + self.approach_dz
         goal = torch.stack(
@@ -189,7 +187,7 @@ class ScriptedExpert:
         env, ph = self.env, self.phase
         obj, tcp = env.object_pos, env.tcp_pos
         task = env.task
-        goal_xy = self._goal_xy + self.place_off
+        goal_xy = env.target_pos[:2] + self.place_off
         to_goal = goal_xy - obj[:, :2]
         dist_goal = to_goal.norm(dim=-1)
         direction = to_goal / dist_goal[:, None].clamp_min(1e-6)

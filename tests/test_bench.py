@@ -1,8 +1,36 @@
 """bench/: the pure helpers that turn raw samples into the reported profile numbers."""
 
-import pytest
+from dataclasses import dataclass
 
-from bench.profile_cohort import _samples, _union, by_phase
+import pytest
+from torch.autograd import DeviceType
+
+from bench.profile_cohort import _samples, _union, by_phase, device_time
+
+
+@dataclass
+class _Event:
+    """The part of torch's _KinetoEvent that device_time reads."""
+
+    kind: DeviceType
+    label: str
+    start: int
+    end: int
+
+    def device_type(self):
+        return self.kind
+
+    def name(self):
+        return self.label
+
+    def start_ns(self):
+        return self.start
+
+    def end_ns(self):
+        return self.end
+
+    def duration_ns(self):
+        return self.end - self.start
 
 
 def test_union_counts_overlapping_spans_once():
@@ -29,3 +57,19 @@ def test_samples_go_to_the_phase_running_at_their_time():
     assert out["collect"] == {"gpu_util_pct": 10.0, "memory_mib": 100.0, "samples": 1}
     assert out["stage1"] == {"gpu_util_pct": 80.0, "memory_mib": 300.0, "samples": 2}
     assert set(out) == {"collect", "stage1"}
+
+
+def test_device_time_splits_kernels_copies_and_busy_time():
+    gpu, cpu = DeviceType.CUDA, DeviceType.CPU
+    events = [
+        _Event(cpu, "aten::mm", 0, 9_000_000_000),
+        _Event(gpu, "ampere_sgemm", 1_000_000_000, 3_000_000_000),
+        _Event(gpu, "Memcpy HtoD (Pageable -> Device)", 2_000_000_000, 4_000_000_000),
+        _Event(gpu, "Memcpy DtoH (Device -> Pageable)", 6_000_000_000, 7_000_000_000),
+        _Event(gpu, "Memset (Device)", 7_000_000_000, 7_500_000_000),
+    ]
+    out = device_time(events)
+    assert out["kernel_s"] == 2.0 and out["memset_s"] == 0.5 and out["copies"] == 2
+    assert out["copy_HtoD_s"] == 2.0 and out["copy_DtoH_s"] == 1.0
+    assert out["busy_s"] == 4.5 and out["span_s"] == 6.5
+    assert device_time(events[:1]) is None

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from orchestrator.cli import main
+from orchestrator.cluster import Cluster
 from orchestrator.cohorts import plan_cohorts
 from orchestrator.ledger import TAG_BEAT, TAG_HOST, TAG_PID, Invocation, claim, clean, read_ledger
 from orchestrator.report import record, write_report
@@ -37,6 +38,28 @@ def _spec(**kw) -> TrialSpec:
 
 def _fixed(n: int):
     return lambda kind, device: n
+
+
+def test_trial_ids_survive_options_added_later_at_their_default():
+    """The id of this spec was issued before train.matmul existed (commit e0ea4cc); it must
+    not change, or resumed sweeps would rerun every finished trial."""
+    old = TrialSpec(kind="surrogate", task="surrogate", method="anchor", N=100, K=10)
+    assert old.trial_id == "6cda54c89134"
+    same = old.model_copy(update={"train": old.train.model_copy(update={"matmul": "fp32"})})
+    assert same.trial_id == old.trial_id
+    tf32 = TrialSpec(**{**old.model_dump(), "train": {**old.train.model_dump(), "matmul": "tf32"}})
+    assert tf32.trial_id != old.trial_id
+
+
+@pytest.mark.parametrize(
+    "gpus, per_gpu, slots, share", [(0, 1, 2, None), (2, 1, 2, 1.0), (2, 3, 6, 1 / 3)]
+)
+def test_cluster_slots_and_gpu_shares(gpus, per_gpu, slots, share):
+    c = Cluster("local", 2, gpus, per_gpu)
+    assert c.slots == slots
+    assert c.task_options() == ({"num_gpus": share} if gpus else {"num_cpus": 1})
+    with pytest.raises(ValueError, match="cohorts_per_gpu"):
+        Cluster("local", 2, gpus, 0)
 
 
 def test_cohorts_respect_capacity_and_keep_every_trial_once_in_order():

@@ -247,11 +247,12 @@ def test_deferred_reads_report_a_nan_action_at_the_next_sync_point():
 
 
 def test_reading_the_device_less_often_changes_no_demonstration():
+    """Every world succeeds early; reading every 8 steps steps them on past the last success
+    (more env steps), yet the recorded demonstrations are the same."""
     placed = _grid_conditions(3, seed=4)
-    runs = [
-        rollout_expert(TabletopEnv("stack", 3, sync_every=n), placed, np.full(3, 0.5), np.arange(3))
-        for n in (1, 5)
-    ]
+    envs = [TabletopEnv("stack", 3, sync_every=n) for n in (1, 8)]
+    runs = [rollout_expert(env, placed, np.full(3, 0.5), np.arange(3)) for env in envs]
+    assert runs[0][3].all() and int(envs[1].steps[0]) > int(envs[0].steps[0])
     for a, b in zip(*runs, strict=True):
         np.testing.assert_array_equal(a, b)
 

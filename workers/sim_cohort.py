@@ -159,12 +159,11 @@ class _Phases:
 
     @contextmanager
     def __call__(self, name: str) -> Iterator[None]:
-        t0 = time.time()
+        start, t0 = time.time(), time.perf_counter()
         yield
-        t1 = time.time()
-        self.seconds[f"{name}_s"] += t1 - t0
+        self.seconds[f"{name}_s"] += time.perf_counter() - t0
         for listener in PHASE_LISTENERS:
-            listener(name, t0, t1)
+            listener(name, start, time.time())
 
 
 def _run_group(specs: list[TrialSpec], device: str, naive: bool) -> list[TrialResult]:

@@ -24,6 +24,10 @@ REGION_KEYS = ("S_1", "S_2", "S_3")
 STAGE2_METHODS = ("aca", "aca_random", "aca_fullft")
 
 
+LATER_FIELDS = {("train", "matmul"): "fp32"}
+"""(settings group, field) -> default, for fields added after trial ids were first issued."""
+
+
 class _Frozen(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
@@ -42,7 +46,7 @@ class TrainSettings(_Frozen):
     batch_size: int = Field(64, ge=1)
     flow_steps: int = Field(10, ge=1, description="Euler steps when sampling a chunk")
     matmul: Literal["tf32", "fp32"] = Field(
-        "tf32", description="CUDA float32 matmul precision, training and sampling (CPU: fp32)"
+        "fp32", description="CUDA float32 matmul precision of training and sampling (CPU: fp32)"
     )
 
 
@@ -152,8 +156,14 @@ class TrialSpec(_Frozen):
 
     @property
     def trial_id(self) -> str:
-        """Stable 12-hex content hash of every field (the MLflow run name)."""
-        blob = json.dumps(self.model_dump(mode="json"), sort_keys=True)
+        """Stable 12-hex content hash of every field (the MLflow run name). A field added after
+        the first release (LATER_FIELDS) enters the hash only when set away from its default,
+        so adding an option renames no existing trial and finished ones stay finished."""
+        fields = self.model_dump(mode="json")
+        for (group, key), default in LATER_FIELDS.items():
+            if fields[group][key] == default:
+                del fields[group][key]
+        blob = json.dumps(fields, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
     @property
