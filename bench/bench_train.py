@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import time
 from dataclasses import asdict
+from typing import get_args
 
 import torch
 
@@ -33,6 +34,7 @@ from policies import (
     train_ensemble,
     training,
 )
+from policies.model import MatmulPrecision
 
 COMPARE_M = 64
 """The ensemble size of the goal (64 members >= 20x one by one), where the variants are timed."""
@@ -90,7 +92,9 @@ def _parse() -> argparse.Namespace:
     parser.add_argument("--windows", type=int, default=2000, help="windows per member dataset")
     parser.add_argument("--obs-dim", type=int, default=32)
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    parser.add_argument("--matmul", choices=("tf32", "fp32"), default="fp32", help="CUDA matmuls")
+    parser.add_argument(
+        "--matmul", choices=get_args(MatmulPrecision), default="fp32", help="CUDA matmuls"
+    )
     parser.add_argument("--eager", action="store_true", help="CUDA: add a kernel-by-kernel row")
     return parser.parse_args()
 

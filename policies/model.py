@@ -12,7 +12,7 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from typing import Literal, NamedTuple
+from typing import Literal, NamedTuple, get_args
 
 import numpy as np
 import torch
@@ -30,7 +30,7 @@ def matmul_precision(precision: MatmulPrecision) -> Iterator[None]:
     mantissa, float32 range and accumulation; what JAX does by default on GPUs) or 'fp32'
     (IEEE, torch's default). The CPU computes in fp32 either way. The setting is global to
     torch, so it is restored."""
-    if precision not in ("tf32", "fp32"):
+    if precision not in get_args(MatmulPrecision):
         raise ValueError(f"precision: use 'tf32' or 'fp32', got {precision!r}")
     matmul = torch.backends.cuda.matmul
     # torch >= 2.9 has fp32_precision and refuses reads of the legacy allow_tf32 once the new

@@ -24,8 +24,8 @@ REGION_KEYS = ("S_1", "S_2", "S_3")
 STAGE2_METHODS = ("aca", "aca_random", "aca_fullft")
 
 
-LATER_FIELDS = {("train", "matmul"): "fp32"}
-"""(settings group, field) -> default, for fields added after trial ids were first issued."""
+LATER_FIELDS = (("train", "matmul"),)
+"""(settings group, field) of the fields added after trial ids were first issued."""
 
 
 class _Frozen(BaseModel):
@@ -45,6 +45,7 @@ class TrainSettings(_Frozen):
     stage2_lr: float = Field(1.5e-3, gt=0, description="Stage-2 peak learning rate")
     batch_size: int = Field(64, ge=1)
     flow_steps: int = Field(10, ge=1, description="Euler steps when sampling a chunk")
+    # policies.model.MatmulPrecision, spelled here because the driver must not import torch.
     matmul: Literal["tf32", "fp32"] = Field(
         "fp32", description="CUDA float32 matmul precision of training and sampling (CPU: fp32)"
     )
@@ -160,8 +161,8 @@ class TrialSpec(_Frozen):
         the first release (LATER_FIELDS) enters the hash only when set away from its default,
         so adding an option renames no existing trial and finished ones stay finished."""
         fields = self.model_dump(mode="json")
-        for (group, key), default in LATER_FIELDS.items():
-            if fields[group][key] == default:
+        for group, key in LATER_FIELDS:
+            if fields[group][key] == type(getattr(self, group)).model_fields[key].default:
                 del fields[group][key]
         blob = json.dumps(fields, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:12]
