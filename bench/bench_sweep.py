@@ -57,7 +57,7 @@ def _row(path: str, trials: int, wall_s: float) -> dict:
     }
 
 
-def _warm_up(spec: TrialSpec) -> TrialSpec:
+def warm_up_spec(spec: TrialSpec) -> TrialSpec:
     """The smallest trial of spec's kind that runs every stage: compiles kernels and starts the
     CUDA context without charging either path for it."""
     if spec.kind == "surrogate":
@@ -68,7 +68,7 @@ def _warm_up(spec: TrialSpec) -> TrialSpec:
     return TrialSpec(**fields)
 
 
-def _phases(results) -> dict:
+def phase_seconds(results) -> dict:
     """Seconds per phase summed over cohorts (each trial carries its cohort's timings)."""
     out: dict[str, float] = {}
     for timings in {tuple(sorted(r.timings.items())) for r in results}:
@@ -79,15 +79,18 @@ def _phases(results) -> dict:
 
 
 def _naive(specs, device: str) -> dict:
-    run_naive(_warm_up(specs[0]), device)
+    run_naive(warm_up_spec(specs[0]), device)
     start = time.perf_counter()
     results = [run_naive(spec, device) for spec in specs]
-    return {**_row("naive", len(specs), time.perf_counter() - start), "phases_s": _phases(results)}
+    return {
+        **_row("naive", len(specs), time.perf_counter() - start),
+        "phases_s": phase_seconds(results),
+    }
 
 
 def _cohort(specs, device: str, size: int | None = None) -> dict:
     """size: trials per cohort (None: the device's capacity)."""
-    run_cohort([_warm_up(specs[0])], device)
+    run_cohort([warm_up_spec(specs[0])], device)
     start = time.perf_counter()
     cohorts = plan_cohorts(specs, device, cohort_size=size)
     results = [r for cohort in cohorts for r in run_cohort(cohort, device)]
@@ -95,7 +98,7 @@ def _cohort(specs, device: str, size: int | None = None) -> dict:
     return {
         **_row(path, len(specs), time.perf_counter() - start),
         "cohorts": len(cohorts),
-        "phases_s": _phases(results),
+        "phases_s": phase_seconds(results),
     }
 
 

@@ -27,7 +27,7 @@ import torch
 from torch.autograd import DeviceType
 from torch.profiler import ProfilerActivity, profile
 
-from bench.bench_sweep import SWEEPS, _phases, _warm_up
+from bench.bench_sweep import SWEEPS, phase_seconds, warm_up_spec
 from bench.common import write
 from orchestrator.sweepfile import load_sweep
 from workers import sim_cohort
@@ -117,7 +117,7 @@ def main(argv: list[str] | None = None) -> None:
     gpu = device.startswith("cuda")
     sweep = load_sweep(args.sweep or SWEEPS / f"bench_sim_{'gpu' if gpu else 'cpu'}.yaml")
     specs = sweep.specs[: args.trials]
-    run_cohort([_warm_up(specs[0])], device)
+    run_cohort([warm_up_spec(specs[0])], device)
 
     spans: list[tuple[str, float, float]] = []
     listener = lambda *span: spans.append(span)  # noqa: E731
@@ -138,7 +138,7 @@ def main(argv: list[str] | None = None) -> None:
             smi.wait()
     log.seek(0)
     samples = _samples(log.read())
-    phases = _phases(results)
+    phases = phase_seconds(results)
     util = by_phase(spans, samples)
     payload = {
         "benchmark": "profile_cohort",
