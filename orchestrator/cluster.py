@@ -9,6 +9,11 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 
 
+def check_cohorts_per_gpu(n: int) -> None:
+    if n < 1:
+        raise ValueError(f"cohorts_per_gpu: {n} must be >= 1")
+
+
 @dataclass(frozen=True)
 class Cluster:
     """What the sweep needs to know about the Ray cluster it runs on."""
@@ -21,8 +26,7 @@ class Cluster:
     another's training fills the GPU."""
 
     def __post_init__(self) -> None:
-        if self.cohorts_per_gpu < 1:
-            raise ValueError(f"cohorts_per_gpu: {self.cohorts_per_gpu} must be >= 1")
+        check_cohorts_per_gpu(self.cohorts_per_gpu)
 
     @property
     def device(self) -> str:
@@ -67,8 +71,7 @@ def ray_cluster(num_cpus: int | None = None, cohorts_per_gpu: int = 1) -> Iterat
         _bind_loopback_only()
     import ray
 
-    if cohorts_per_gpu < 1:  # before Ray starts; Cluster checks it again
-        raise ValueError(f"cohorts_per_gpu: {cohorts_per_gpu} must be >= 1")
+    check_cohorts_per_gpu(cohorts_per_gpu)  # before Ray starts, not once the Cluster is made
     if ray.is_initialized():
         yield describe(ray, cohorts_per_gpu)
         return
