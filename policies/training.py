@@ -89,6 +89,8 @@ class _Step:
         self.adam = StackedAdam(params)
         self.rows = torch.arange(ens.size, device=ens.device)[:, None]
         self.graph = ens.device.type == "cuda" and CUDA_GRAPH
+        # Warm-up steps run on a side stream, as torch asks of the steps before a capture.
+        self._side = torch.cuda.Stream(ens.device) if self.graph else None
         self._calls, self._graph, self._static = 0, None, None
 
     def _eager(self, idx: Tensor, t: Tensor, noise: Tensor, lr: Tensor) -> Tensor:
@@ -104,13 +106,11 @@ class _Step:
             return self._eager(*inputs)
         self._calls += 1
         if self._calls <= self.WARMUP:
-            # Real training steps, on a side stream as torch asks of the steps before a capture.
             main = torch.cuda.current_stream(self.ens.device)
-            side = torch.cuda.Stream(self.ens.device)
-            side.wait_stream(main)
-            with torch.cuda.stream(side):
+            self._side.wait_stream(main)
+            with torch.cuda.stream(self._side):
                 out = self._eager(*inputs)
-            main.wait_stream(side)
+            main.wait_stream(self._side)
             return out
         if self._graph is None:
             self._static = [x.clone() for x in inputs]
