@@ -1,10 +1,13 @@
-"""bench/: the pure helpers that turn raw samples into the reported profile numbers."""
+"""bench/: the pure helpers that turn raw samples into the reported numbers."""
 
+import json
 from dataclasses import dataclass
 
 import pytest
 from torch.autograd import DeviceType
 
+from bench.bench_sweep import cohort_vs_naive, earlier_rows, merge_rows
+from bench.common import device_info
 from bench.profile_cohort import _samples, _union, by_phase, device_time
 
 
@@ -73,3 +76,35 @@ def test_device_time_splits_kernels_copies_and_busy_time():
     assert out["copy_HtoD_s"] == 2.0 and out["copy_DtoH_s"] == 1.0
     assert out["busy_s"] == 4.5 and out["span_s"] == 6.5
     assert device_time(events[:1]) is None
+
+
+def _sweep_row(path, trials_per_hour):
+    return {
+        "path": path,
+        "trials": 1,
+        "wall_s": 3600 / trials_per_hour,
+        "trials_per_hour": trials_per_hour,
+    }
+
+
+def test_sweep_rows_of_a_second_call_replace_only_their_own_paths():
+    rows = [_sweep_row("naive", 10.0), _sweep_row("cohort", 400.0)]
+    rows = merge_rows(rows, _sweep_row("engine", 300.0))
+    rows = merge_rows(rows, _sweep_row("cohort", 500.0))
+    assert [r["path"] for r in rows] == ["naive", "cohort", "engine"]
+    assert cohort_vs_naive(rows) == pytest.approx(50.0)
+    assert cohort_vs_naive(rows[1:]) is None
+
+
+def test_earlier_sweep_rows_are_kept_only_for_the_same_commit_device_and_sweep(tmp_path):
+    here = device_info("cpu")
+    path = tmp_path / "sweep_cpu.json"
+    rows = [_sweep_row("naive", 10.0)]
+    path.write_text(json.dumps({**here, "sweep": "sweeps/a.yaml", "rows": rows}))
+    assert earlier_rows(path, "cpu", "sweeps/a.yaml") == rows
+    assert earlier_rows(path, "cpu", "sweeps/b.yaml") == []
+    path.write_text(json.dumps({**here, "commit": "other", "sweep": "sweeps/a.yaml", "rows": rows}))
+    assert earlier_rows(path, "cpu", "sweeps/a.yaml") == []
+    path.write_text("{not json")
+    assert earlier_rows(path, "cpu", "sweeps/a.yaml") == []
+    assert earlier_rows(tmp_path / "missing.json", "cpu", "sweeps/a.yaml") == []
