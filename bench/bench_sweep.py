@@ -193,13 +193,8 @@ def main(argv: list[str] | None = None) -> None:
     sim_naive = 1 if device.startswith("cuda") else 2
     n_naive = args.naive_trials or (sim_naive if args.kind == "sim" else len(specs))
     # One file per sweep: a --sweep run must not replace the default sweep's rows.
-    name = (
-        f"sweep_{sweep.path.stem}"
-        if args.sweep
-        else "sweep"
-        if args.kind == "sim"
-        else "sweep_surrogate"
-    )
+    default_name = {"sim": "sweep", "surrogate": "sweep_surrogate"}[args.kind]
+    name = f"sweep_{sweep.path.stem}" if args.sweep else default_name
     sweep_rel = os.path.relpath(sweep.path, SWEEPS.parent)
     out = RESULTS / f"{name}_{result_tag(device)}.json"
     rows = earlier_rows(out, device, sweep_rel)
