@@ -31,7 +31,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from bench.common import RESULTS, device_info, result_tag, write
+from bench.common import device_info, result_path, write
 from orchestrator.cli import positive_int
 from orchestrator.cohorts import plan_cohorts
 from orchestrator.sweep import SweepOptions, run_sweep
@@ -196,7 +196,7 @@ def main(argv: list[str] | None = None) -> None:
     default_name = {"sim": "sweep", "surrogate": "sweep_surrogate"}[args.kind]
     name = f"sweep_{sweep.path.stem}" if args.sweep else default_name
     sweep_rel = os.path.relpath(sweep.path, SWEEPS.parent)
-    out = RESULTS / f"{name}_{result_tag(device)}.json"
+    out = result_path(name, device)
     rows = earlier_rows(out, device, sweep_rel)
 
     def add(row: dict):
