@@ -4,9 +4,9 @@
 #      or only the control step's);
 #   2. each of STEPS in order (default: bench_sim bench_train profile_cohort bench_sweep sweeps/anchor_count.yaml):
 #      a bench module, or a sweep file run through the real engine (MLflow in a SQLite store,
-#      report under bench/results/<sweep>/), each timed into bench/results/steps_gpu.txt;
+#      report under bench/results/<sweep>_gpu/), each timed into bench/results/steps_gpu.txt;
 #      arguments follow the name with ':' for spaces (sweeps/anchor_count.yaml:--cohorts-per-gpu:2).
-# GPU utilisation and memory are sampled every 2 s into bench/results/gpu_util.log, and
+# GPU utilisation and memory are sampled every 2 s into bench/results/gpu_util_gpu.log, and
 # everything lands in bench/results/gpu_campaign.tgz (and in $OUT on the lent machine).
 set -uo pipefail
 cd "$(dirname "$0")/.."
@@ -14,7 +14,7 @@ PY=${PY:-python3}
 R=bench/results
 mkdir -p "$R"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$R/gpu_info.txt"
-nvidia-smi --query-gpu=timestamp,utilization.gpu,memory.used --format=csv,nounits -l 2 > "$R/gpu_util.log" 2>&1 &
+nvidia-smi --query-gpu=timestamp,utilization.gpu,memory.used --format=csv,nounits -l 2 > "$R/gpu_util_gpu.log" 2>&1 &
 mon=$!
 stamp() { echo "== $(date +%T) $*"; }
 # CHECK_GRAPH=0 skips the check (about 2 minutes with the cold kernel compile) when device time
@@ -36,8 +36,11 @@ for step in ${STEPS:-bench_sim bench_train profile_cohort bench_sweep sweeps/anc
     args=""
     [[ $step == *:* ]] && args=${step#*:} && args=${args//:/ }
     if [[ $name == *.yaml ]]; then
+        # The report goes to $R/<sweep name>_gpu/, named like the JSON results.
+        stem=$($PY -c "import sys; from orchestrator.sweepfile import load_sweep; print(load_sweep(sys.argv[1]).name)" "$name")
         timeout "${STEP_TIMEOUT:-1200}" $PY -m orchestrator sweep "$name" $args \
             --tracking-uri "sqlite:///$R/mlflow_gpu.db" --reports-dir "$R" || echo "$step exited $?"
+        if [[ -n $stem && -d $R/$stem ]]; then rm -rf "$R/${stem}_gpu" && mv "$R/$stem" "$R/${stem}_gpu"; fi
     else
         timeout "${STEP_TIMEOUT:-1200}" $PY -m "bench.$name" $args || echo "$step exited $?"
     fi
