@@ -40,7 +40,9 @@ for step in ${STEPS:-bench_sim bench_train profile_cohort bench_sweep sweeps/anc
         stem=$($PY -c "import sys; from orchestrator.sweepfile import load_sweep; print(load_sweep(sys.argv[1]).name)" "$name")
         timeout "${STEP_TIMEOUT:-1200}" $PY -m orchestrator sweep "$name" $args \
             --tracking-uri "sqlite:///$R/mlflow_gpu.db" --reports-dir "$R" || echo "$step exited $?"
-        if [[ -n $stem && -d $R/$stem ]]; then rm -rf "$R/${stem}_gpu" && mv "$R/$stem" "$R/${stem}_gpu"; fi
+        if [[ -n $stem && -d $R/$stem ]]; then
+            rm -rf "$R/${stem}_gpu" && mv "$R/$stem" "$R/${stem}_gpu" && echo "Report moved to $R/${stem}_gpu/"
+        fi
     else
         timeout "${STEP_TIMEOUT:-1200}" $PY -m "bench.$name" $args || echo "$step exited $?"
     fi
