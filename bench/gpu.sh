@@ -49,7 +49,10 @@ for step in ${STEPS:-bench_sim bench_train profile_cohort bench_sweep sweeps/anc
     echo "$step wall $((SECONDS - start)) s" | tee -a "$R/steps_gpu.txt"
 done
 stamp done
-kill $mon 2>/dev/null
-tar czf "$R/gpu_campaign.tgz" -C "$R" --exclude gpu_campaign.tgz .
+kill $mon 2>/dev/null; wait $mon 2>/dev/null
+# Written outside $R, then moved in: tar warns "file changed as we read it" when its own output
+# grows in the folder it archives (the sampler is stopped first for the same reason).
+tmp=$(mktemp)
+tar czf "$tmp" -C "$R" --exclude gpu_campaign.tgz . && chmod 644 "$tmp" && mv "$tmp" "$R/gpu_campaign.tgz"
 [ -n "${OUT:-}" ] && cp "$R/gpu_campaign.tgz" "$OUT"/
 exit 0
