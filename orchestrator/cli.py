@@ -151,7 +151,7 @@ def _cmd_plan(args) -> int:
         # A sweep file: its records are those the last `sweep` run wrote under its own name.
         source = args.reports_dir / load_sweep(source).name / "results.jsonl"
     try:
-        print(plan.main(args.N, str(source) if source else None))
+        print(plan.main(args.N, str(source) if source else None, args.reports_dir))
     except ValueError as e:
         raise BadInput("plan", "", str(e)) from None
     return 0

@@ -78,11 +78,11 @@ class Plan:
         return "\n".join(lines) + "\n"
 
 
-def load_records(from_sweep: str) -> list[dict]:
-    """A finished sweep's records, from a .json/.jsonl file or reports/<name>/results.jsonl."""
+def load_records(from_sweep: str, reports_dir: Path = Path("reports")) -> list[dict]:
+    """A finished sweep's records, from a .json/.jsonl file or <reports_dir>/<name>/results.jsonl."""
     path = Path(from_sweep)
     if path.suffix not in (".json", ".jsonl") or not path.is_file():
-        path = Path("reports") / Path(from_sweep).stem / "results.jsonl"
+        path = reports_dir / Path(from_sweep).stem / "results.jsonl"
     if not path.is_file():
         raise ValueError(
             f"--from: no results for {from_sweep!r} at {path}; "
@@ -175,7 +175,7 @@ def make_plan(N: int, records: list[Mapping] | None = None) -> Plan:
     )
 
 
-def main(N: int, from_sweep: str | None = None) -> str:
-    """`python -m orchestrator plan --N 120 [--from SWEEP]`: the plan as Markdown."""
-    records = load_records(from_sweep) if from_sweep else None
+def main(N: int, from_sweep: str | None = None, reports_dir: Path = Path("reports")) -> str:
+    """`python -m orchestrator plan --N 120 [--from SWEEP] [--reports-dir DIR]`: the plan as Markdown."""
+    records = load_records(from_sweep, reports_dir) if from_sweep else None
     return make_plan(N, records).to_markdown()

@@ -18,6 +18,7 @@ import pytest
 from analysis.fit import fit_tradeoff, loglog_slope, theory_slope
 from analysis.kstar import k_star_for_budget, k_star_per_budget, smooth_peak
 from analysis.theory import k_star
+from orchestrator.cli import main as cli_main
 from orchestrator.plan import load_records, main, make_plan
 from sim.workspace import check_conditions
 from workers.spec import TrialSpec
@@ -254,6 +255,17 @@ def test_plan_from_a_finished_sweep(tmp_path, monkeypatch):
     assert 0.5 < plan.K / emp < 2
     with pytest.raises(ValueError, match="--from"):
         load_records("sweeps/missing.yaml")
+
+
+def test_plan_reads_a_sweep_by_name_under_reports_dir(tmp_path, monkeypatch, capsys):
+    elsewhere = tmp_path / "elsewhere" / "theory"
+    elsewhere.mkdir(parents=True)
+    (elsewhere / "results.jsonl").write_text("\n".join(json.dumps(r) for r in _sweep_records()))
+    monkeypatch.chdir(tmp_path)  # no reports/ here: only --reports-dir can find the records
+    assert cli_main(["plan", "--N", "150", "--from", "theory", "--reports-dir", "elsewhere"]) == 0
+    assert "sweep (" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="--from"):
+        load_records("theory")
 
 
 def test_plan_picks_the_better_layout():
