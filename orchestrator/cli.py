@@ -144,14 +144,9 @@ def _cmd_ui(args) -> int:
 
 def _cmd_plan(args) -> int:
     from orchestrator import plan
-    from orchestrator.sweepfile import load_sweep
 
-    source = args.source
-    if source is not None and source.suffix in (".yaml", ".yml"):
-        # A sweep file: its records are those the last `sweep` run wrote under its own name.
-        source = args.reports_dir / load_sweep(source).name / "results.jsonl"
     try:
-        print(plan.main(args.N, str(source) if source else None, args.reports_dir))
+        print(plan.main(args.N, str(args.source) if args.source else None, args.reports_dir))
     except ValueError as e:
         raise BadInput("plan", "", str(e)) from None
     return 0

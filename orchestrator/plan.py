@@ -31,6 +31,7 @@ import numpy as np
 from analysis.fit import TradeoffFit, cell_means, fit_tradeoff
 from analysis.kstar import k_star_per_budget
 from analysis.theory import best_integer_k, k_star, uniform_allocation
+from orchestrator.sweepfile import load_sweep
 from sim.workspace import to_world
 from workers.allocate import anchor_points
 
@@ -79,10 +80,16 @@ class Plan:
 
 
 def load_records(from_sweep: str, reports_dir: Path = Path("reports")) -> list[dict]:
-    """A finished sweep's records, from a .json/.jsonl file or <reports_dir>/<name>/results.jsonl."""
+    """A finished sweep's records, from a .json/.jsonl file or <reports_dir>/<name>/results.jsonl.
+
+    <name> is the name a sweep file declares (where `sweep` wrote its report), else the
+    argument's stem: `anchor_count`, `sweeps/anchor_count.yaml` and a missing file all work.
+    """
     path = Path(from_sweep)
     if path.suffix not in (".json", ".jsonl") or not path.is_file():
-        path = reports_dir / Path(from_sweep).stem / "results.jsonl"
+        is_sweep_file = path.suffix in (".yaml", ".yml") and path.is_file()
+        name = load_sweep(path).name if is_sweep_file else path.stem
+        path = reports_dir / name / "results.jsonl"
     if not path.is_file():
         raise ValueError(
             f"--from: no results for {from_sweep!r} at {path}; "

@@ -268,6 +268,19 @@ def test_plan_reads_a_sweep_by_name_under_reports_dir(tmp_path, monkeypatch, cap
         load_records("theory")
 
 
+def test_plan_finds_a_sweep_file_by_the_name_it_declares(tmp_path, monkeypatch, capsys):
+    # `sweep` reports under the file's declared name; the stem ("my_grid") has no records.
+    sweep = tmp_path / "my_grid.yaml"
+    sweep.write_text("name: renamed\nbase: surrogate\naxes:\n  K: [1, 2]\n")
+    reports = tmp_path / "reports" / "renamed"
+    reports.mkdir(parents=True)
+    (reports / "results.jsonl").write_text("\n".join(json.dumps(r) for r in _sweep_records()))
+    monkeypatch.chdir(tmp_path)
+    assert len(load_records(str(sweep))) == len(_sweep_records())
+    assert cli_main(["plan", "--N", "150", "--from", str(sweep)]) == 0
+    assert "sweep (" in capsys.readouterr().out
+
+
 def test_plan_picks_the_better_layout():
     plan = make_plan(100, _sweep_records(layouts=("spread", "top_left")))
     assert plan.layout == "spread"
