@@ -25,6 +25,7 @@ import warp as wp
 
 from sim.graphs import CUDA_GRAPH
 from sim.model import HOME_QPOS
+from sim.rotations import quat_to_mat
 
 NCONMAX = 48
 """Contacts per world: pads-object, pads-table and object-table/fixture boxes give at most ~30."""
@@ -76,7 +77,10 @@ class WarpPhysics:
             self._jacr = wp.zeros((nworld, 3, mjm.nv), dtype=float)
         t = wp.to_torch
         self.qpos, self.qvel, self.ctrl = t(self.d.qpos), t(self.d.qvel), t(self.d.ctrl)
-        self.site_xpos, self.site_xmat = t(self.d.site_xpos), t(self.d.site_xmat)
+        self.site_xpos = t(self.d.site_xpos)
+        # mujoco-warp 4.1 keeps site orientations as quaternions only (Data.site_xquat).
+        self._site_xmat = t(self.d.site_xmat) if hasattr(self.d, "site_xmat") else None
+        self._site_xquat = t(self.d.site_xquat) if self._site_xmat is None else None
         self.jacp, self.jacr = t(self._jacp), t(self._jacr)
         self._graph = None
         # Warp runs on a stream it created: torch's default stream is CUDA's legacy stream, which
@@ -84,6 +88,12 @@ class WarpPhysics:
         self._stream = wp.Stream(self.wp_device) if self.wp_device.is_cuda else None
         self._torch_stream = wp.stream_to_torch(self._stream) if self._stream else None
         self.forward()
+
+    @property
+    def site_xmat(self) -> torch.Tensor:
+        """(W, nsite, 3, 3) site orientations: a view of the Warp array before 4.1, after it
+        computed from the quaternions on each read."""
+        return self._site_xmat if self._site_xmat is not None else quat_to_mat(self._site_xquat)
 
     @contextlib.contextmanager
     def _scope(self):
