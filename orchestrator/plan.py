@@ -14,9 +14,9 @@ Where the numbers come from:
 - layout: the sweep's best layout (mean S_mean) when it compared layouts, else `spread`, the
   quasi-uniform cover that minimises the fill distance in the bound's K^(-1/d) term.
 
-Records: a sweep's results are read from `reports/<sweep name>/results.jsonl` (one JSON object a
-line: the spec's flat fields and the trial's metrics, i.e. {**spec.flat_params(), **metrics}),
-or from a .json / .jsonl file given directly.
+Records: a sweep's results.jsonl (one JSON object a line: the spec's flat fields and the trial's
+metrics, i.e. {**spec.flat_params(), **metrics}), read from `<reports_dir>/<sweep name>/`
+(`reports/` unless `--reports-dir` says otherwise), or a .json / .jsonl file given directly.
 """
 
 from __future__ import annotations

@@ -239,11 +239,15 @@ def _sweep_records(layouts=("spread",)):
     )
 
 
+def _write_report(folder, recs):
+    """`recs` as the results.jsonl a finished sweep leaves in its report folder."""
+    folder.mkdir(parents=True)
+    (folder / "results.jsonl").write_text("\n".join(json.dumps(r) for r in recs))
+
+
 def test_plan_from_a_finished_sweep(tmp_path, monkeypatch):
     recs = _sweep_records()
-    reports = tmp_path / "reports" / "theory"
-    reports.mkdir(parents=True)
-    (reports / "results.jsonl").write_text("\n".join(json.dumps(r) for r in recs))
+    _write_report(tmp_path / "reports" / "theory", recs)
     monkeypatch.chdir(tmp_path)
     plan = make_plan(150, load_records("sweeps/theory.yaml"))
     fit = fit_tradeoff(recs, 2, budget_key="N_A")
@@ -258,9 +262,7 @@ def test_plan_from_a_finished_sweep(tmp_path, monkeypatch):
 
 
 def test_plan_reads_a_sweep_by_name_under_reports_dir(tmp_path, monkeypatch, capsys):
-    elsewhere = tmp_path / "elsewhere" / "theory"
-    elsewhere.mkdir(parents=True)
-    (elsewhere / "results.jsonl").write_text("\n".join(json.dumps(r) for r in _sweep_records()))
+    _write_report(tmp_path / "elsewhere" / "theory", _sweep_records())
     monkeypatch.chdir(tmp_path)  # no reports/ here: only --reports-dir can find the records
     assert cli_main(["plan", "--N", "150", "--from", "theory", "--reports-dir", "elsewhere"]) == 0
     assert "sweep (" in capsys.readouterr().out
@@ -272,11 +274,10 @@ def test_plan_finds_a_sweep_file_by_the_name_it_declares(tmp_path, monkeypatch, 
     # `sweep` reports under the file's declared name; the stem ("my_grid") has no records.
     sweep = tmp_path / "my_grid.yaml"
     sweep.write_text("name: renamed\nbase: surrogate\naxes:\n  K: [1, 2]\n")
-    reports = tmp_path / "reports" / "renamed"
-    reports.mkdir(parents=True)
-    (reports / "results.jsonl").write_text("\n".join(json.dumps(r) for r in _sweep_records()))
+    recs = _sweep_records()
+    _write_report(tmp_path / "reports" / "renamed", recs)
     monkeypatch.chdir(tmp_path)
-    assert len(load_records(str(sweep))) == len(_sweep_records())
+    assert len(load_records(str(sweep))) == len(recs)
     assert cli_main(["plan", "--N", "150", "--from", str(sweep)]) == 0
     assert "sweep (" in capsys.readouterr().out
 
