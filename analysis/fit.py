@@ -135,6 +135,16 @@ def loglog_slope(N, K_star) -> tuple[float, float]:
     return float(coef[0]), float(np.sqrt(cov[0, 0]))
 
 
+def slope_text(slope: float, se: float) -> str:
+    """'0.41 ± 0.05' for a report or a plot label; a line through two budgets has no standard
+    error, and a user reading '± nan' would take it for a failure."""
+    if not np.isfinite(slope):
+        return "n/a (fewer than two budgets)"
+    if not np.isfinite(se):
+        return f"{slope:.2f} (two budgets, no standard error)"
+    return f"{slope:.2f} ± {se:.2f}"
+
+
 def theory_slope(d: int, beta: float = 1.0) -> float:
     """d / (d + 2 beta): the log-log slope of K* against N that eq. (2) predicts."""
     return d / (d + 2.0 * beta)

@@ -16,7 +16,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 from matplotlib.ticker import LogLocator, NullFormatter, ScalarFormatter
 
-from analysis.fit import TradeoffFit, loglog_slope, theory_slope
+from analysis.fit import TradeoffFit, loglog_slope, slope_text, theory_slope
 from analysis.kstar import KStar
 from analysis.stats import Z_95
 
@@ -88,7 +88,7 @@ def plot_kstar_vs_n(
         fmt="o",
         color="C0",
         capsize=3,
-        label=f"empirical K* (slope {slope:.2f} ± {se:.2f})",
+        label=f"empirical K*, slope {slope_text(slope, se)}",
     )
     ax.plot(N, [k.k_best for k in kstars], "x", color="C0", alpha=0.6, label="argmax K")
     grid = np.geomspace(N.min(), N.max(), 50)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from analysis.fit import fit_tradeoff, loglog_slope, theory_slope
+from analysis.fit import fit_tradeoff, loglog_slope, slope_text, theory_slope
 from analysis.kstar import KStar, k_star_per_budget
 from analysis.plots import plot_kstar_vs_n, plot_success_vs_k
 from analysis.stats import Z_95
@@ -171,8 +171,8 @@ def kstar_section(sweep: Sweep, rs: Sequence[Record], folder: Path) -> tuple[lis
                 plot_kstar_vs_n(kstars, folder / f"kstar_vs_N_{name}.png", d, fit)
                 slope, se = loglog_slope([k.N for k in kstars], [k.k_smooth for k in kstars])
                 text.append(
-                    f"- {_slug(cell)}, {metric}: log K* / log N slope {slope:.2f} ± {se:.2f} "
-                    f"(theory d/(d+2) = {theory_slope(d):.2f})"
+                    f"- {_slug(cell)}, {metric}: log K* / log N slope {slope_text(slope, se)} "
+                    f"against the theory's d/(d+2) = {theory_slope(d):.2f}"
                 )
     return rows, "\n".join(text)
 
@@ -195,9 +195,16 @@ def _kstar_table(rows: Sequence[dict], keys: Sequence[str]) -> str:
         line = [*(r[k] for k in keys), r["N"], r["metric"]]
         line += [f"{r['K_best']} [{r['K_best_lo']:g}, {r['K_best_hi']:g}]"]
         line += [f"{r['K_smooth']:g} [{r['K_smooth_lo']:g}, {r['K_smooth_hi']:g}]"]
-        line += [f"{r['best']:.3f}", f"{r['baseline_K0']:.3f}", r["p_interior"], r["fitted_K"]]
-        body.append(line + ([r["theory_scale"]] if "theory_scale" in r else []))
+        line += [f"{r['best']:.3f}", _shown(r["baseline_K0"], ".3f"), _shown(r["p_interior"])]
+        line += [_shown(r["fitted_K"])]
+        body.append(line + ([_shown(r["theory_scale"])] if "theory_scale" in r else []))
     return _table(headers, body)
+
+
+def _shown(x: float, spec: str = "g") -> str:
+    """A number for the Markdown table; a value the grid cannot give (no K = 0 trials, no fit, or
+    sigma = 0) shows as a dash, while kstar.csv keeps the nan or inf."""
+    return format(x, spec) if np.isfinite(x) else "—"
 
 
 def _write_csv(path: Path, rows: Sequence[Mapping[str, object]]) -> None:

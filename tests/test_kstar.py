@@ -15,7 +15,7 @@ import json
 import numpy as np
 import pytest
 
-from analysis.fit import fit_tradeoff, loglog_slope, theory_slope
+from analysis.fit import fit_tradeoff, loglog_slope, slope_text, theory_slope
 from analysis.kstar import k_star_for_budget, k_star_per_budget, smooth_peak
 from analysis.theory import k_star
 from orchestrator.cli import main as cli_main
@@ -156,6 +156,17 @@ NEAREST = {"L": 1.0, "estimator": "nearest"}
 
 def _geometric_grid(k_max: int, n: int) -> list[int]:
     return sorted({int(round(x)) for x in np.geomspace(1, k_max, n)})
+
+
+def test_slope_text_says_when_there_is_no_standard_error():
+    # Three budgets off a line: a finite standard error, shown beside the slope.
+    slope, se = loglog_slope([16, 64, 256], [4, 8, 20])
+    assert np.isfinite(se) and slope_text(slope, se) == f"{slope:.2f} ± {se:.2f}"
+    assert slope_text(*loglog_slope([16, 64], [4, 8])) == "0.50 (two budgets, no standard error)"
+    # A budget whose K* is not finite drops out of the fit, leaving two.
+    two_left = loglog_slope([16, 64, 256], [4, 8, float("nan")])
+    assert slope_text(*two_left) == "0.50 (two budgets, no standard error)"
+    assert slope_text(float("nan"), float("nan")).startswith("n/a")
 
 
 @pytest.fixture(scope="module", params=[1, 2], ids=["d1", "d2"])

@@ -222,6 +222,9 @@ def test_report_tables_cover_regions_methods_ablations_and_k_star(tmp_path):
         assert f"## {title}" in md
     assert "| 40 | 2 | anchor | 2 |" in md
     assert "random probes" in md and "full fine-tune" not in md
+    # Two budgets: a slope through two points, said so instead of "± nan".
+    assert "log K* / log N slope" in md and "(two budgets, no standard error)" in md
+    assert "nan" not in md.split("## K* per budget")[1]
     best = {
         (r["method"], r["N"]): r["K_best"] for r in report.kstar_rows if r["metric"] == "S_mean"
     }
