@@ -123,7 +123,8 @@ def fit_tradeoff(
 
 
 def loglog_slope(N, K_star) -> tuple[float, float]:
-    """(slope, standard error) of log K* against log N by least squares (finite K* only)."""
+    """(slope, standard error) of log K* against log N by least squares (finite K* only); with
+    exactly two budgets the standard error is nan (slope_text says so)."""
     N, K_star = np.asarray(N, float), np.asarray(K_star, float)
     keep = np.isfinite(K_star) & (K_star > 0)
     x, y = np.log(N[keep]), np.log(K_star[keep])

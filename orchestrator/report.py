@@ -23,11 +23,13 @@ from analysis.stats import Z_95
 from orchestrator.sweepfile import Sweep
 from workers.spec import REGION_KEYS, TrialSpec
 
+NO_VALUE = "-"
+"""A table cell with nothing to show: no mining, no trials for a metric, no K = 0 baseline, no fit."""
 METRICS = (*REGION_KEYS, "S_mean")
 LABELS = {"S_1": "S@1", "S_2": "S@2", "S_3": "S@3", "S_mean": "mean"}
 STAGE2 = {
-    "diverse": ("-", "none (Stage 1 only)"),
-    "anchor": ("-", "none (Stage 1 only)"),
+    "diverse": (NO_VALUE, "none (Stage 1 only)"),
+    "anchor": (NO_VALUE, "none (Stage 1 only)"),
     "aca": ("top-k deviation", "residual"),
     "aca_random": ("random probes", "residual"),
     "aca_fullft": ("top-k deviation", "full fine-tune"),
@@ -58,7 +60,7 @@ def _summary(rs: Sequence[Record], metric: str) -> str:
     """Mean over seeds ± a 95 % half-width across seeds; one seed: its own Wilson interval."""
     vals = np.array([float(r[metric]) for r in rs if metric in r])
     if len(vals) == 0:
-        return "-"
+        return NO_VALUE
     if len(vals) == 1:
         lo, hi = rs[0].get(f"{metric}_lo"), rs[0].get(f"{metric}_hi")
         return f"{vals[0]:.3f}" + (f" [{lo:.2f}, {hi:.2f}]" if lo is not None else "")
@@ -203,8 +205,8 @@ def _kstar_table(rows: Sequence[dict], keys: Sequence[str]) -> str:
 
 def _shown(x: float, spec: str = "g") -> str:
     """A number for the Markdown table; a value the grid cannot give (no K = 0 trials, no fit, or
-    sigma = 0) shows as a dash, while kstar.csv keeps the nan or inf."""
-    return format(x, spec) if np.isfinite(x) else "—"
+    sigma = 0) shows as NO_VALUE, while kstar.csv keeps the nan or inf."""
+    return format(x, spec) if np.isfinite(x) else NO_VALUE
 
 
 def _write_csv(path: Path, rows: Sequence[Mapping[str, object]]) -> None:
