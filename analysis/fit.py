@@ -124,12 +124,13 @@ def fit_tradeoff(
 
 def loglog_slope(N, K_star) -> tuple[float, float]:
     """(slope, standard error) of log K* against log N by least squares (finite K* only); with
-    exactly two budgets the standard error is nan (slope_text says so)."""
+    exactly two budgets the standard error is nan, with fewer both are (slope_text says which).
+    A report must not stop on a budget whose trials logged no finite metric."""
     N, K_star = np.asarray(N, float), np.asarray(K_star, float)
     keep = np.isfinite(K_star) & (K_star > 0)
     x, y = np.log(N[keep]), np.log(K_star[keep])
     if len(x) < 2:
-        raise ValueError("K_star: need at least two budgets with a finite K* for a slope")
+        return float("nan"), float("nan")
     if len(x) == 2:
         return float((y[1] - y[0]) / (x[1] - x[0])), float("nan")
     coef, cov = np.polyfit(x, y, 1, cov=True)
@@ -140,7 +141,7 @@ def slope_text(slope: float, se: float) -> str:
     """'0.41 ± 0.05' for a report or a plot label; a line through two budgets has no standard
     error, and a user reading '± nan' would take it for a failure."""
     if not np.isfinite(slope):
-        return "n/a (fewer than two budgets)"
+        return "n/a (fewer than two budgets with a finite K*)"
     if not np.isfinite(se):
         return f"{slope:.2f} (two budgets, no standard error)"
     return f"{slope:.2f} ± {se:.2f}"

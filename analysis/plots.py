@@ -80,7 +80,7 @@ def plot_kstar_vs_n(
     hi = np.array([k.ci_smooth[1] for k in kstars])
     fig = Figure(figsize=(6, 4.5))
     ax = fig.add_subplot()
-    slope, se = loglog_slope(N, K) if len(N) >= 2 else (float("nan"), float("nan"))
+    slope, se = loglog_slope(N, K)
     ax.errorbar(
         N,
         K,

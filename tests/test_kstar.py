@@ -166,7 +166,9 @@ def test_slope_text_says_when_there_is_no_standard_error():
     # A budget whose K* is not finite drops out of the fit, leaving two.
     two_left = loglog_slope([16, 64, 256], [4, 8, float("nan")])
     assert slope_text(*two_left) == "0.50 (two budgets, no standard error)"
-    assert slope_text(float("nan"), float("nan")).startswith("n/a")
+    # One finite K* left (or one budget) gives no slope, and the report says so instead of stopping.
+    assert slope_text(*loglog_slope([16, 64], [4, float("nan")])).startswith("n/a")
+    assert slope_text(*loglog_slope([16], [4])).startswith("n/a")
 
 
 @pytest.fixture(scope="module", params=[1, 2], ids=["d1", "d2"])
