@@ -124,8 +124,8 @@ def fit_tradeoff(
 
 def loglog_slope(N, K_star) -> tuple[float, float]:
     """(slope, standard error) of log K* against log N by least squares (finite K* only); with
-    exactly two budgets the standard error is nan, with fewer both are (slope_text says which).
-    A report must not stop on a budget whose trials logged no finite metric."""
+    exactly two budgets the standard error is nan, with fewer both are (slope_text says which),
+    so a report or plot short of usable budgets shows n/a instead of stopping."""
     N, K_star = np.asarray(N, float), np.asarray(K_star, float)
     keep = np.isfinite(K_star) & (K_star > 0)
     x, y = np.log(N[keep]), np.log(K_star[keep])
