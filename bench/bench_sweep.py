@@ -33,6 +33,7 @@ from pathlib import Path
 
 from bench.common import device_info, result_path, write
 from orchestrator.cli import positive_int
+from orchestrator.cluster import COHORTS_PER_GPU
 from orchestrator.cohorts import plan_cohorts
 from orchestrator.sweep import SweepOptions, run_sweep
 from orchestrator.sweepfile import load_sweep
@@ -184,7 +185,11 @@ def main(argv: list[str] | None = None) -> None:
         "--rows", nargs="+", choices=ROWS, default=list(ROWS), help="which paths to time"
     )
     p.add_argument(
-        "--cohorts-per-gpu", type=positive_int, nargs="+", default=[1], help="engine rows, GPU only"
+        "--cohorts-per-gpu",
+        type=positive_int,
+        nargs="+",
+        default=[COHORTS_PER_GPU],
+        help="engine rows, GPU only (default: the sweep's own)",
     )
     args = p.parse_args(argv)
     device = pick_device()

@@ -172,12 +172,12 @@ def main(argv: list[str] | None = None) -> None:
 
     print(f"{len(specs)} trials of {sweep.name} on {device}: {wall:.1f} s")
     print(f"{'phase':<10} {'wall s':>8} {'GPU util %':>11} {'memory MiB':>11}")
-    for name, seconds in phases.items():
-        u = util.get(name[:-2])
+    for key, seconds in phases.items():
+        u = util.get(key[:-2])
         cols = (
             f"{u['gpu_util_pct']:>11.0f} {u['memory_mib']:>11.0f}" if u else f"{'-':>11} {'-':>11}"
         )
-        print(f"{name[:-2]:<10} {seconds:>8.1f} {cols}")
+        print(f"{key[:-2]:<10} {seconds:>8.1f} {cols}")
     if samples:
         mean = sum(s[1] for s in samples) / len(samples)
         print(

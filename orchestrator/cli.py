@@ -12,6 +12,7 @@ import signal
 import sys
 from pathlib import Path
 
+from orchestrator.cluster import COHORTS_PER_GPU
 from orchestrator.errors import BadInput
 
 DEFAULT_PORT = 5000
@@ -52,7 +53,10 @@ def _parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--reports-dir", type=Path, default=Path("reports"), help="default: reports/")
     s.add_argument(
-        "--cohorts-per-gpu", type=positive_int, default=1, help="cohort tasks sharing each GPU"
+        "--cohorts-per-gpu",
+        type=positive_int,
+        default=COHORTS_PER_GPU,
+        help=f"cohort tasks sharing each GPU (default: {COHORTS_PER_GPU})",
     )
 
     e = sub.add_parser("expand", help="validate a sweep file and list its trials (writes nothing)")

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
-from orchestrator.cluster import Cluster, ray_cluster
+from orchestrator.cluster import COHORTS_PER_GPU, Cluster, ray_cluster
 from orchestrator.cohorts import plan_cohorts
 from orchestrator.dispatch import Outcome, TrialFailure, run_cohorts
 from orchestrator.ledger import Invocation, claim, clean, read_ledger
@@ -39,7 +39,7 @@ class SweepOptions:
     num_cpus: int | None = None
     """CPUs of a local Ray cluster this driver starts (default: all)."""
     reports_dir: Path = Path("reports")
-    cohorts_per_gpu: int = 1
+    cohorts_per_gpu: int = COHORTS_PER_GPU
     """Cohort tasks run at once on each GPU (Ray gives each 1 / cohorts_per_gpu of it)."""
 
 

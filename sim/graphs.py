@@ -16,12 +16,13 @@ import torch
 
 CUDA_GRAPH = os.environ.get("ANCHORSWEEP_CUDA_GRAPH", "1") == "1"
 """Capture and replay graphs on CUDA (ANCHORSWEEP_CUDA_GRAPH=0: launch kernel by kernel)."""
-CONTROL_GRAPH = CUDA_GRAPH and os.environ.get("ANCHORSWEEP_CONTROL_GRAPH", "0") == "1"
+CONTROL_GRAPH = CUDA_GRAPH and os.environ.get("ANCHORSWEEP_CONTROL_GRAPH", "1") == "1"
 """Also capture the rollouts' torch work: the control step around the physics (sim.env.ControlStep)
-and the policy's chunk decoding (Ensemble.chunk_sampler). Off by default (only the physics and
-training steps replay) until a GPU run of bench.check_graph has checked these graphs and
-bench_sim has measured them; ANCHORSWEEP_CONTROL_GRAPH=1 turns them on. Read at each use, so a
-benchmark can set it for a before/after pair."""
+and the policy's chunk decoding (Ensemble.chunk_sampler). On by default since bench.check_graph
+found them replaying what kernel-by-kernel launches compute on an H100, where they made the
+expert loop 1.10x faster at W = 8,192 and a 64-trial cohort's collection and evaluation 8 %
+faster (bench/README.md); ANCHORSWEEP_CONTROL_GRAPH=0 turns them off, leaving the physics and
+training graphs. Read at each use, so a benchmark can clear it for a before/after pair."""
 
 
 class Replayed:

@@ -6,9 +6,12 @@ from dataclasses import dataclass
 import pytest
 from torch.autograd import DeviceType
 
+import bench.common
+import bench.profile_cohort
 from bench.bench_sweep import cohort_vs_naive, earlier_rows, merge_rows
 from bench.common import device_info
 from bench.profile_cohort import _samples, _union, by_phase, device_time
+from sim import graphs
 
 
 @dataclass
@@ -108,3 +111,29 @@ def test_earlier_sweep_rows_are_kept_only_for_the_same_commit_device_and_sweep(t
     path.write_text("{not json")
     assert earlier_rows(path, "cpu", "sweeps/a.yaml") == []
     assert earlier_rows(tmp_path / "missing.json", "cpu", "sweeps/a.yaml") == []
+
+
+@dataclass
+class _Result:
+    timings: dict
+
+
+def test_profile_pair_lands_in_its_two_named_files(tmp_path, monkeypatch):
+    """The before/after pair of bench.profile_cohort: one file each, named by the switch."""
+    timings = {"collect_s": 1.0, "stage1_s": 2.0, "stage2_s": 0.5}
+    monkeypatch.setattr(bench.common, "RESULTS", tmp_path)
+    monkeypatch.setattr(bench.profile_cohort, "pick_device", lambda: "cpu")
+    monkeypatch.setattr(
+        bench.profile_cohort, "run_cohort", lambda specs, device: [_Result(timings)]
+    )
+    monkeypatch.setattr(graphs, "CONTROL_GRAPH", True)  # main clears it; restored afterwards
+    bench.profile_cohort.main(["--trials", "1"])
+    bench.profile_cohort.main(["--trials", "1", "--no-control-graph"])
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "profile_cpu.json",
+        "profile_no_control_graph_cpu.json",
+    ]
+    after = json.loads((tmp_path / "profile_cpu.json").read_text())
+    before = json.loads((tmp_path / "profile_no_control_graph_cpu.json").read_text())
+    assert (after["control_graph"], before["control_graph"]) == (True, False)
+    assert before["phases_s"] == timings
