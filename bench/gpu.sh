@@ -23,7 +23,7 @@ if [[ ${CHECK_GRAPH:-1} == 1 ]]; then
     stamp check_graph
     $PY -m bench.check_graph
     case $? in
-        0) export ANCHORSWEEP_CONTROL_GRAPH=${ANCHORSWEEP_CONTROL_GRAPH:-1} ;;  # checked here: on
+        0) ;;  # checked here: the graphs stay as set (on by default)
         3) echo "control-step graphs off for this campaign"; export ANCHORSWEEP_CONTROL_GRAPH=0 ;;
         *) echo "CUDA graphs off for this campaign"; export ANCHORSWEEP_CUDA_GRAPH=0 ;;
     esac
