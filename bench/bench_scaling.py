@@ -41,6 +41,7 @@ def _run(sweep_path: str, slots: int, device: str, cohort_size: int | None) -> d
         load_sweep(Path(sweep_path)),
         cohort_size=cohort_size,
         num_cpus=slots if device == "cpu" else None,
+        cohorts_per_gpu=1,  # a slot is a whole GPU, so the two runs differ in GPUs alone
     )
 
 
