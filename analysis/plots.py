@@ -151,7 +151,7 @@ def plot_layouts(
         _draw_regions(ax, regions)
         x, y = _xy(points)
         ax.scatter(x, y, s=30, color="C3", zorder=3)
-        _unit_axes(ax, f"{name} (K = {len(points)})")
+        _unit_axes(ax, name if "K =" in name else f"{name} (K = {len(points)})")
     if title:
         fig.suptitle(title)
     return _save(fig, path)

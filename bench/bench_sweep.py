@@ -69,8 +69,8 @@ def warm_up_spec(spec: TrialSpec) -> TrialSpec:
     if spec.kind == "surrogate":
         return spec
     fields = spec.model_dump(exclude={"N_A", "N_probe", "N_bd", "k"})
-    fields.update(N=10, K=1, train={**fields["train"], "stage1_steps": 5, "warmup_steps": 0,
-                  "stage2_steps": 5}, eval={**fields["eval"], "episodes_per_region": 1})  # fmt: skip
+    fields.update(N=10, K=1, train={**fields["train"], "stage1_epochs": 0.01, "min_steps": 5,
+                  "warmup_steps": 0, "stage2_epochs": 0.01}, eval={**fields["eval"], "episodes_per_region": 1})  # fmt: skip
     return TrialSpec(**fields)
 
 

@@ -25,11 +25,6 @@ def _base(name: str, doc: str, **fields: Any) -> Base:
     return Base(name, doc, MappingProxyType(fields))
 
 
-_CPU_TRAIN = {
-    "stage1_steps": 4000,
-    "stage2_steps": 1000,
-}
-
 _STACK = {
     "kind": "sim",
     "task": "stack",
@@ -59,16 +54,24 @@ BASES: tuple[Base, ...] = (
     ),
     _base(
         "franka_stack_cpu",
-        "Panda stack sized for the 2-core CPU machine (what `make sweep` runs).",
+        "Panda stack sized for the 2-core CPU machine (what `make sweep` runs): the default "
+        "training, fewer evaluation episodes.",
         **_STACK,
-        train=_CPU_TRAIN,
         eval={"episodes_per_region": 16},
     ),
     _base(
         "franka_debug",
         "The smallest sim trial that still runs every stage (smoke tests, not science).",
         **{**_STACK, "N": 20, "K": 2},
-        train={"hidden": 32, "depth": 1, "stage1_steps": 20, "warmup_steps": 0, "stage2_steps": 10},
+        train={
+            "hidden": 32,
+            "depth": 1,
+            "stage1_epochs": 0.1,
+            "stage2_epochs": 0.1,
+            "min_steps": 10,
+            "warmup_steps": 0,
+            "batch_size": 64,
+        },  # fmt: skip
         eval={"episodes_per_region": 8},
     ),
 )

@@ -2,19 +2,10 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable, Sequence
 
 from workers.cohort import cohort_capacity
-from workers.spec import TrialSpec
-
-
-def cohort_key(spec: TrialSpec) -> tuple:
-    """Trials that may share a cohort: same kind, task and condition dimension, and the same
-    network, training and evaluation settings, so that one MuJoCo batch and one stacked ensemble
-    can hold them all. Budgets, K, layout, method, noise and seed may differ."""
-    shared = spec.model_dump(mode="json", include={"train", "lora", "eval", "surrogate"})
-    return spec.kind, spec.task, spec.d, json.dumps(shared, sort_keys=True)
+from workers.spec import TrialSpec, cohort_key
 
 
 def _split(trials: list[TrialSpec], n: int) -> list[list[TrialSpec]]:

@@ -37,6 +37,12 @@ STAGE2 = {
 """Per method: (boundary mining, Stage 2), the two ablation factors."""
 
 Record = Mapping[str, object]
+GATE_NOTE = (
+    "A K* counts only where its budget's trials pass the credibility gate: a trial whose "
+    "success on its own training conditions (S_train) trails the expert's on the same "
+    "conditions by more than eval.gate_tolerance is under-trained, and its K* says more about "
+    "the training recipe than about coverage and density."
+)
 
 
 @dataclass(frozen=True)
@@ -124,6 +130,29 @@ def ablation_table(sweep: Sweep, rs: Sequence[Record]) -> str | None:
     return _table([*keys, "method", "boundary", "Stage 2", *(LABELS[m] for m in METRICS)], rows)
 
 
+def _flagged(rs: Sequence[Record]) -> int:
+    return sum(float(r.get("under_trained", 0.0)) > 0 for r in rs)
+
+
+def gate_table(sweep: Sweep, rs: Sequence[Record]) -> str | None:
+    """The credibility gate per cell: held-out and training-condition success side by side
+    with the expert's on the same conditions, and how many trials it flags under-trained."""
+    if not any("S_train" in r for r in rs):
+        return None
+    keys = list(sweep.swept_keys)
+    rows = []
+    for cell, group in _group(rs, keys).items():
+        flagged = _flagged(group)
+        verdict = f"under-trained: {flagged} of {len(group)}" if flagged else "ok"
+        rows.append(
+            [*cell, _summary(group, "S_mean"), _summary(group, "S_train"),
+             _summary(group, "expert_train"), verdict]
+        )  # fmt: skip
+    return _table(
+        [*keys, "held-out S mean", "S_train", "expert on S_train's conditions", "gate"], rows
+    )
+
+
 def _slug(cell: Mapping[str, object]) -> str:
     text = "_".join(f"{k}-{v}" for k, v in cell.items()) or "all"
     return re.sub(r"[^A-Za-z0-9_.-]+", "-", text)
@@ -164,7 +193,10 @@ def kstar_section(sweep: Sweep, rs: Sequence[Record], folder: Path) -> tuple[lis
                 fit = None
             for ks in kstars:
                 fitted = float(fit.k_star(ks.N)) if fit is not None else float("nan")
-                rows.append(_kstar_row(cell, ks, group[0], fitted))
+                budget = [r for r in group if int(r["N"]) == ks.N]
+                rows.append(
+                    {**_kstar_row(cell, ks, group[0], fitted), "under_trained": _flagged(budget)}
+                )
             name = f"{metric}_{_slug(cell)}"
             plot_success_vs_k(
                 kstars, folder / f"success_vs_K_{name}.png", f"{metric} vs K, {_slug(cell)}"
@@ -191,7 +223,7 @@ def _kstar_table(rows: Sequence[dict], keys: Sequence[str]) -> str:
         "K=0",
         "P(interior)",
     ]
-    headers += ["fitted K*"] + (["theory scale"] if "theory_scale" in rows[0] else [])
+    headers += ["fitted K*"] + (["theory scale"] if "theory_scale" in rows[0] else []) + ["gate"]
     body = []
     for r in rows:
         line = [*(r[k] for k in keys), r["N"], r["metric"]]
@@ -199,7 +231,9 @@ def _kstar_table(rows: Sequence[dict], keys: Sequence[str]) -> str:
         line += [f"{r['K_smooth']:g} [{r['K_smooth_lo']:g}, {r['K_smooth_hi']:g}]"]
         line += [f"{r['best']:.3f}", _shown(r["baseline_K0"], ".3f"), _shown(r["p_interior"])]
         line += [_shown(r["fitted_K"])]
-        body.append(line + ([_shown(r["theory_scale"])] if "theory_scale" in r else []))
+        line += [_shown(r["theory_scale"])] if "theory_scale" in r else []
+        flagged = r["under_trained"]
+        body.append(line + [f"built on {flagged} under-trained trials" if flagged else "ok"])
     return _table(headers, body)
 
 
@@ -221,6 +255,7 @@ def _sections(sweep: Sweep, rs: Sequence[Record], folder: Path) -> tuple[list[st
     """The report's Markdown sections (those that apply to this sweep) and its K* rows."""
     parts = ["## Success by region and budget\n\n" + success_table(sweep, rs)]
     for title, table in (
+        ("Credibility gate", gate_table(sweep, rs)),
         ("Methods side by side (S mean)", methods_table(sweep, rs)),
         ("Ablations", ablation_table(sweep, rs)),
     ):
@@ -230,7 +265,7 @@ def _sections(sweep: Sweep, rs: Sequence[Record], folder: Path) -> tuple[list[st
     if rows:
         keys = [k for k in sweep.swept_keys if k not in ("N", "K")]
         table = _kstar_table(rows, keys) + ("\n\n" + slopes if slopes else "")
-        parts.append("## K* per budget\n\n" + table)
+        parts.append("## K* per budget\n\n" + GATE_NOTE + "\n\n" + table)
     return parts, rows
 
 

@@ -6,7 +6,7 @@
     set: {method: anchor}         # optional: fixed overrides (nested mappings or dotted keys)
     axes:                         # optional: every key is its own group
       N: [50, 100, 150]
-      train.stage1_steps: [500, 1000]
+      train.stage1_epochs: [100, 200]
     zip:                          # optional: a list of groups; keys in one group are zipped
       - {method: [diverse, aca], K: [0, 6]}
     seeds: 3                      # optional: n (seeds 0..n-1) or a list; default [0]
@@ -133,7 +133,7 @@ class _Reader:
                 raise self.fail(
                     f"{section}.{key}",
                     "axis values must be scalars",
-                    "sweep nested settings by dotted keys, e.g. 'train.stage1_steps'",
+                    "sweep nested settings by dotted keys, e.g. 'train.stage1_epochs'",
                 )
         return values
 

@@ -12,7 +12,7 @@ from safetensors.torch import load_file, save_file
 from policies.config import LoraSpec, PolicyConfig
 from policies.policy import Ensemble, FlowPolicy
 
-FORMAT = "anchorsweep.policies/1"
+FORMAT = "anchorsweep.policies/2"
 
 
 def save_checkpoint(path: str | Path, policy: FlowPolicy | Ensemble) -> None:
@@ -34,7 +34,9 @@ def load_checkpoint(path: str | Path, device: str = "cpu") -> FlowPolicy | Ensem
         meta = f.metadata() or {}
     if meta.get("format") != FORMAT:
         raise ValueError(f"path: {path} is not a {FORMAT} checkpoint")
-    cfg = PolicyConfig(**json.loads(meta["config"]))
+    fields = json.loads(meta["config"])
+    # JSON has no tuples; the config's sequence fields are tuples.
+    cfg = PolicyConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()})
     lora_fields = json.loads(meta["lora"])
     lora = (
         None
@@ -42,7 +44,7 @@ def load_checkpoint(path: str | Path, device: str = "cpu") -> FlowPolicy | Ensem
         else LoraSpec(**{**lora_fields, "targets": tuple(lora_fields["targets"])})
     )
     tensors = load_file(str(path))
-    ens = Ensemble(cfg, tensors["obs_norm.mean"].shape[0], lora)
+    ens = Ensemble(cfg, tensors["obs_norm.centre"].shape[0], lora)
     ens.load_state_dict(tensors)
     ens.requires_grad_(False).to(device)
     return FlowPolicy(ens) if meta["kind"] == "policy" else ens

@@ -5,15 +5,28 @@ Validation only in `__post_init__` (never mutation); build variants with `datacl
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
-from typing import Literal
 
-Schedule = Literal["stage1", "stage2"]
+RANGE_FLOOR = {
+    "m": 1e-2,
+    "rad": 2e-2,
+    "m/step": 1e-3,
+    "rad/step": 5e-3,
+    "cmd": 0.5,
+    "1": 5e-2,
+}
+"""Smallest half-range (per physical unit) a normaliser divides by. A dimension that barely
+varies in the demonstrations (the target's fixed position, the TCP's orientation when yaw is not
+a condition) would otherwise turn a millimetre at test time into a huge input. Positions and
+per-step displacements get their own floors because their real spreads differ a hundredfold
+(table positions span decimetres, a 20 Hz step moves at most about a centimetre)."""
 
 
 @dataclass(frozen=True)
 class PolicyConfig:
-    """Shapes of one flow-matching action-chunk policy (every ensemble member shares them).
+    """Shapes, normalisation and decoding of one flow-matching action-chunk policy (every
+    ensemble member shares them).
 
     Chunk vocabulary (Diffusion Policy's To/Ta/T, with To = 1):
 
@@ -21,6 +34,12 @@ class PolicyConfig:
         obs:      o_t                                      (To = 1: the current observation)
         chunk:    a_t  a_t+1 ... a_t+Ta-1            ...  a_t+H-1   (T = H = horizon predicted)
         executed: |---- Ta = n_action_steps -----|              (then a new chunk is predicted)
+
+    Normalisation: every observation and action dimension is scaled min-max to [-1, 1] over the
+    member's training data (Diffusion Policy's low-dimensional recipe), dividing by no less than
+    RANGE_FLOOR of its unit. `held_actions` are dimensions that carry no signal for the task
+    (rotation deltas when the object's yaw is not a condition): they are neither learned nor
+    sampled, and the policy always outputs their training mean.
     """
 
     obs_dim: int
@@ -39,6 +58,15 @@ class PolicyConfig:
     """Width of the sinusoidal flow-time embedding."""
     flow_steps: int = 10
     """Euler steps when sampling a chunk."""
+    noise_scale: float = 1.0
+    """Std of the initial noise a chunk is decoded from (1: the training distribution; 0: the
+    flow's deterministic mode-seeking path from the mean)."""
+    obs_units: tuple[str, ...] = ()
+    """Unit of every observation dimension (keys of RANGE_FLOOR); () treats all as '1'."""
+    action_units: tuple[str, ...] = ()
+    """Unit of every action dimension; () treats all as '1'."""
+    held_actions: tuple[int, ...] = ()
+    """Action dimensions that are not learned: always their training mean."""
 
     def __post_init__(self) -> None:
         for name in ("obs_dim", "action_dim", "horizon", "hidden", "depth", "flow_steps"):
@@ -50,29 +78,56 @@ class PolicyConfig:
             )
         if self.time_dim < 2 or self.time_dim % 2:
             raise ValueError(f"time_dim: must be even and >= 2, got {self.time_dim}")
+        if not self.noise_scale >= 0:
+            raise ValueError(f"noise_scale: must be >= 0, got {self.noise_scale}")
+        for name, dim in (("obs_units", self.obs_dim), ("action_units", self.action_dim)):
+            units = getattr(self, name)
+            if units and len(units) != dim:
+                raise ValueError(f"{name}: {len(units)} units for {dim} dimensions")
+            unknown = sorted(set(units) - set(RANGE_FLOOR))
+            if unknown:
+                raise ValueError(f"{name}: unknown units {unknown}; use {sorted(RANGE_FLOOR)}")
+        if any(not 0 <= i < self.action_dim for i in self.held_actions):
+            raise ValueError(f"held_actions: indices must be in 0..{self.action_dim - 1}")
+        if len(set(self.held_actions)) == self.action_dim:
+            raise ValueError("held_actions: at least one action dimension must be learned")
 
     @property
     def layer_names(self) -> tuple[str, ...]:
         """Names of the velocity field's linear layers, input to output (LoRA targets)."""
         return ("in", *(f"hidden{i}" for i in range(self.depth - 1)), "out")
 
+    def floors(self, which: str) -> tuple[float, ...]:
+        """Per-dimension half-range floors of 'obs' or 'action', from the units."""
+        dim, units = (
+            (self.obs_dim, self.obs_units)
+            if which == "obs"
+            else (self.action_dim, self.action_units)
+        )
+        return tuple(RANGE_FLOOR[u] for u in units or ("1",) * dim)
+
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """One training stage: Adam on the flow-matching loss with the study's schedule shape."""
+    """One training stage: AdamW on the flow-matching loss, linear warm-up then a cosine to
+    `final_lr_fraction` of the peak, and an exponential moving average of the weights that
+    becomes the trained policy."""
 
     steps: int = 4000
-    """Optimizer steps (0 returns the initial model)."""
-    lr: float = 3e-3
+    """Optimizer steps (0 returns the initial model). `steps_for_epochs` sizes it by the data."""
+    lr: float = 1e-3
     """Peak learning rate."""
     warmup_steps: int = 100
-    """Linear warm-up steps (stage1 only; stage2 has none)."""
-    batch_size: int = 64
+    """Linear warm-up steps."""
+    batch_size: int = 256
     """Windows per member per step."""
-    schedule: Schedule = "stage1"
-    """stage1: linear warm-up then cosine to `final_lr_fraction` of the peak; stage2: cosine only."""
-    final_lr_fraction: float = 0.5
+    final_lr_fraction: float = 0.0
     """The cosine decays to this fraction of the peak learning rate at the last step."""
+    weight_decay: float = 1e-4
+    """Decoupled (AdamW) weight decay per unit learning rate."""
+    ema_decay: float = 0.999
+    """Largest decay of the weights' moving average (0: the last weights are the policy). The
+    decay warms up as min(ema_decay, (1 + step) / (10 + step)), so early weights fade fast."""
 
     def __post_init__(self) -> None:
         if self.steps < 0:
@@ -83,27 +138,30 @@ class TrainConfig:
             raise ValueError(f"batch_size: must be >= 1, got {self.batch_size}")
         if not 0 <= self.final_lr_fraction <= 1:
             raise ValueError(f"final_lr_fraction: must be in [0, 1], got {self.final_lr_fraction}")
-        if self.schedule not in ("stage1", "stage2"):
-            raise ValueError(f"schedule: use 'stage1' or 'stage2', got {self.schedule!r}")
+        if self.weight_decay < 0:
+            raise ValueError(f"weight_decay: must be >= 0, got {self.weight_decay}")
+        if not 0 <= self.ema_decay < 1:
+            raise ValueError(f"ema_decay: must be in [0, 1), got {self.ema_decay}")
         if not 0 <= self.warmup_steps <= self.steps:
             raise ValueError(
                 f"warmup_steps: must be in 0..steps = {self.steps}, got {self.warmup_steps}"
             )
-        if self.schedule == "stage2" and self.warmup_steps:
-            raise ValueError(
-                "warmup_steps: the stage2 schedule has no warm-up; pass warmup_steps=0"
-            )
 
 
-# The study trained a large model 20k + 10k steps at peaks 5e-5 and 2.5e-5. This ~0.3 M-parameter
-# model trains from scratch, so it takes a larger peak; Stage 2 keeps the study's ratios (half the
-# steps, half the peak). Evidence on a synthetic field shaped like a trial (condition p in [-1, 1]^2,
-# 50 demos x 100 steps, noise 0.05): held-out chunk error 0.12 / 0.083 / 0.061 after 2k / 4k / 8k
-# steps at lr 1e-3 and 0.087 / 0.073 / 0.061 at 3e-3; at noise 0.2 it sits at the noise floor by 4k.
-# 4k steps take about 20-30 s on one shared CPU core.
+def steps_for_epochs(epochs: float, windows: int, batch_size: int, min_steps: int) -> int:
+    """Optimizer steps that show every window `epochs` times on average, and at least
+    `min_steps` (a tiny dataset still needs enough steps for the schedule to mean anything)."""
+    if epochs < 0 or windows < 1 or batch_size < 1 or min_steps < 0:
+        raise ValueError(
+            f"epochs/windows/batch_size/min_steps: got {epochs}, {windows}, {batch_size}, "
+            f"{min_steps}; need epochs >= 0, windows >= 1, batch_size >= 1, min_steps >= 0"
+        )
+    return max(min_steps, math.ceil(epochs * windows / batch_size))
+
+
 STAGE1 = TrainConfig()
-"""Default Stage-1 run (anchor demonstrations, from scratch)."""
-STAGE2 = TrainConfig(steps=2000, lr=1.5e-3, warmup_steps=0, schedule="stage2")
+"""Default Stage-1 run (anchor demonstrations, from scratch); the worker sizes `steps` by epochs."""
+STAGE2 = TrainConfig(steps=1000, lr=5e-4, warmup_steps=0)
 """Default Stage-2 run (boundary demonstrations, LoRA residual or full fine-tune)."""
 
 

@@ -79,41 +79,53 @@ def uniform_init_(x: Tensor, fan_in: int, generator: torch.Generator) -> None:
     x.copy_(torch.rand(x.shape, generator=generator) * (2 * bound) - bound)
 
 
-MIN_STD = 1e-2
-"""Floor of a fitted std. A dimension that barely varies in the demonstrations (the TCP's
-orientation, say) would otherwise turn a small deviation at test time into a huge input; and a
-constant one must not get std 1 either: a constant-zero action (no rotation) would then carry
-the flow's O(0.1) sampling error at full scale, 0.1 rad per step."""
-
-
 MAX_Z = 10.0
+"""Clip of a normalised observation (data span [-1, 1]): far outside the data (an object knocked
+over, say) the network is meaningless anyway, and an unbounded input can overflow it."""
 
 
 class Normalizer(nn.Module):
-    """Per-member, per-dimension mean and std as buffers, so they travel in the state_dict."""
+    """Per-member, per-dimension min-max scaling to [-1, 1]: x_n = (x - centre) / span.
 
-    def __init__(self, members: int, dim: int) -> None:
+    Buffers (so they travel in the state_dict): centre and span, the half-range (M, dim), and keep (M, dim),
+    0 on held dimensions, which normalise to 0 and unnormalise to their training mean whatever
+    the network says. `floor` (dim,) bounds span from below (see policies.config.RANGE_FLOOR).
+    """
+
+    def __init__(self, members: int, floor: Sequence[float], held: Sequence[int] = ()) -> None:
         super().__init__()
-        self.register_buffer("mean", torch.zeros(members, dim))
-        self.register_buffer("std", torch.ones(members, dim))
+        dim = len(floor)
+        self.register_buffer("centre", torch.zeros(members, dim))
+        self.register_buffer("span", torch.ones(members, dim))
+        self.register_buffer("keep", torch.ones(members, dim))
+        self.floor = torch.tensor(floor, dtype=torch.float32)
+        self.held = list(held)
 
     @torch.no_grad()
     def fit(self, member: int, x: Tensor) -> None:
-        """Fits member's statistics on x (N, dim); no std below MIN_STD."""
-        self.mean[member] = x.mean(dim=0)
-        self.std[member] = x.std(dim=0, unbiased=False).clamp_min(MIN_STD)
+        """Fits member's statistics on x (N, dim)."""
+        lo, hi = x.min(dim=0).values, x.max(dim=0).values
+        self.centre[member] = (lo + hi) / 2
+        self.span[member] = torch.maximum((hi - lo) / 2, self.floor.to(x.device))
+        self.centre[member, self.held] = x.mean(dim=0)[self.held]
+        self.keep[member, self.held] = 0.0
 
     def _view(self, stat: Tensor, x: Tensor) -> Tensor:
         return stat.reshape(stat.shape[0], *([1] * (x.dim() - 2)), stat.shape[1])
 
     def normalize(self, x: Tensor) -> Tensor:
-        """x (M, ..., dim) -> (x - mean) / std, member by member, clipped to +-MAX_Z: far outside
-        the data (an object knocked over, say) the network is meaningless anyway, and an
-        unbounded input can overflow it."""
-        return ((x - self._view(self.mean, x)) / self._view(self.std, x)).clamp(-MAX_Z, MAX_Z)
+        """x (M, ..., dim) -> (x - centre) / span member by member, held dims 0, clipped to
+        +-MAX_Z."""
+        z = (x - self._view(self.centre, x)) / self._view(self.span, x)
+        return (z * self._view(self.keep, x)).clamp(-MAX_Z, MAX_Z)
 
     def unnormalize(self, x: Tensor) -> Tensor:
-        return x * self._view(self.std, x) + self._view(self.mean, x)
+        v = self._view
+        return x * v(self.span, x) * v(self.keep, x) + v(self.centre, x)
+
+    def keep_mask(self, x: Tensor) -> Tensor:
+        """keep viewed to broadcast against x (M, ..., dim)."""
+        return self._view(self.keep, x)
 
 
 class LoraAdapter(nn.Module):

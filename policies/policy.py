@@ -7,6 +7,7 @@ dx_t/dt of the whole (H, A) chunk; the flow-time convention is stated in `polici
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 
 import torch
 import torch.nn.functional as F
@@ -54,8 +55,8 @@ class Ensemble(nn.Module):
                 self.layers[name].adapter = LoraAdapter(members, d_in, d_out, cfg.time_dim, lora)
             if name != "out":
                 self.film[name] = StackedLinear(members, cond, 2 * d_out)
-        self.obs_norm = Normalizer(members, cfg.obs_dim)
-        self.action_norm = Normalizer(members, cfg.action_dim)
+        self.obs_norm = Normalizer(members, cfg.floors("obs"))
+        self.action_norm = Normalizer(members, cfg.floors("action"), cfg.held_actions)
         self.reset()
 
     @property
@@ -95,6 +96,15 @@ class Ensemble(nn.Module):
                         uniform_init_(layer.adapter.A[m], layer.adapter.A.shape[2], gen)
         return out
 
+    def decoded(self, noise_scale: float | None = None, flow_steps: int | None = None) -> Ensemble:
+        """A copy that decodes with another initial noise scale or number of flow steps (the
+        same weights: the same policy, sampled otherwise)."""
+        changes = {"noise_scale": noise_scale, "flow_steps": flow_steps}
+        cfg = replace(self.cfg, **{k: v for k, v in changes.items() if v is not None})
+        out = Ensemble(cfg, self.size, self.lora).to(self.device)
+        out.load_state_dict(self.state_dict())
+        return out.requires_grad_(False)
+
     def set_trainable(self, trainable: Trainable) -> list[Tensor]:
         """Applies the freeze filter ('lora': adapter tensors only) and returns what trains."""
         if trainable not in ("all", "lora"):
@@ -122,10 +132,12 @@ class Ensemble(nn.Module):
         return self.layers["out"](h, temb).view(x_t.shape)
 
     def normalised_loss(self, obs_n: Tensor, act_n: Tensor, t: Tensor, noise: Tensor) -> Tensor:
-        """Flow-matching loss (M, B, H) per sample and chunk step, on normalised data."""
+        """Flow-matching loss (M, B, H) per sample and chunk step, on normalised data: the mean
+        squared velocity error over the learned (not held) action dimensions."""
         x_t = interpolate(act_n, noise, t)
         err = self.velocity(obs_n, x_t, t) - target_velocity(act_n, noise)
-        return err.pow(2).mean(dim=-1)
+        keep = self.action_norm.keep_mask(err)
+        return (err.pow(2) * keep).sum(dim=-1) / keep.sum(dim=-1)
 
     def compute_loss(self, obs: Tensor, actions: Tensor, t: Tensor, noise: Tensor) -> Tensor:
         """Raw obs (M, B, D), actions (M, B, H, A), time (M, B), noise (M, B, H, A) -> (M, B, H)."""
@@ -140,7 +152,8 @@ class Ensemble(nn.Module):
 
     @torch.no_grad()
     def sample(self, obs: Tensor, noise: Tensor) -> Tensor:
-        """Decodes chunks (M, B, H, A) from raw obs (M, B, D), starting at noise (M, B, H, A)."""
+        """Decodes chunks (M, B, H, A) from raw obs (M, B, D), starting at noise (M, B, H, A)
+        (already scaled: see PolicyConfig.noise_scale)."""
         obs_n = self.obs_norm.normalize(obs)
         t = torch.empty(obs.shape[:2], device=obs.device)
 
@@ -150,7 +163,9 @@ class Ensemble(nn.Module):
             return self.velocity(obs_n, x.clamp(-MAX_Z, MAX_Z), t.fill_(s))
 
         x = euler_integrate(velocity, noise, self.cfg.flow_steps)
-        return self.action_norm.unnormalize(x.clamp(-MAX_Z, MAX_Z))
+        # The data span [-1, 1] exactly (min-max), so a sample is clipped to it, as Diffusion
+        # Policy clips: no decoded action leaves the range the demonstrations spanned.
+        return self.action_norm.unnormalize(x.clamp(-1.0, 1.0))
 
     def predict_action_chunk(
         self, obs: Tensor, seed: int | None = None, generator: torch.Generator | None = None
@@ -179,7 +194,7 @@ class Ensemble(nn.Module):
     def _decode(self, obs: Tensor, generator: torch.Generator | None, sample) -> Tensor:
         check_tensor(obs, "obs", (self.size, None, self.cfg.obs_dim))
         shape = (obs.shape[1], self.cfg.horizon, self.cfg.action_dim)
-        noise = torch.randn(shape, generator=generator, device=self.device)
+        noise = torch.randn(shape, generator=generator, device=self.device) * self.cfg.noise_scale
         return sample(obs.to(self.device), noise.expand(self.size, *shape))
 
     def select_action(self, obs: Tensor) -> Tensor:

@@ -50,8 +50,9 @@ def deviation(
     e is its mean over the T steps, in raw action units.
 
     Noise: member m's R_m rows (its demos' steps, concatenated in order) start from
-    torch.randn((R_m, H, A)) of a generator seeded with `seed`, so e does not depend on which
-    other members share the batch. Members decode together, `rows_per_call` rows at a time.
+    torch.randn((R_m, H, A)) of a generator seeded with `seed`, times the policy's decode
+    noise_scale (the same decoding evaluation uses), so e does not depend on which other members
+    share the batch. Members decode together, `rows_per_call` rows at a time.
     """
     ens = policy.ensemble if isinstance(policy, FlowPolicy) else policy
     if len(probe_episodes) != ens.size:
@@ -66,7 +67,8 @@ def deviation(
     for m, (o, _, _) in enumerate(rows):
         gen = torch.Generator(dev).manual_seed(seed)
         obs[m, : len(o)] = o.to(dev)
-        noise[m, : len(o)] = torch.randn((len(o), *noise.shape[2:]), generator=gen, device=dev)
+        draw = torch.randn((len(o), *noise.shape[2:]), generator=gen, device=dev)
+        noise[m, : len(o)] = draw * cfg.noise_scale
     decoded = torch.cat(
         [
             ens.sample(obs[:, s : s + rows_per_call], noise[:, s : s + rows_per_call]).cpu()

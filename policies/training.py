@@ -36,13 +36,16 @@ class TrainResult:
 @dataclass(frozen=True)
 class EnsembleTrainResult:
     ensemble: Ensemble
-    losses: Tensor
-    """(M, steps) mean flow-matching loss of every member and step."""
+    losses: list[Tensor]
+    """Per member m, (tc[m].steps,): the mean flow-matching loss of each of its steps."""
 
 
 def lr_at(tc: TrainConfig, step: int) -> float:
-    """Learning rate of `step`: stage1 warms up linearly, then both stages decay by a cosine
-    from the peak to `final_lr_fraction` of it at the last step."""
+    """Learning rate of `step`: a linear warm-up, then a cosine from the peak to
+    `final_lr_fraction` of it at the last step; 0 from `tc.steps` on (a member whose stage is
+    over while longer members of its ensemble train on)."""
+    if step >= tc.steps:
+        return 0.0
     if step < tc.warmup_steps:
         return tc.lr * (step + 1) / tc.warmup_steps
     span = max(tc.steps - tc.warmup_steps - 1, 1)
@@ -51,13 +54,24 @@ def lr_at(tc: TrainConfig, step: int) -> float:
     return floor + (tc.lr - floor) * 0.5 * (1 + math.cos(math.pi * progress))
 
 
-class StackedAdam:
-    """Adam (torch.optim.Adam's update) over stacked (M, ...) tensors with a learning rate per
-    member. Adam is elementwise, so this equals M independent optimizers; torch's Adam would
-    force one learning rate on every member, and members may follow different schedules."""
+def ema_weight_at(tc: TrainConfig, step: int) -> float:
+    """Weight of step's new weights in the moving average: 1 - min(ema_decay, (1 + step) /
+    (10 + step)); 0 from `tc.steps` on, so a finished member's average stays put."""
+    if step >= tc.steps:
+        return 0.0
+    return 1.0 - min(tc.ema_decay, (1 + step) / (10 + step))
 
-    def __init__(self, params: list[Tensor], betas=(0.9, 0.999), eps: float = 1e-8) -> None:
-        self.params, self.betas, self.eps = params, betas, eps
+
+class StackedAdamW:
+    """AdamW (torch.optim.AdamW's update) over stacked (M, ...) tensors with a learning rate per
+    member. AdamW is elementwise, so this equals M independent optimizers; torch's would force
+    one learning rate on every member, and members may follow different schedules (a member
+    with lr 0 is left exactly as it is)."""
+
+    def __init__(
+        self, params: list[Tensor], weight_decay: float, betas=(0.9, 0.999), eps: float = 1e-8
+    ) -> None:
+        self.params, self.weight_decay, self.betas, self.eps = params, weight_decay, betas, eps
         # The step count lives on the device, so a captured step reads the current count.
         self.t = torch.zeros((), dtype=torch.float64, device=params[0].device)
         self.m = [torch.zeros_like(p) for p in params]
@@ -69,32 +83,47 @@ class StackedAdam:
         self.t.add_(1)
         (b1, b2), t = self.betas, self.t
         for p, g, m, v in zip(self.params, grads, self.m, self.v, strict=True):
+            lr_p = lr.view(-1, *[1] * (p.dim() - 1))
+            p.mul_(1 - lr_p * self.weight_decay)
             m.lerp_(g, 1 - b1)
             v.mul_(b2).addcmul_(g, g, value=1 - b2)
             denom = (v / (1 - b2**t)).sqrt_().add_(self.eps)
-            p.sub_(lr.view(-1, *[1] * (p.dim() - 1)) / (1 - b1**t) * m / denom)
+            p.sub_(lr_p / (1 - b1**t) * m / denom)
 
 
 class _Step:
-    """One optimizer step of every member: (idx (M, B), t (M, B), noise (M, B, H, A), lr (M,))
-    -> per-member loss (M,). On CUDA the step (some hundred small kernels, bound by their launch
-    cost) is captured in a CUDA graph after WARMUP eager steps and replayed from then on."""
+    """One optimizer step of every member: (idx (M, B), t (M, B), noise (M, B, H, A), lr (M,),
+    ema_w (M,)) -> per-member loss (M,), then the moving average `ema` of the trained tensors.
+    On CUDA the step (some hundred small kernels, bound by their launch cost) is captured in a
+    CUDA graph after WARMUP eager steps and replayed from then on."""
 
     WARMUP = 3
 
-    def __init__(self, ens: Ensemble, params: list[Tensor], data: _StackedData) -> None:
+    def __init__(
+        self, ens: Ensemble, params: list[Tensor], data: _StackedData, weight_decay: float
+    ) -> None:
         self.ens, self.params, self.data = ens, params, data
-        self.adam = StackedAdam(params)
+        self.adam = StackedAdamW(params, weight_decay)
+        self.ema = [p.detach().clone() for p in params]
         self.rows = torch.arange(ens.size, device=ens.device)[:, None]
         self._replayed = Replayed(self._eager, ens.device, CUDA_GRAPH, warmup=self.WARMUP)
 
-    def _eager(self, idx: Tensor, t: Tensor, noise: Tensor, lr: Tensor) -> Tensor:
+    def _eager(self, idx: Tensor, t: Tensor, noise: Tensor, lr: Tensor, ema_w: Tensor) -> Tensor:
         d = self.data
         loss = self.ens.normalised_loss(d.obs[self.rows, idx], d.actions[self.rows, idx], t, noise)
         per_member = loss.mean(dim=(1, 2))  # (M,)
         grads = torch.autograd.grad(per_member.sum(), self.params)
         self.adam.step(grads, lr)
+        with torch.no_grad():
+            for e, p in zip(self.ema, self.params, strict=True):
+                e.lerp_(p, ema_w.view(-1, *[1] * (p.dim() - 1)))
         return per_member.detach()
+
+    @torch.no_grad()
+    def finish(self) -> None:
+        """Replaces the trained tensors by their moving averages."""
+        for e, p in zip(self.ema, self.params, strict=True):
+            p.copy_(e)
 
     def __call__(self, *inputs: Tensor) -> Tensor:
         return self._replayed(*inputs)
@@ -145,8 +174,10 @@ def _check_inputs(
         raise ValueError(f"seeds: {len(seeds)} seeds for {len(datasets)} datasets")
     if len(tcs) != len(datasets):
         raise ValueError(f"tc: {len(tcs)} train configs for {len(datasets)} datasets")
-    if any((t.steps, t.batch_size) != (tcs[0].steps, tcs[0].batch_size) for t in tcs):
-        raise ValueError("tc: members train in lockstep, so steps and batch_size must agree")
+    if any(t.batch_size != tcs[0].batch_size for t in tcs):
+        raise ValueError("tc: members train in lockstep, so batch_size must agree")
+    if any(t.weight_decay != tcs[0].weight_decay for t in tcs):
+        raise ValueError("tc: members share one optimizer, so weight_decay must agree")
     want = {"obs_dim": cfg.obs_dim, "horizon": cfg.horizon, "action_dim": cfg.action_dim}
     for m, ds in enumerate(datasets):
         for field, value in want.items():
@@ -193,6 +224,10 @@ def train_ensemble(
 ) -> EnsembleTrainResult:
     """Trains M members, member m on datasets[m] with seeds[m] (and tc[m] when tc is a list).
 
+    Members train in lockstep for the longest member's steps; a shorter member's learning rate
+    and moving-average weight are 0 after its own last step, so it ends exactly where it would
+    have ended alone. The returned ensemble holds each member's moving average (EMA) weights.
+
     Stage 1: init=None. Stage 2: init = the Stage-1 ensemble (kept unchanged, normalisers
     reused) with trainable='lora' (theta_0 frozen, `lora` adapters, default LoraSpec()) or
     trainable='all' (the fullft ablation). One optimizer step updates every member on its own
@@ -203,20 +238,24 @@ def train_ensemble(
     _check_inputs(cfg, tcs, datasets, seeds, init)
     ens = _start(cfg, datasets, seeds, init, trainable, lora).to(device)
     data = _stack_data(ens, datasets)
-    step_fn = _Step(ens, ens.set_trainable(trainable), data)
-    steps, B = tcs[0].steps, tcs[0].batch_size
+    step_fn = _Step(ens, ens.set_trainable(trainable), data, tcs[0].weight_decay)
+    steps, B = max(t.steps for t in tcs), tcs[0].batch_size
     lrs = torch.tensor([[lr_at(t, s) for t in tcs] for s in range(steps)], device=ens.device)
+    ema_w = torch.tensor(
+        [[ema_weight_at(t, s) for t in tcs] for s in range(steps)], device=ens.device
+    )
     gens = [torch.Generator(ens.device).manual_seed(streams(s).data) for s in seeds]
     losses = torch.zeros(steps, ens.size, device=ens.device)
     for step in range(steps):
         if step % DRAW_BLOCK == 0:
-            n = min(DRAW_BLOCK, steps - step)
-            block = _draw(gens, data.sizes, n, (B, cfg.horizon, cfg.action_dim))
+            # Always a whole block, so a member's draws do not depend on when its ensemble stops.
+            block = _draw(gens, data.sizes, DRAW_BLOCK, (B, cfg.horizon, cfg.action_dim))
         idx, t, noise = (x[step % DRAW_BLOCK] for x in block)
         # Kept on the device: reading it every step would be a CPU-GPU sync point.
-        losses[step] = step_fn(idx, t, noise, lrs[step])
+        losses[step] = step_fn(idx, t, noise, lrs[step], ema_w[step])
+    step_fn.finish()
     ens.requires_grad_(False)
-    return EnsembleTrainResult(ens, losses.T.cpu())
+    return EnsembleTrainResult(ens, [losses[: t.steps, m].cpu() for m, t in enumerate(tcs)])
 
 
 def train(

@@ -48,7 +48,24 @@ OBS_LAYOUT = (
     ("gripper_cmd", 1),
 )
 OBS_DIM = sum(n for _, n in OBS_LAYOUT)
+_FIELD_UNIT = {
+    "joint_pos": "rad",
+    "finger_opening": "m",
+    "tcp_pos": "m",
+    "tcp_rot6d": "1",
+    "object_pos": "m",
+    "object_rot6d": "1",
+    "target_pos": "m",
+    "tcp_pos_cmd": "m",
+    "gripper_cmd": "cmd",
+}
+OBS_UNITS = tuple(_FIELD_UNIT[name] for name, n in OBS_LAYOUT for _ in range(n))
+"""(OBS_DIM,) the physical unit of every observation dimension ('1': unitless)."""
 ACTION_DIM = 7
+ACTION_UNITS = ("m/step",) * 3 + ("rad/step",) * 3 + ("cmd",)
+"""(ACTION_DIM,) the unit of every action dimension."""
+ROTATION_ACTIONS = (3, 4, 5)
+"""The action's rotation-delta dimensions."""
 MAX_DPOS = 0.03
 """Largest TCP translation per control step (m): 0.6 m/s at 20 Hz."""
 MAX_DROT = 0.25

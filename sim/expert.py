@@ -58,11 +58,18 @@ NOISE = NoiseScales()
 
 HOME_DOWN = ((0.0, 1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, -1.0))
 """The home TCP orientation: pointing down."""
-PICK_PLACE_TOL = (0.01, 0.004, 0.0, 0.02, 0.012, 0.004, 0.0, 0.0)
-"""Per pick-and-place phase: distance (m) to the waypoint that counts as reached."""
-PICK_PLACE_WAIT = (0, 0, 8, 0, 0, 0, 6, 0)
-"""Per phase: control steps to stay before moving on (the gripper closing, opening)."""
-PICK_PLACE_TIMEOUT = (60, 30, 8, 30, 60, 30, 6, 10**6)
+PICK_PLACE_TOL = (0.01, 0.004, math.inf, 0.02, 0.012, 0.004, math.inf, 0.0)
+"""Per pick-and-place phase: distance (m) to the waypoint that counts as reached (the gripper
+phases, 2 and 6, wait on the jaw alone)."""
+CLOSE_PHASE, OPEN_PHASE = 2, 6
+GRIPPED_MARGIN = 0.002
+"""The close phase ends when the jaw opening is within this (m) of the object's width: the pads
+touch it. Every gripper phase change hangs on the finger opening, which the policy observes,
+never on a hidden timer, so a policy that replans mid-chunk sees when to move on."""
+RELEASED_MARGIN = 0.01
+"""The open phase ends when the jaw is this much (m) wider than the object: released, by the
+task's own success test."""
+PICK_PLACE_TIMEOUT = (60, 30, 30, 30, 60, 30, 30, 10**6)
 """Per phase: control steps after which the expert moves on regardless."""
 PUSH_TOL = (0.01, 0.005, 0.0, 0.0, 0.01)
 """Per push phase: distance (m) to the waypoint that counts as reached."""
@@ -119,7 +126,7 @@ class ScriptedExpert:
         self._home = torch.tensor(HOME_DOWN, **f32)
         self._release = torch.tensor([0.0, 0.0, PLACE_LIFT], **f32)
         self._tol = torch.tensor(PUSH_TOL if t.kind == "push" else PICK_PLACE_TOL, **f32)
-        self._wait = torch.tensor(PICK_PLACE_WAIT, device=dev)
+        self._width = 2 * max(t.object_half[:2])
         self._timeout = torch.tensor(PICK_PLACE_TIMEOUT, device=dev)
 
     def _object_yaw(self) -> torch.Tensor:
@@ -175,9 +182,13 @@ class ScriptedExpert:
         )[torch.arange(env.nworld, device=env.device), ph.clamp(max=7)]
         dist = (goal - tcp).norm(dim=-1)
         last = ph.clamp(max=7)
-        reached = ((dist < self._tol[last]) & (self.timer >= self._wait[last])) | (
-            self.timer >= self._timeout[last]
+        opening = env.finger_opening
+        gripper_ready = torch.where(
+            ph == CLOSE_PHASE,
+            opening < self._width + GRIPPED_MARGIN,
+            (ph != OPEN_PHASE) | (opening > self._width + RELEASED_MARGIN),
         )
+        reached = ((dist < self._tol[last]) & gripper_ready) | (self.timer >= self._timeout[last])
         reached &= ph < 7
         grip = ((ph >= 2) & (ph <= 5)).float()
         fine = (ph == 1) | (ph == 5)

@@ -12,11 +12,19 @@ from sim.regions import region_bounds
 
 
 def _grid_in_box(K: int, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """K cell centres of a near-square grid over the box's first two axes (others at the middle)."""
+    """K cell centres of a near-square grid over the box's first two axes (others at the middle).
+
+    Two and three points take two rows (a diagonal, a triangle), so that every K >= 2 spans
+    both axes: a single row would leave the policy one y to learn from.
+    """
     d = lo.shape[0]
     if d == 1:
         return (lo + (np.arange(K)[:, None] + 0.5) / K * (hi - lo)).reshape(K, 1)
-    rows = max(1, math.isqrt(K))
+    if K == 2:
+        out = np.full((K, d), 0.5)
+        out[:, :2] = lo[:2] + np.array([[0.25, 0.25], [0.75, 0.75]]) * (hi[:2] - lo[:2])
+        return out
+    rows = 2 if K == 3 else max(1, math.isqrt(K))
     cols = math.ceil(K / rows)
     pts = []
     for r in range(rows):

@@ -25,7 +25,8 @@ class Task:
     success_radius: float
     """Largest xy distance (m) of the object centre from the target that counts as success."""
     episode_s: float
-    """Episode length (s) before time-out."""
+    """Episode length (s) before time-out: about 1.3x the expert's slowest successful
+    demonstration at the default noise, so a policy as slow as the slowest demo still fits."""
     fixtures: str
     """MJCF of the static fixtures (world-attached geoms)."""
     hold_s: float = 0.5
@@ -63,7 +64,7 @@ register(
         target=(0.52, 0.27),
         place_z=0.04 + 0.02,
         success_radius=0.02,
-        episode_s=8.0,
+        episode_s=10.0,
         fixtures=(
             '<geom name="target" class="fixture" type="box" size="0.025 0.025 0.02" '
             'pos="0.52 0.27 0.02" rgba="0.2 0.5 0.8 1"/>'
@@ -78,7 +79,7 @@ register(
         target=(0.52, -0.27),
         place_z=0.006 + 0.03,
         success_radius=0.04,
-        episode_s=8.0,
+        episode_s=10.0,
         fixtures=(
             '<geom name="target" class="fixture" type="box" size="0.06 0.06 0.003" '
             'pos="0.52 -0.27 0.003" rgba="0.2 0.7 0.3 1"/>'
@@ -93,7 +94,7 @@ register(
         target=(0.55, 0.26),
         place_z=0.02,
         success_radius=0.05,
-        episode_s=10.0,
+        episode_s=12.0,
         hold_s=0.25,
         fixtures=(
             '<geom name="target" class="marker" type="cylinder" size="0.05 0.0005" '

@@ -93,7 +93,7 @@ def test_the_graphed_rollouts_and_training_read_nothing_back_to_the_host(replaye
     )
     tc = TrainConfig(steps=5, warmup_steps=1, batch_size=8)
     ens = train_ensemble(cfg, tc, [windows], [0]).ensemble
-    stage2 = TrainConfig(steps=5, warmup_steps=0, batch_size=8, schedule="stage2")
+    stage2 = TrainConfig(steps=5, warmup_steps=0, batch_size=8)
     train_ensemble(cfg, stage2, [windows], [0], init=ens, trainable="lora")
     decode = ens.chunk_sampler(graph=True)
     gen = torch.Generator().manual_seed(0)

@@ -41,10 +41,11 @@ def _fixed(n: int):
 
 
 def test_trial_ids_survive_options_added_later_at_their_default():
-    """The id of this spec was issued before train.matmul existed (commit e0ea4cc); it must
-    not change, or resumed sweeps would rerun every finished trial."""
+    """The id of this spec is pinned: it changes only when a default of the recipe changes (the
+    epoch-sized training did), or resumed sweeps would rerun every finished trial; train.matmul,
+    an option of LATER_FIELDS, enters the hash only when set away from its default."""
     old = TrialSpec(kind="surrogate", task="surrogate", method="anchor", N=100, K=10)
-    assert old.trial_id == "6cda54c89134"
+    assert old.trial_id == "e462916d1cab"
     same = old.model_copy(update={"train": old.train.model_copy(update={"matmul": "fp32"})})
     assert same.trial_id == old.trial_id
     tf32 = TrialSpec(**{**old.model_dump(), "train": {**old.train.model_dump(), "matmul": "tf32"}})
@@ -232,6 +233,31 @@ def test_report_tables_cover_regions_methods_ablations_and_k_star(tmp_path):
     files = {p.name for p in (tmp_path / "out").iterdir()}
     assert {"summary.md", "results.csv", "kstar.csv"} <= files
     assert any(f.startswith("success_vs_K_") for f in files)
+
+
+def test_report_shows_the_gate_and_marks_k_star_built_on_flagged_trials(tmp_path):
+    path = tmp_path / "g.yaml"
+    path.write_text("base: surrogate\naxes:\n  N: [40, 80]\n  K: [2, 4, 8]\nseeds: 2\n")
+    sweep = load_sweep(path)
+    rows = []
+    for spec in sweep.specs:
+        # One trial at N = 80 (K = 8, seed 1) trails the expert on its own conditions.
+        bad = (spec.N, spec.K, spec.seed) == (80, 8, 1)
+        m = {"S_1": 0.8, "S_2": 0.7, "S_3": 0.6, "S_mean": 0.7, "S_train": 0.5 if bad else 0.97}
+        rows.append(record(spec, m | {"expert_train": 1.0, "under_trained": float(bad)}))
+    md = write_report(sweep, rows, tmp_path / "out").markdown
+    gate = md.split("## Credibility gate")[1].split("##")[0]
+    assert (
+        "| 80 | 8 | 0.700 ± 0.000 | 0.735 ± 0.461 | 1.000 ± 0.000 | under-trained: 1 of 2 |"
+        in gate
+    )
+    assert gate.count("| ok |") == 5
+    kstar = md.split("## K* per budget")[1]
+    assert "credibility gate" in kstar
+    lines = [
+        line for line in kstar.splitlines() if line.startswith("| 40 ") or line.startswith("| 80 ")
+    ]
+    assert lines[0].endswith("| ok |") and lines[1].endswith("| built on 1 under-trained trials |")
 
 
 def _one_line_error(capsys, argv) -> str:

@@ -68,5 +68,5 @@ def test_deviation_map(tmp_path):
 
 def test_docs_layouts_figure_has_every_layout(tmp_path):
     image = _png(layouts_figure(tmp_path / "layouts.png"))
-    # Five layout panels side by side.
-    assert image.shape[1] > 3 * image.shape[0]
+    # Five layout panels side by side, then center_rect at K = 2 and 3.
+    assert image.shape[1] > 5 * image.shape[0]

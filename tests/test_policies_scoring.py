@@ -22,10 +22,10 @@ def _ensemble(members: int) -> Ensemble:
 
 def test_deviation_matches_a_hand_computation():
     ens = _ensemble(2)
-    # A zero action std makes every decoded chunk equal the action mean, whatever the noise.
-    ens.action_norm.std.zero_()
-    ens.action_norm.mean[0] = 0.0
-    ens.action_norm.mean[1] = 1.0
+    # A zero action span makes every decoded chunk equal the action centre, whatever the noise.
+    ens.action_norm.span.zero_()
+    ens.action_norm.centre[0] = 0.0
+    ens.action_norm.centre[1] = 1.0
     a = torch.tensor([0.0, 1.0, 4.0])[:, None].expand(3, 7)  # 3 steps, every action dim alike
     b = torch.tensor([2.0, 2.0])[:, None].expand(2, 7)
     obs3, obs2 = torch.zeros(3, 2), torch.ones(2, 2)
@@ -52,6 +52,24 @@ def test_deviation_of_a_member_does_not_depend_on_its_cohort():
     again = deviation(ens, demos, seed=3)
     assert all(torch.equal(x, y) for x, y in zip(together, again, strict=True))
     assert not torch.equal(deviation(ens, demos, seed=4)[0], together[0])
+
+
+def test_deviation_decodes_with_the_policys_noise_scale():
+    """Scoring samples as evaluation does: from noise scaled by the policy's noise_scale, so a
+    deterministic decoding (0) scores the same whatever the seed, and the full noise does not."""
+    ens, gen = _ensemble(2), torch.Generator().manual_seed(1)
+    demos = [[(torch.randn(6, 2, generator=gen), torch.randn(6, 7, generator=gen))]] * 2
+    full = [deviation(ens, demos, seed=s)[0] for s in (0, 1)]
+    assert not torch.equal(*full)
+    zero = ens.decoded(noise_scale=0.0)
+    assert torch.equal(deviation(zero, demos, seed=0)[0], deviation(zero, demos, seed=1)[0])
+    obs = torch.randn(2, 3, 2)
+    assert torch.equal(
+        zero.predict_action_chunk(obs, seed=0), zero.predict_action_chunk(obs, seed=5)
+    )
+    assert not torch.equal(
+        ens.predict_action_chunk(obs, seed=0), ens.predict_action_chunk(obs, seed=5)
+    )
 
 
 def test_deviation_rejects_bad_probes():

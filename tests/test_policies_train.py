@@ -12,11 +12,14 @@ from policies import (
     LoraSpec,
     PolicyConfig,
     TrainConfig,
+    ema_weight_at,
     lr_at,
+    steps_for_epochs,
     train,
     train_ensemble,
 )
-from policies.model import LoraAdapter
+from policies.model import LoraAdapter, streams
+from policies.training import DRAW_BLOCK, _draw
 
 CFG = PolicyConfig(obs_dim=5, horizon=4, n_action_steps=2, hidden=32, depth=2)
 TC = TrainConfig(steps=300, lr=3e-3, warmup_steps=20, batch_size=16)
@@ -43,9 +46,11 @@ def _assert_same_member(ens: Ensemble, m: int, single: Ensemble) -> None:
 def test_ensemble_members_match_individual_training():
     datasets = [_dataset(2, 0), _dataset(3, 1), _dataset(5, 2, shift=1.0)]  # 24, 36, 60 windows
     seeds = [0, 1, 7]
-    tcs = [TC, TC, replace(TC, lr=1e-3, warmup_steps=0)]  # members follow their own schedules
+    # Members follow their own schedules and lengths (the first stops 110 steps early, in the
+    # middle of a draw block) and average their weights at their own rates.
+    tcs = [replace(TC, steps=190), TC, replace(TC, lr=1e-3, warmup_steps=0, ema_decay=0.99)]
     ens = train_ensemble(CFG, tcs, datasets, seeds)
-    assert ens.losses.shape == (3, TC.steps)
+    assert [len(x) for x in ens.losses] == [190, TC.steps, TC.steps]
     for m in range(3):
         alone = train(CFG, tcs[m], datasets[m], seed=seeds[m])
         _assert_same_member(ens.ensemble, m, alone.policy.ensemble)
@@ -67,15 +72,64 @@ def test_training_is_deterministic_and_depends_on_seed_and_data():
     assert train(CFG, tc, _dataset(3, 9), seed=3).losses != a.losses
 
 
-def test_schedules_warm_up_then_decay_to_half_the_peak():
+def test_schedules_warm_up_then_decay_to_zero_and_stop():
     tc = TrainConfig(steps=1000, lr=1e-3, warmup_steps=100)
-    lrs = [lr_at(tc, s) for s in range(tc.steps)]
+    lrs = [lr_at(tc, s) for s in range(tc.steps + 5)]
     assert lrs[0] == pytest.approx(1e-5) and lrs[99] == pytest.approx(1e-3)
     assert all(x < y for x, y in zip(lrs[:99], lrs[1:100], strict=True))
     assert all(x >= y for x, y in zip(lrs[100:], lrs[101:], strict=False))
-    assert lrs[-1] == pytest.approx(0.5e-3)
+    assert lrs[999] == pytest.approx(0.0, abs=1e-12) and lrs[1000:] == [0.0] * 5
+    half = replace(tc, final_lr_fraction=0.5)
+    assert lr_at(half, 999) == pytest.approx(0.5e-3)
     s2 = [lr_at(STAGE2, s) for s in range(STAGE2.steps)]
-    assert s2[0] == pytest.approx(STAGE2.lr) and s2[-1] == pytest.approx(0.5 * STAGE2.lr)
+    assert s2[0] == pytest.approx(STAGE2.lr) and s2[-1] == pytest.approx(0.0, abs=1e-12)
+    # The average's weight: 0.9 at step 0 (early weights fade fast), falling to 1 - ema_decay
+    # once (1 + step) / (10 + step) passes the decay; 0 once the stage is over.
+    w = [ema_weight_at(tc, s) for s in range(tc.steps + 1)]
+    assert w[0] == pytest.approx(0.9) and w[500] == pytest.approx(9 / 510)
+    assert all(x >= y for x, y in zip(w[:-1], w[1:-1], strict=False)) and w[-1] == 0.0
+    assert ema_weight_at(replace(tc, steps=20_000), 10_000) == pytest.approx(1 - tc.ema_decay)
+
+
+def test_epochs_set_the_steps_with_a_floor():
+    assert steps_for_epochs(100, 5_000, 256, 500) == 1954  # ceil(100 * 5000 / 256)
+    assert steps_for_epochs(100, 500, 256, 500) == 500  # the floor
+    assert steps_for_epochs(200, 5_000, 256, 500) == 2 * steps_for_epochs(100, 5_000, 256, 0) - 1
+    with pytest.raises(ValueError, match="windows"):
+        steps_for_epochs(10, 0, 256, 1)
+
+
+def test_adamw_and_ema_equal_torch_adamw_and_a_hand_average():
+    """One member trained by train() against torch.optim.AdamW on the same minibatches, with
+    the moving average written out by hand: the weights train() returns are that average."""
+    ds, seed = _dataset(3, 0), 5
+    tc = replace(TC, steps=70, weight_decay=0.1, ema_decay=0.95)
+    got = train(CFG, tc, ds, seed=seed).policy.ensemble
+    ref = Ensemble.initialise(CFG, [seed], [ds])
+    params = [p for p in ref.parameters()]
+    opt = torch.optim.AdamW(params, lr=tc.lr, weight_decay=tc.weight_decay)
+    avg = [p.detach().clone() for p in params]
+    gen = torch.Generator().manual_seed(streams(seed).data)
+    with torch.no_grad():
+        obs, act = ref.obs_norm.normalize(ds.obs[None]), ref.action_norm.normalize(ds.actions[None])
+    for step in range(tc.steps):
+        if step % DRAW_BLOCK == 0:
+            block = _draw(
+                [gen], [len(ds)], DRAW_BLOCK, (tc.batch_size, CFG.horizon, CFG.action_dim)
+            )
+        idx, t, noise = (x[step % DRAW_BLOCK] for x in block)
+        for group in opt.param_groups:
+            group["lr"] = lr_at(tc, step)
+        opt.zero_grad()
+        ref.normalised_loss(obs[:, idx[0]], act[:, idx[0]], t, noise).mean().backward()
+        opt.step()
+        with torch.no_grad():
+            for a, p in zip(avg, params, strict=True):
+                a.mul_(1 - ema_weight_at(tc, step)).add_(p, alpha=ema_weight_at(tc, step))
+    for (name, p), a in zip(got.named_parameters(), avg, strict=True):
+        torch.testing.assert_close(p, a, rtol=1e-4, atol=1e-5, msg=name)
+    # The average is not the last weights, so the comparison above could fail.
+    assert max((a - p).abs().max() for a, p in zip(avg, params, strict=True)) > 1e-3
 
 
 def test_train_rejects_inconsistent_inputs():
@@ -84,14 +138,16 @@ def test_train_rejects_inconsistent_inputs():
         train(replace(CFG, obs_dim=6), TC, ds)
     with pytest.raises(ValueError, match="seeds"):
         train_ensemble(CFG, TC, [ds, ds], [0])
-    with pytest.raises(ValueError, match="tc"):
-        train_ensemble(CFG, [TC, replace(TC, steps=30)], [ds, ds], [0, 1])
+    with pytest.raises(ValueError, match="batch_size"):
+        train_ensemble(CFG, [TC, replace(TC, batch_size=8)], [ds, ds], [0, 1])
     with pytest.raises(ValueError, match="init"):
         train_ensemble(CFG, TC, [ds], [0], trainable="lora")
     with pytest.raises(ValueError, match="lora"):
         train_ensemble(CFG, TC, [ds], [0], lora=LoraSpec())
     with pytest.raises(ValueError, match="warmup_steps"):
-        TrainConfig(schedule="stage2")
+        TrainConfig(steps=10, warmup_steps=20)
+    with pytest.raises(ValueError, match="ema_decay"):
+        TrainConfig(ema_decay=1.0)
 
 
 @pytest.fixture(scope="module")
@@ -142,7 +198,7 @@ def test_stage2_lora_keeps_theta0_bit_identical_and_learns(stage1):
         assert torch.equal(s2[k], v), k  # theta_0 and the normalisers inside Stage 2
         assert torch.equal(stage1.state_dict()[k], v), k  # and the caller's init
     assert s2["layers.out.adapter.B"].abs().max() > 0 and s2["layers.in.adapter.G"].abs().max() > 0
-    assert (res.losses[:, -10:].mean(1) < res.losses[:, :10].mean(1)).all()
+    assert all(x[-10:].mean() < x[:10].mean() for x in res.losses)
 
 
 def test_fullft_trains_every_parameter_and_leaves_init_alone(stage1):

@@ -191,6 +191,19 @@ def test_layouts_give_k_distinct_points_inside_p(name, d):
         np.testing.assert_allclose(to_unit(p), u, atol=1e-12)
 
 
+@pytest.mark.parametrize("name", ("center_rect", "top_left"))
+@pytest.mark.parametrize("d", (2, 3))
+@pytest.mark.parametrize("K", (2, 3))
+def test_few_grid_anchors_span_both_axes(name, K, d):
+    """Two anchors sit on a diagonal and three on a triangle: no layout of K >= 2 leaves the
+    policy a single x or a single y to learn from."""
+    u = layout(name, K, d)
+    assert len(np.unique(u[:, 0])) >= 2 and len(np.unique(u[:, 1])) >= 2
+    # Symmetric about the box centre, as the larger grids are.
+    lo, hi = u[:, :2].min(0), u[:, :2].max(0)
+    np.testing.assert_allclose(u[:, :2].mean(0)[0], (lo + hi)[0] / 2)
+
+
 def test_spread_minimises_fill_distance_better_than_corner_clusters():
     assert fill_distance(layout("spread", 6, 2)) < fill_distance(layout("center_rect", 6, 2))
     assert fill_distance(layout("spread", 6, 2)) < fill_distance(layout("top_left", 6, 2))

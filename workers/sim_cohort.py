@@ -13,6 +13,7 @@ import time
 from collections import defaultdict
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -20,22 +21,24 @@ import torch
 from policies import (
     ChunkDataset,
     Ensemble,
+    FlowPolicy,
     LoraSpec,
     PolicyConfig,
     TrainConfig,
     deviation,
     expansion_sampler,
     matmul_precision,
+    steps_for_epochs,
     top_k,
     train_ensemble,
 )
 from sim.dataset import Demos, collect
-from sim.env import OBS_DIM, TabletopEnv
+from sim.env import ACTION_UNITS, OBS_DIM, OBS_UNITS, ROTATION_ACTIONS, TabletopEnv
 from sim.evaluate import region_conditions, rollout_policy
 from sim.stats import wilson_interval
 from sim.workspace import to_world
-from workers.allocate import allocate
-from workers.spec import REGION_KEYS, TrialResult, TrialSpec
+from workers.allocate import Allocation, allocate
+from workers.spec import REGION_KEYS, TrialResult, TrialSpec, cohort_key
 
 CPU_EPISODES, GPU_EPISODES = 16, 200
 """Evaluation episodes per region when the spec leaves it open."""
@@ -47,56 +50,52 @@ def _seed(*parts) -> int:
     return int.from_bytes(hashlib.sha256(repr(parts).encode()).digest()[:4], "little")
 
 
-def _configs(spec: TrialSpec) -> tuple[PolicyConfig, TrainConfig, TrainConfig]:
-    t = spec.train
-    cfg = PolicyConfig(
-        obs_dim=OBS_DIM, horizon=t.horizon, hidden=t.hidden, depth=t.depth, flow_steps=t.flow_steps,
+def policy_config(spec: TrialSpec) -> PolicyConfig:
+    t, dec = spec.train, spec.decode
+    return PolicyConfig(
+        obs_dim=OBS_DIM, horizon=t.horizon, hidden=t.hidden, depth=t.depth,
         n_action_steps=min(spec.eval.actions_per_chunk, t.horizon),
+        flow_steps=dec.flow_steps, noise_scale=dec.noise_scale,
+        obs_units=OBS_UNITS, action_units=ACTION_UNITS,
+        # Without yaw among the conditions the expert never turns the hand: its rotation
+        # deltas are pure noise, which a policy would only learn to replay.
+        held_actions=ROTATION_ACTIONS if spec.d == 2 else (),
     )  # fmt: skip
-    stage1 = TrainConfig(
-        t.stage1_steps, t.stage1_lr, min(t.warmup_steps, t.stage1_steps), t.batch_size, "stage1"
-    )
-    stage2 = TrainConfig(t.stage2_steps, t.stage2_lr, 0, t.batch_size, "stage2")
-    return cfg, stage1, stage2
 
 
-def _collect(specs, conditions_unit, tag, device, max_worlds) -> list[Demos]:
-    """One batched collection of every trial's conditions; returns one Demos per trial."""
-    counts = [len(c) for c in conditions_unit]
-    if not sum(counts):
-        return [None] * len(specs)
-    conds = np.concatenate([to_world(c) for c in conditions_unit if len(c)])
-    sigma = np.repeat([s.sigma for s in specs], counts)
-    seeds = np.repeat([_seed(s.trial_id, tag) for s in specs], counts)
-    demos = collect(specs[0].task, conds, sigma, seeds, device=device, max_worlds=max_worlds)
-    bounds = np.cumsum([0, *counts])
-    return [
-        demos.subset(np.arange(a, b)) if b > a else None for a, b in zip(bounds[:-1], bounds[1:])
-    ]
+def _stage_config(spec: TrialSpec, stage: int, windows: int) -> TrainConfig:
+    """The TrainConfig of one trial's stage 1 or 2, its length sized by its `windows`."""
+    t = spec.train
+    epochs, lr = (t.stage1_epochs, t.stage1_lr) if stage == 1 else (t.stage2_epochs, t.stage2_lr)
+    steps = steps_for_epochs(epochs, windows, t.batch_size, t.min_steps)
+    return TrainConfig(
+        steps=steps, lr=lr, warmup_steps=min(t.warmup_steps, steps), batch_size=t.batch_size,
+        weight_decay=t.weight_decay, ema_decay=t.ema_decay,
+    )  # fmt: skip
 
 
-def _dataset(demos_list: Sequence[Demos], horizon: int) -> ChunkDataset:
-    obs, acts = [], []
-    for demos in demos_list:
-        if demos is not None:
-            for o, a in demos.episodes():
-                obs.append(torch.from_numpy(o))
-                acts.append(torch.from_numpy(a))
-    return ChunkDataset.from_episodes(obs, acts, horizon=horizon)
+def _interval_metrics(key: str, s: np.ndarray) -> dict[str, float]:
+    lo, hi = wilson_interval(int(s.sum()), len(s))
+    return {key: float(s.mean()), f"{key}_lo": lo, f"{key}_hi": hi}
 
 
-def _thin(curve: torch.Tensor) -> list[float]:
-    idx = np.unique(np.linspace(0, len(curve) - 1, min(CURVE_POINTS, len(curve))).astype(int))
-    return [float(curve[i]) for i in idx]
-
-
-def _evaluate(specs, ensemble: Ensemble, n: int, device: str, max_worlds) -> list[dict]:
-    """S@1..S@3 of every member in one batch of len(specs) * 3 * n episodes."""
+def _evaluate(
+    specs, ensemble: Ensemble, train_conditions, n: int, device: str, max_worlds
+) -> list[dict]:
+    """S@1..S@3 and S_train of every member in one batch of len(specs) * 4 * n episodes:
+    n per region, and n cycling through the trial's own training conditions (unit, (n_i, d))."""
     d = specs[0].d
     conds = np.concatenate(
-        [region_conditions(r, n, d, _seed(s.trial_id, "eval", r)) for s in specs for r in (1, 2, 3)]
+        [
+            c
+            for s, train in zip(specs, train_conditions, strict=True)
+            for c in (
+                *(region_conditions(r, n, d, _seed(s.trial_id, "eval", r)) for r in (1, 2, 3)),
+                to_world(train[np.arange(n) % len(train)]),
+            )
+        ]
     )
-    m, per = len(specs), 3 * n
+    m, per = len(specs), 4 * n
     size = min(len(conds), max_worlds or len(conds))
     env = TabletopEnv(specs[0].task, size, device=device)
     success = np.zeros(len(conds), bool)
@@ -119,22 +118,109 @@ def _evaluate(specs, ensemble: Ensemble, n: int, device: str, max_worlds) -> lis
         success[rows] = ok
     out = []
     for i in range(m):
+        mine = success[i * per : (i + 1) * per].reshape(4, n)
         metrics = {}
-        for r, key in zip((1, 2, 3), REGION_KEYS):
-            s = success[i * per + (r - 1) * n : i * per + r * n]
-            lo, hi = wilson_interval(int(s.sum()), n)
-            metrics.update({key: float(s.mean()), f"{key}_lo": lo, f"{key}_hi": hi})
-        allm = success[i * per : (i + 1) * per]
-        lo, hi = wilson_interval(int(allm.sum()), per)
+        for r, key in enumerate(REGION_KEYS):
+            metrics.update(_interval_metrics(key, mine[r]))
+        lo, hi = wilson_interval(int(mine[:3].sum()), 3 * n)
         metrics.update(
-            {
-                "S_mean": float(np.mean([metrics[k] for k in REGION_KEYS])),
-                "S_mean_lo": lo,
-                "S_mean_hi": hi,
-            }
+            S_mean=float(np.mean([metrics[k] for k in REGION_KEYS])), S_mean_lo=lo, S_mean_hi=hi
         )
+        metrics.update(_interval_metrics("S_train", mine[3]))
         out.append(metrics)
     return out
+
+
+def _gate(metrics: dict[str, float], expert: float, tolerance: float) -> dict[str, float]:
+    """The credibility gate: a policy that trails the expert on its own training conditions by
+    more than `tolerance` is under-trained, whatever its held-out success says."""
+    flag = metrics["S_train"] < expert - tolerance
+    return {"expert_train": float(expert), "under_trained": float(flag)}
+
+
+def _collect(specs, conditions_unit, tag, device, max_worlds) -> list[Demos | None]:
+    """One batched collection of every trial's conditions; returns one Demos per trial."""
+    counts = [len(c) for c in conditions_unit]
+    if not sum(counts):
+        return [None] * len(specs)
+    conds = np.concatenate([to_world(c) for c in conditions_unit if len(c)])
+    sigma = np.repeat([s.sigma for s in specs], counts)
+    seeds = np.repeat([_seed(s.trial_id, tag) for s in specs], counts)
+    demos = collect(specs[0].task, conds, sigma, seeds, device=device, max_worlds=max_worlds)
+    bounds = np.cumsum([0, *counts])
+    return [
+        demos.subset(np.arange(a, b)) if b > a else None for a, b in zip(bounds[:-1], bounds[1:])
+    ]
+
+
+def _dataset(demos_list: Sequence[Demos | None], horizon: int) -> ChunkDataset:
+    obs, acts = [], []
+    for demos in demos_list:
+        if demos is not None:
+            for o, a in demos.episodes():
+                obs.append(torch.from_numpy(o))
+                acts.append(torch.from_numpy(a))
+    return ChunkDataset.from_episodes(obs, acts, horizon=horizon)
+
+
+def _thin(curve: torch.Tensor) -> list[float]:
+    idx = np.unique(np.linspace(0, len(curve) - 1, min(CURVE_POINTS, len(curve))).astype(int))
+    return [float(curve[i]) for i in idx]
+
+
+@dataclass
+class Trial:
+    """One trial as it moves through the stages: each stage fills its fields in."""
+
+    spec: TrialSpec
+    alloc: Allocation
+    anchor_demos: Demos | None = None
+    policy: FlowPolicy | None = None
+    """The Stage-1 policy, then the final one."""
+    probes: Demos | None = None
+    picked: np.ndarray | None = None
+    """Indices of the mined boundary probes."""
+    boundary_demos: Demos | None = None
+    curves: dict[str, list[float]] = field(default_factory=dict)
+    artifacts: dict[str, np.ndarray] = field(default_factory=dict)
+    metrics: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def training_conditions(self) -> np.ndarray:
+        """(n, d) the distinct nominal Stage-1 conditions, unit coordinates."""
+        return np.unique(self.alloc.anchor_conditions, axis=0)
+
+
+def start_trials(specs: Sequence[TrialSpec]) -> list[Trial]:
+    """Allocates every trial; anchors and repeats become its first artifacts."""
+    trials = []
+    for s in specs:
+        alloc = allocate(s, np.random.default_rng(_seed(s.trial_id, "allocate")))
+        # Artifacts are in unit coordinates, like the surrogate's, so one map drawer serves both.
+        trials.append(
+            Trial(s, alloc, artifacts={"anchors": alloc.anchors, "repeats": alloc.repeats})
+        )
+    return trials
+
+
+def collect_stage1(trials: Sequence[Trial], device: str, max_worlds: int | None) -> None:
+    specs = [t.spec for t in trials]
+    found = _collect(
+        specs, [t.alloc.anchor_conditions for t in trials], "anchor", device, max_worlds
+    )
+    for t, demos in zip(trials, found, strict=True):
+        t.anchor_demos = demos
+
+
+def train_stage1(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -> None:
+    """Every trial's Stage-1 policy from scratch on its anchor demonstrations, as one ensemble."""
+    data = [_dataset([t.anchor_demos], cfg.horizon) for t in trials]
+    tcs = [_stage_config(t.spec, 1, len(ds)) for t, ds in zip(trials, data, strict=True)]
+    seeds = [_seed(t.spec.trial_id, "stage1") for t in trials]
+    res = train_ensemble(cfg, tcs, data, seeds, device=device)
+    for m, t in enumerate(trials):
+        t.policy = res.ensemble.member(m)
+        t.curves["stage1_loss"] = _thin(res.losses[m])
 
 
 def _mine(spec: TrialSpec, e: np.ndarray) -> np.ndarray:
@@ -144,6 +230,106 @@ def _mine(spec: TrialSpec, e: np.ndarray) -> np.ndarray:
             spec.N_probe, spec.k, replace=False
         )
     return top_k(torch.as_tensor(e), spec.k).numpy()
+
+
+def collect_probes(trials: Sequence[Trial], device: str, max_worlds: int | None) -> None:
+    specs = [t.spec for t in trials]
+    found = _collect(specs, [t.alloc.probe_conditions for t in trials], "probe", device, max_worlds)
+    for t, demos in zip(trials, found, strict=True):
+        t.probes = demos
+
+
+def mine_boundary(trials: Sequence[Trial]) -> None:
+    """Teacher-forced e(p) of every probe under the trial's Stage-1 policy, then its k mined
+    boundary probes and the expansion conditions drawn around them."""
+    ens = Ensemble.stack([t.policy for t in trials])
+    eps = [
+        [(torch.from_numpy(o), torch.from_numpy(a)) for o, a in t.probes.episodes()] for t in trials
+    ]
+    for t, e in zip(trials, deviation(ens, eps, seed=0), strict=True):
+        s, e = t.spec, e.cpu().numpy()
+        t.picked = _mine(s, e)
+        centres = t.alloc.probe_conditions[t.picked]
+        expansion = (
+            expansion_sampler(centres, s.N_bd, s.radius, np.zeros(s.d), np.ones(s.d), _seed(s.trial_id, "expand"))
+            if s.N_bd else np.zeros((0, s.d))
+        )  # fmt: skip
+        t.artifacts.update(
+            probe_points=t.alloc.probe_conditions, deviation=e, boundary=centres,
+            expansion_points=expansion,
+        )  # fmt: skip
+
+
+def collect_boundary(trials: Sequence[Trial], device: str, max_worlds: int | None) -> None:
+    specs = [t.spec for t in trials]
+    points = [t.artifacts["expansion_points"] for t in trials]
+    for t, demos in zip(
+        trials, _collect(specs, points, "boundary", device, max_worlds), strict=True
+    ):
+        t.boundary_demos = demos
+
+
+def train_stage2(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -> None:
+    """Stage 2 on the mined probes and their expansion demos: LoRA residuals on the frozen
+    Stage-1 policies, or full fine-tunes (aca_fullft), one ensemble per kind."""
+    for trainable in ("lora", "all"):
+        group = [t for t in trials if (t.spec.method == "aca_fullft") == (trainable == "all")]
+        if not group:
+            continue
+        data = [_dataset([t.probes.subset(t.picked), t.boundary_demos], cfg.horizon) for t in group]
+        tcs = [_stage_config(t.spec, 2, len(ds)) for t, ds in zip(group, data, strict=True)]
+        first = group[0].spec.lora
+        res = train_ensemble(
+            cfg, tcs, data, [_seed(t.spec.trial_id, "stage2") for t in group],
+            init=Ensemble.stack([t.policy for t in group]), trainable=trainable,
+            lora=LoraSpec(first.rank, first.alpha) if trainable == "lora" else None,
+            device=device,
+        )  # fmt: skip
+        for m, t in enumerate(group):
+            t.policy = res.ensemble.member(m)
+            t.curves["stage2_loss"] = _thin(res.losses[m])
+
+
+def evaluate_trials(
+    trials: Sequence[Trial], n: int, device: str, max_worlds: int | None,
+    policies: Sequence[Ensemble] | None = None,
+) -> list[dict[str, float]]:  # fmt: skip
+    """S@1..S@3, S_train and the credibility gate of every trial, n episodes each; policies
+    whose members share a LoRA spec are evaluated as one ensemble. `policies` (one ensemble per
+    LoRA spec, in first-appearance order) replaces the trials' own, e.g. decoded otherwise."""
+    out: list[dict[str, float]] = [{} for _ in trials]
+    specs = {}
+    for i, t in enumerate(trials):
+        specs.setdefault(t.policy.lora, []).append(i)
+    for j, idx in enumerate(specs.values()):
+        group = [trials[i] for i in idx]
+        ens = policies[j] if policies else Ensemble.stack([t.policy for t in group])
+        found = _evaluate(
+            [t.spec for t in group], ens, [t.training_conditions for t in group], n, device,
+            max_worlds,
+        )  # fmt: skip
+        for i, t, metrics in zip(idx, group, found, strict=True):
+            first = t.anchor_demos.attempts
+            out[i] = {
+                **metrics,
+                **_gate(metrics, len(first) / first.sum(), t.spec.eval.gate_tolerance),
+            }
+    return out
+
+
+def episodes_per_region(spec: TrialSpec, device: str) -> int:
+    return spec.eval.episodes_per_region or (
+        GPU_EPISODES if device.startswith("cuda") else CPU_EPISODES
+    )
+
+
+def _demo_stats(t: Trial) -> dict[str, float]:
+    parts = [d for d in (t.anchor_demos, t.probes, t.boundary_demos) if d is not None]
+    attempts = np.concatenate([d.attempts for d in parts])
+    return {
+        "demo_attempts": float(attempts.sum()),
+        "expert_success": float(len(attempts) / attempts.sum()),
+    }
 
 
 PHASE_LISTENERS: list[Callable[[str, float, float], None]] = []
@@ -167,112 +353,40 @@ class _Phases:
 
 
 def _run_group(specs: list[TrialSpec], device: str, naive: bool) -> list[TrialResult]:
+    """collect -> Stage 1 -> (probes -> e(p) -> boundary -> Stage 2) -> evaluate."""
     phase = _Phases()
     max_worlds = 1 if naive else None
-    cfg, tc1, tc2 = _configs(specs[0])
-    allocs = [allocate(s, np.random.default_rng(_seed(s.trial_id, "allocate"))) for s in specs]
-
+    cfg = policy_config(specs[0])
+    trials = start_trials(specs)
     with phase("collect"):
-        anchor_demos = _collect(
-            specs, [a.anchor_conditions for a in allocs], "anchor", device, max_worlds
-        )
+        collect_stage1(trials, device, max_worlds)
     with phase("stage1"):
-        seeds = [_seed(s.trial_id, "stage1") for s in specs]
-        stage1 = train_ensemble(
-            cfg, tc1, [_dataset([dm], cfg.horizon) for dm in anchor_demos], seeds, device=device
-        )
-    finals = {i: stage1.ensemble.member(i) for i in range(len(specs))}
-    curves = [{"stage1_loss": _thin(stage1.losses[i])} for i in range(len(specs))]
-    # Artifacts are in unit coordinates, like the surrogate's, so one map drawer serves both.
-    artifacts = [{"anchors": a.anchors, "repeats": a.repeats} for a in allocs]
-
-    two = [i for i, s in enumerate(specs) if s.has_stage2]
+        train_stage1(trials, cfg, device)
+    two = [t for t in trials if t.spec.has_stage2]
     if two:
-        sub = [specs[i] for i in two]
         with phase("collect"):
-            probes = _collect(
-                sub, [allocs[i].probe_conditions for i in two], "probe", device, max_worlds
-            )
+            collect_probes(two, device, max_worlds)
         with phase("deviation"):
-            ens1 = Ensemble.stack([finals[i] for i in two])
-            eps = [
-                [(torch.from_numpy(o), torch.from_numpy(a)) for o, a in p.episodes()]
-                for p in probes
-            ]
-            devs = [e.cpu().numpy() for e in deviation(ens1, eps, seed=0)]
-            picked = [_mine(s, e) for s, e in zip(sub, devs)]
-        centres = [allocs[i].probe_conditions[p] for i, p in zip(two, picked)]
-        boundary = [
-            expansion_sampler(c, s.N_bd, s.radius, np.zeros(s.d), np.ones(s.d), _seed(s.trial_id, "expand"))
-            if s.N_bd else np.zeros((0, s.d))
-            for c, s in zip(centres, sub)
-        ]  # fmt: skip
+            mine_boundary(two)
         with phase("collect"):
-            bd_demos = _collect(sub, boundary, "boundary", device, max_worlds)
-        for group in ("lora", "all"):
-            idx = [j for j, s in enumerate(sub) if (s.method == "aca_fullft") == (group == "all")]
-            if not idx:
-                continue
-            s0 = sub[idx[0]]
-            with phase("stage2"):
-                data = [
-                    _dataset([probes[j].subset(picked[j]), bd_demos[j]], cfg.horizon) for j in idx
-                ]
-                res = train_ensemble(
-                    cfg, tc2, data, [_seed(sub[j].trial_id, "stage2") for j in idx],
-                    init=Ensemble.stack([finals[two[j]] for j in idx]), trainable=group,
-                    lora=LoraSpec(s0.lora.rank, s0.lora.alpha) if group == "lora" else None,
-                    device=device,
-                )  # fmt: skip
-            for row, j in enumerate(idx):
-                finals[two[j]] = res.ensemble.member(row)
-                curves[two[j]]["stage2_loss"] = _thin(res.losses[row])
-        for j, i in enumerate(two):
-            artifacts[i].update(
-                probe_points=allocs[i].probe_conditions, deviation=devs[j],
-                boundary=centres[j], expansion_points=boundary[j],
-            )  # fmt: skip
-
-    n = specs[0].eval.episodes_per_region or (
-        GPU_EPISODES if device.startswith("cuda") else CPU_EPISODES
-    )
-    metrics = [None] * len(specs)
-    for lora in (False, True):
-        idx = [i for i in range(len(specs)) if (specs[i].method in ("aca", "aca_random")) == lora]
-        if idx:
-            with phase("eval"):
-                stacked = Ensemble.stack([finals[i] for i in idx])
-                found = _evaluate([specs[i] for i in idx], stacked, n, device, max_worlds)
-            for i, mtr in zip(idx, found):
-                metrics[i] = mtr
-    demo_stats = []
-    for i in range(len(specs)):
-        parts = [anchor_demos[i]] + (
-            [probes[two.index(i)], bd_demos[two.index(i)]] if i in two else []
-        )
-        attempts = np.concatenate([p.attempts for p in parts if p is not None])
-        demo_stats.append(
-            {
-                "demo_attempts": float(attempts.sum()),
-                "expert_success": float(len(attempts) / attempts.sum()),
-            }
-        )
+            collect_boundary(two, device, max_worlds)
+        with phase("stage2"):
+            train_stage2(two, cfg, device)
+    n = episodes_per_region(specs[0], device)
+    with phase("eval"):
+        metrics = evaluate_trials(trials, n, device, max_worlds)
     return [
         TrialResult(
-            spec=s,
-            metrics={**metrics[i], **demo_stats[i]},
+            spec=t.spec,
+            metrics={**m, **_demo_stats(t)},
             device=device,
             episodes_per_region=n,
-            curves=curves[i],
+            curves=t.curves,
             timings={**phase.seconds, "cohort_size": float(len(specs))},
-            artifacts=artifacts[i],
+            artifacts=t.artifacts,
         )  # fmt: skip
-        for i, s in enumerate(specs)
+        for t, m in zip(trials, metrics, strict=True)
     ]
-
-
-def _group_key(spec: TrialSpec):
-    return (spec.task, spec.d, spec.train, spec.eval)
 
 
 def run_sim_cohort(
@@ -285,7 +399,7 @@ def run_sim_cohort(
         torch.set_num_threads(1)
     groups: dict = defaultdict(list)
     for i, s in enumerate(specs):
-        groups[_group_key(s) if not naive else i].append(i)
+        groups[cohort_key(s) if not naive else i].append(i)
     results: list[TrialResult | None] = [None] * len(specs)
     for idx in groups.values():
         with matmul_precision(specs[idx[0]].train.matmul):

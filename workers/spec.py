@@ -33,22 +33,40 @@ class _Frozen(BaseModel):
 
 
 class TrainSettings(_Frozen):
-    """Flow-matching policy and its two training stages (policies/ reads these)."""
+    """Flow-matching policy and its two training stages (policies/ reads these).
+
+    Stage lengths are in epochs of the stage's own data (windows seen per window, on average),
+    so a larger budget trains as long per demonstration as a small one; `min_steps` keeps a
+    tiny dataset's run long enough for its schedule.
+    """
 
     horizon: int = Field(16, ge=1, description="H: actions per predicted chunk")
     hidden: int = Field(256, ge=8, description="width of the MLP velocity field")
     depth: int = Field(3, ge=1, description="hidden layers of the velocity field")
-    stage1_steps: int = Field(4000, ge=1, description="Stage-1 optimizer steps")
-    stage1_lr: float = Field(3e-3, gt=0, description="Stage-1 peak learning rate")
-    warmup_steps: int = Field(100, ge=0, description="Stage-1 linear warm-up steps")
-    stage2_steps: int = Field(2000, ge=1, description="Stage-2 optimizer steps")
-    stage2_lr: float = Field(1.5e-3, gt=0, description="Stage-2 peak learning rate")
-    batch_size: int = Field(64, ge=1)
-    flow_steps: int = Field(10, ge=1, description="Euler steps when sampling a chunk")
+    stage1_epochs: float = Field(200, gt=0, description="Stage-1 length, in epochs of its data")
+    stage1_lr: float = Field(1e-3, gt=0, description="Stage-1 peak learning rate")
+    warmup_steps: int = Field(100, ge=0, description="linear warm-up steps of either stage")
+    stage2_epochs: float = Field(100, gt=0, description="Stage-2 length, in epochs of its data")
+    stage2_lr: float = Field(5e-4, gt=0, description="Stage-2 peak learning rate")
+    min_steps: int = Field(500, ge=1, description="fewest optimizer steps of a stage")
+    batch_size: int = Field(256, ge=1)
+    weight_decay: float = Field(1e-4, ge=0, description="AdamW decoupled weight decay")
+    ema_decay: float = Field(
+        0.999, ge=0, lt=1, description="largest decay of the weights' moving average (0: none)"
+    )
     # policies.model.MatmulPrecision, spelled here because the driver must not import torch.
     matmul: Literal["tf32", "fp32"] = Field(
         "fp32", description="CUDA float32 matmul precision of training and sampling (CPU: fp32)"
     )
+
+
+class DecodeSettings(_Frozen):
+    """How an action chunk is sampled, alike in evaluation and in teacher-forced scoring."""
+
+    noise_scale: float = Field(
+        0.0, ge=0, description="std of the initial noise (1: as trained; 0: deterministic)"
+    )
+    flow_steps: int = Field(10, ge=1, description="Euler steps from noise to a chunk")
 
 
 class LoraSettings(_Frozen):
@@ -61,6 +79,12 @@ class EvalSettings(_Frozen):
         None, ge=1, description="None: 200 on a GPU, 16 on a CPU (stated in the result)"
     )
     actions_per_chunk: int = Field(8, ge=1, description="actions executed per predicted chunk")
+    gate_tolerance: float = Field(
+        0.1,
+        ge=0,
+        le=1,
+        description="credibility gate: training-condition success may trail the expert's by this",
+    )
 
 
 class SurrogateSettings(_Frozen):
@@ -93,6 +117,7 @@ class TrialSpec(_Frozen):
     sigma: float = Field(0.5, ge=0, description="expert noise scale (surrogate: noise std)")
     seed: int = Field(0, ge=0)
     train: TrainSettings = TrainSettings()
+    decode: DecodeSettings = DecodeSettings()
     lora: LoraSettings = LoraSettings()
     eval: EvalSettings = EvalSettings()
     surrogate: SurrogateSettings = SurrogateSettings()
@@ -172,7 +197,7 @@ class TrialSpec(_Frozen):
         return self.method in STAGE2_METHODS
 
     def flat_params(self) -> dict[str, Any]:
-        """Every field as one flat mapping, nested settings as 'train.stage1_steps' etc."""
+        """Every field as one flat mapping, nested settings as 'train.stage1_epochs' etc."""
         out: dict[str, Any] = {}
         for key, value in self.model_dump(mode="json").items():
             if isinstance(value, dict):
@@ -180,6 +205,34 @@ class TrialSpec(_Frozen):
             else:
                 out[key] = value
         return out
+
+
+PER_MEMBER_TRAIN = frozenset(
+    {
+        "stage1_epochs",
+        "stage2_epochs",
+        "stage1_lr",
+        "stage2_lr",
+        "warmup_steps",
+        "min_steps",
+        "ema_decay",
+    }
+)
+"""Training settings each member of a stacked ensemble follows on its own schedule."""
+
+
+def cohort_key(spec: TrialSpec) -> tuple:
+    """Trials that may share a cohort: same kind, task and condition dimension, and the same
+    network shape, batch size, weight decay, matmul precision, decoding, LoRA and evaluation
+    settings, so that one MuJoCo batch and one stacked ensemble can hold them all. Budgets, K,
+    layout, method, noise, seed and each stage's length, learning rate and averaging may differ:
+    members train in lockstep, each on its own schedule."""
+    shared = spec.model_dump(
+        mode="json",
+        include={"train", "decode", "lora", "eval", "surrogate"},
+        exclude={"train": set(PER_MEMBER_TRAIN)},
+    )
+    return spec.kind, spec.task, spec.d, json.dumps(shared, sort_keys=True)
 
 
 @dataclass(frozen=True)
