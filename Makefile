@@ -8,7 +8,7 @@ N       ?= 100
 TRIALS  ?= 40
 TASK    ?= stack
 
-.PHONY: sweep test test-fast smoke ui search optuna-ui plan bench bench-sim bench-train bench-sweep bench-profile bench-gpu lint format clean
+.PHONY: sweep test test-fast smoke ui search optuna-ui plan bench bench-sim bench-train bench-sweep bench-profile bench-learn bench-gpu lint format clean
 
 # torch==2.13.0 first: on the CPU machines it is a local CPU build, which spares a multi-GB CUDA download.
 $(STAMP): pyproject.toml
@@ -54,6 +54,9 @@ bench-sweep: $(STAMP)
 
 bench-profile: $(STAMP)
 	$(BIN)/python -m bench.profile_cohort
+
+bench-learn: $(STAMP)
+	$(BIN)/python -m bench.bench_learn
 
 bench: bench-sim bench-train bench-sweep
 

@@ -248,8 +248,7 @@ def test_report_shows_the_gate_and_marks_k_star_built_on_flagged_trials(tmp_path
     md = write_report(sweep, rows, tmp_path / "out").markdown
     gate = md.split("## Credibility gate")[1].split("##")[0]
     assert (
-        "| 80 | 8 | 0.700 ± 0.000 | 0.735 ± 0.461 | 1.000 ± 0.000 | under-trained: 1 of 2 |"
-        in gate
+        "| 80 | 8 | 0.700 ± 0.000 | 0.735 ± 0.461 | 1.000 ± 0.000 | under-trained: 1 of 2 |" in gate
     )
     assert gate.count("| ok |") == 5
     kstar = md.split("## K* per budget")[1]
