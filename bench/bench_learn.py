@@ -8,7 +8,7 @@ Every (N, data, epochs) of one task is a member of one stacked ensemble, each on
 schedule (a cosine over its own length, so a short run is a finished run, not a truncated long
 one), trained once through the worker's own stages and then evaluated under every
 --noise-scales decoding (the same weights, decoded from noise of that std). Writes
-bench/results/learn_<cpu|gpu>.json and .png and prints the table.
+bench/results/<--name, learn>_<cpu|gpu>.json and .png and prints the table.
 """
 
 from __future__ import annotations
@@ -124,6 +124,7 @@ def main() -> None:
     ap.add_argument("--noise-scales", type=float, nargs="+", default=[0.0, 0.3, 1.0])
     ap.add_argument("--episodes", type=int, default=200 if gpu else 48, help="per region")
     ap.add_argument("--seeds", type=int, default=1)
+    ap.add_argument("--name", default="learn", help="results file stem: <name>_<cpu|gpu>.json")
     ap.add_argument(
         "--min-steps",
         type=int,
@@ -138,8 +139,8 @@ def main() -> None:
           f"{'S@3':>6} {'S_mean':>7} {'S_train':>7} {'expert':>7} {'gate':>5}")  # fmt: skip
     rows = [r for task in args.tasks for r in run_task(task, args, device)]
     kind = "gpu" if gpu else "cpu"
-    plot(rows, RESULTS / f"learn_{kind}.png")
-    print(f"wrote {write('learn', device, {'args': vars(args), 'rows': rows})}")
+    plot(rows, RESULTS / f"{args.name}_{kind}.png")
+    print(f"wrote {write(args.name, device, {'args': vars(args), 'rows': rows})}")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 # What `make sweep` runs: the anchor-count study at CPU size (the 2-core machine), K* for two
-# budgets. Stage 1 only (method anchor; K = 0 is the diverse baseline), 16 evaluation episodes
-# per region, two seeds; 3 to 4 minutes there (195 s and 245 s measured; limit: 15).
+# budgets. Stage 1 only (method anchor; K = 0 is the diverse baseline), the default training,
+# 16 evaluation episodes per region, two seeds; about 4.5 minutes there (limit: 15).
 description: Default - K in {0, 1, 2, 4, 6, 12} at N in {12, 24}, Stage 1 only, CPU-sized.
 base: franka_stack_cpu
 set:
