@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from policies import ChunkDataset, PolicyConfig, TrainConfig, train
+from policies import ChunkDataset, PolicyConfig, TrainConfig, steps_for_epochs, train
 from sim.dataset import collect
-from sim.env import OBS_DIM
+from sim.env import ACTION_UNITS, OBS_DIM, OBS_UNITS, ROTATION_ACTIONS
 from sim.evaluate import evaluate
 
 CONDITIONS = np.array([[0.50, -0.05], [0.60, 0.05]])
@@ -23,12 +23,19 @@ def test_stage1_policy_succeeds_where_it_was_shown():
     demos = collect("stack", np.repeat(CONDITIONS, 4, axis=0), 0.5, seed=0)
     obs, acts = zip(*[(torch.from_numpy(o), torch.from_numpy(a)) for o, a in demos.episodes()])
     data = ChunkDataset.from_episodes(list(obs), list(acts), horizon=16)
-    cfg = PolicyConfig(obs_dim=OBS_DIM, hidden=256, depth=3)
-    policy = train(cfg, TrainConfig(steps=4000, lr=3e-3, warmup_steps=100), data, seed=0).policy
+    # The trial's recipe (workers.sim_cohort.policy_config, TrialSpec's defaults), spelled out
+    # because this test runs the policies package on its own.
+    cfg = PolicyConfig(
+        obs_dim=OBS_DIM, noise_scale=0.0, obs_units=OBS_UNITS, action_units=ACTION_UNITS,
+        held_actions=ROTATION_ACTIONS,
+    )  # fmt: skip
+    tc = TrainConfig(steps=steps_for_epochs(200, len(data), 256, 500))
+    policy = train(cfg, tc, data, seed=0).policy
     gen = torch.Generator().manual_seed(0)
 
     def act(o):
         return policy.ensemble.predict_action_chunk(o[None], generator=gen)[0]
 
     res = evaluate(act, "stack", conditions=np.repeat(CONDITIONS, 8, axis=0), actions_per_chunk=8)
-    assert res.rate >= 0.5, res.success
+    # The credibility gate's bar: the expert succeeds at both conditions.
+    assert res.rate >= 0.9, res.success
