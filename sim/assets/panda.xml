@@ -1,4 +1,4 @@
-<!-- Franka Emika Panda, written from shared/reference/panda.md (Menagerie panda.xml / mjx_panda.xml numbers).
+<!-- Franka Emika Panda, written from the MuJoCo Menagerie model (panda.xml / mjx_panda.xml numbers; docs/panda.md).
      Collisions follow the simplified (MJX) variant: arm links are visual only, the hand carries a
      capsule that touches the table, and one box pad per finger touches the table and the objects.
      Gains are the simplified set, tuned for a 5 ms step. Contact bits: table and static fixtures
