@@ -1,15 +1,12 @@
-"""Committed documentation figures: `python -m analysis.figures` rewrites docs/layouts.png.
-
-The only analysis module that reads sim/ (for the layouts and regions themselves, pure numpy).
-"""
+"""Committed documentation figures: `python -m analysis.figures` rewrites docs/layouts.png."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 from analysis.plots import plot_layouts
-from sim.layouts import LAYOUTS, layout
-from sim.regions import region_bounds
+from core.layouts import LAYOUTS, layout
+from core.regions import region_bounds
 
 
 def layouts_figure(

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from analysis.stats import bootstrap_indices
+from core.stats import bootstrap_indices
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,7 @@ from matplotlib.ticker import LogLocator, NullFormatter, ScalarFormatter
 
 from analysis.fit import TradeoffFit, loglog_slope, slope_text, theory_slope
 from analysis.kstar import KStar
-from analysis.stats import Z_95
+from core.stats import Z_95
 
 Box = tuple[np.ndarray, np.ndarray]
 """A region's lower and upper corner, each (d,), in unit coordinates."""

@@ -8,10 +8,10 @@ import argparse
 import numpy as np
 
 from bench.common import write
+from core.stats import wilson_interval
+from core.workspace import to_world
 from sim.dataset import collect
-from sim.stats import wilson_interval
 from sim.tasks import TASK_NAMES
-from sim.workspace import to_world
 from workers.cohort import pick_device
 
 

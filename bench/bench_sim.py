@@ -18,10 +18,10 @@ import torch
 
 import sim.physics
 from bench.common import write
+from core.workspace import to_world
 from sim.env import ControlStep, TabletopEnv, make_model
 from sim.expert import ScriptedExpert
 from sim.tasks import get_task
-from sim.workspace import to_world
 from workers.cohort import pick_device
 
 

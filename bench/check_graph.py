@@ -10,7 +10,7 @@ Three checks, each run from the same start with graphs and without:
   kernel, once under the expert and once under a chunked policy fed through the action
   tensor, as evaluation runs it. Compares qpos and the recorded actions; then a policy's chunks
   decoded through Ensemble.chunk_sampler, replayed or not, three calls from one generator. A
-  capture that fails raises (sim.graphs.Replayed), which fails the check.
+  capture that fails raises (core.graphs.Replayed), which fails the check.
 - training: 60 Stage-1 steps of an ensemble of 4; each step replays one captured torch graph.
   Compares every loss and parameter.
 Exits 1 (and says which) when a capture fails or the results differ, so the caller can fall back
@@ -28,10 +28,10 @@ import torch
 
 import sim.physics
 from bench.common import write
+from core.workspace import to_world
 from policies import ChunkDataset, Ensemble, PolicyConfig, TrainConfig, train_ensemble, training
 from sim.env import OBS_DIM, ControlStep, TabletopEnv
 from sim.expert import ScriptedExpert
-from sim.workspace import to_world
 
 SIM_TOL = 1e-4
 """qpos tolerance (rad or m): graph replay runs the same kernels in the same order."""

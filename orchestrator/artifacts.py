@@ -15,7 +15,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
-from sim.regions import region_bounds
+from core.regions import region_bounds
 from workers.spec import TrialResult
 
 

@@ -31,8 +31,8 @@ import numpy as np
 from analysis.fit import TradeoffFit, cell_means, fit_tradeoff
 from analysis.kstar import k_star_per_budget
 from analysis.theory import best_integer_k, k_star, uniform_allocation
+from core.workspace import to_world
 from orchestrator.sweepfile import load_sweep
-from sim.workspace import to_world
 from workers.allocate import anchor_points
 
 DEFAULT_SPLIT = (0.7, 0.2, 0.1)

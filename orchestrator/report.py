@@ -19,9 +19,10 @@ import numpy as np
 from analysis.fit import fit_tradeoff, loglog_slope, slope_text, theory_slope
 from analysis.kstar import KStar, k_star_per_budget
 from analysis.plots import plot_kstar_vs_n, plot_success_vs_k
-from analysis.stats import Z_95
+from core.regions import REGION_KEYS
+from core.stats import Z_95
 from orchestrator.sweepfile import Sweep
-from workers.spec import REGION_KEYS, TrialSpec
+from workers.spec import TrialSpec
 
 NO_VALUE = "-"
 """A table cell with nothing to show: no mining, no trials for a metric, no K = 0 baseline, no fit."""

@@ -25,8 +25,9 @@ from dataclasses import asdict, dataclass
 from types import MappingProxyType
 from typing import Any
 
-from sim.layouts import LAYOUTS
-from workers.spec import REGION_KEYS, STAGE2_METHODS, TrialSpec
+from core.layouts import LAYOUTS
+from core.regions import REGION_KEYS
+from workers.spec import STAGE2_METHODS, TrialSpec
 
 SPACE_VERSION = 1
 """Bumped whenever the parameterisation changes, so older studies are refused, not mixed."""

@@ -1,6 +1,6 @@
 """Flow-matching action-chunk policies, trained as stacked ensembles, with teacher-forced
 deviation scoring and a time-modulated LoRA residual stage. Takes tensors; imports no other
-anchorsweep package than sim.graphs, the CUDA graph helper the simulation's control step shares."""
+anchorsweep package than core (the CUDA graph helper the simulation's control step shares)."""
 
 from policies.checkpoint import load_checkpoint, save_checkpoint
 from policies.config import (

@@ -13,6 +13,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from core import graphs
+from core.graphs import Replayed
 from policies.config import LoraSpec, PolicyConfig
 from policies.data import ChunkDataset
 from policies.flow_matching import (
@@ -33,8 +35,6 @@ from policies.model import (
     streams,
     uniform_init_,
 )
-from sim import graphs
-from sim.graphs import Replayed
 
 
 class Ensemble(nn.Module):
@@ -183,7 +183,7 @@ class Ensemble(nn.Module):
     def chunk_sampler(self, graph: bool | None = None) -> Callable[..., Tensor]:
         """predict_action_chunk(obs, generator=None) for calls of one obs shape, the flow
         integration (a few hundred small kernels) replayed as a CUDA graph on CUDA
-        (sim.graphs.Replayed; graph None: sim.graphs.CONTROL_GRAPH, as the control step). The
+        (core.graphs.Replayed; graph None: core.graphs.CONTROL_GRAPH, as the control step). The
         noise is drawn eagerly from the generator as in predict_action_chunk, so both return
         the same chunks; on CUDA the chunks are overwritten by the next call."""
         replayed = Replayed(

@@ -14,12 +14,12 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from core.graphs import CUDA_GRAPH, Replayed
 from policies.config import LoraSpec, PolicyConfig, TrainConfig
 from policies.data import ChunkDataset
 from policies.flow_matching import sample_time
 from policies.model import Trainable, streams
 from policies.policy import Ensemble, FlowPolicy
-from sim.graphs import CUDA_GRAPH, Replayed
 
 DRAW_BLOCK = 32
 """Steps of minibatch indices, times and noise drawn per generator call. Fixed (never derived

@@ -1,1 +1,1 @@
-"""sim/: the MuJoCo Warp Panda tabletop (model, batched env, tasks, regions, layouts, expert, datasets)."""
+"""sim/: the MuJoCo Warp Panda tabletop (model, physics, batched env, tasks, expert, datasets, rollouts)."""

@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from core.workspace import check_conditions, extent
 from sim.env import OBS_DIM, OBS_LAYOUT, ControlStep, TabletopEnv
 from sim.expert import NOISE, ScriptedExpert
-from sim.workspace import check_conditions, extent
 
 
 @dataclass(frozen=True)
@@ -107,7 +107,7 @@ def rollout_expert(
     graph: bool | None = None,
 ):
     """One batched expert episode per world; returns (obs (W,T,D), actions (W,T,7), lengths, success).
-    graph: capture the control step on CUDA (ControlStep; None: sim.graphs.CONTROL_GRAPH)."""
+    graph: capture the control step on CUDA (ControlStep; None: core.graphs.CONTROL_GRAPH)."""
     env.reset(placed)
     expert = ScriptedExpert(env, sigma, seeds)
     w, steps, dev = env.nworld, env.max_steps, env.device

@@ -28,13 +28,13 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from sim import graphs
-from sim.graphs import Replayed
+from core import graphs
+from core.graphs import Replayed
+from core.workspace import check_conditions
 from sim.model import ARM_JOINTS, FINGER_OPEN, HOME_QPOS, TIMESTEP, compile_xml, scene_xml
 from sim.physics import make_physics
 from sim.rotations import exp_map, log_map, mat_to_rot6d, quat_to_mat, yaw_quat
 from sim.tasks import Task, get_task
-from sim.workspace import check_conditions
 
 OBS_LAYOUT = (
     ("joint_pos", 7),
@@ -369,8 +369,8 @@ class ControlStep:
     """One control period of `env` under act() -> (W, 7) actions: the policy or expert and the IK
     before the physics, the task's test and the observation after.
 
-    On CUDA (graph true; None: sim.graphs.CONTROL_GRAPH) each side is one captured torch graph
-    (sim.graphs.Replayed) around the physics' own Warp graph, so a control step costs three graph
+    On CUDA (graph true; None: core.graphs.CONTROL_GRAPH) each side is one captured torch graph
+    (core.graphs.Replayed) around the physics' own Warp graph, so a control step costs three graph
     launches instead of some 350 kernel launches. act must then be graph-safe too: in-place
     state, no host reads (the scripted expert is; a policy's chunk goes in through a tensor that
     act returns). env.sync_every = 1 reads the device inside `apply`, so it runs eagerly."""

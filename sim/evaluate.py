@@ -8,10 +8,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from core.regions import sample_region
+from core.stats import wilson_interval
+from core.workspace import check_conditions, to_world
 from sim.env import ControlStep, TabletopEnv
-from sim.regions import sample_region
-from sim.stats import wilson_interval
-from sim.workspace import check_conditions, to_world
 
 PolicyFn = Callable[[torch.Tensor], torch.Tensor]
 """obs (W, OBS_DIM) -> action chunks (W, H, 7). With the control step's graphs on (CUDA), obs is
@@ -42,7 +42,7 @@ def rollout_policy(
     graph: bool | None = None,
 ) -> np.ndarray:
     """Runs every world closed loop from its condition; returns (W,) bool success.
-    graph: capture the control step on CUDA (ControlStep; None: sim.graphs.CONTROL_GRAPH);
+    graph: capture the control step on CUDA (ControlStep; None: core.graphs.CONTROL_GRAPH);
     the policy is called once per chunk, outside the step's graphs."""
     if actions_per_chunk < 1:
         raise ValueError(f"actions_per_chunk: {actions_per_chunk} must be >= 1")

@@ -147,7 +147,7 @@ class ScriptedExpert:
         else:
             goal, grip, speed, yaw, reached = self._pick_place_waypoint()
             nxt = self.phase + 1
-        # In place, like all of the expert's state, so that act() is graph-safe (sim.graphs).
+        # In place, like all of the expert's state, so that act() is graph-safe (core.graphs).
         self.timer.copy_(torch.where(reached, torch.zeros_like(self.timer), self.timer + 1))
         self.phase.copy_(torch.where(reached, nxt, self.phase))
         # Deltas are taken from the commanded pose, like a teleoperator moving a target marker:

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 import warp as wp
 
-from sim.graphs import CUDA_GRAPH
+from core.graphs import CUDA_GRAPH
 from sim.model import HOME_QPOS
 from sim.rotations import quat_to_mat
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from sim.layouts import layout
+from core.layouts import layout
 from workers.allocate import allocate
 from workers.spec import TrialSpec
 

@@ -11,7 +11,7 @@ import bench.profile_cohort
 from bench.bench_sweep import cohort_vs_naive, earlier_rows, merge_rows
 from bench.common import device_info
 from bench.profile_cohort import _samples, _union, by_phase, device_time
-from sim import graphs
+from core import graphs
 
 
 @dataclass

@@ -18,9 +18,9 @@ import pytest
 from analysis.fit import fit_tradeoff, loglog_slope, slope_text, theory_slope
 from analysis.kstar import k_star_for_budget, k_star_per_budget, smooth_peak
 from analysis.theory import k_star
+from core.workspace import check_conditions
 from orchestrator.cli import main as cli_main
 from orchestrator.plan import load_records, main, make_plan
-from sim.workspace import check_conditions
 from workers.spec import TrialSpec
 from workers.surrogate import run_surrogate_cohort
 

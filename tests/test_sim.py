@@ -5,15 +5,15 @@ import numpy as np
 import pytest
 import torch
 
+from core.layouts import LAYOUTS, fill_distance, layout
+from core.regions import REGION_FRACTIONS, in_region, region_bounds, sample_region
+from core.stats import wilson_interval
+from core.workspace import extent, to_unit, to_world
 from sim.dataset import Demos, collect, rollout_expert
 from sim.env import ACTION_DIM, OBS_DIM, OBS_LAYOUT, ControlStep, TabletopEnv, make_model
 from sim.evaluate import evaluate
 from sim.expert import ScriptedExpert
-from sim.layouts import LAYOUTS, fill_distance, layout
-from sim.regions import REGION_FRACTIONS, in_region, region_bounds, sample_region
-from sim.stats import wilson_interval
 from sim.tasks import TASK_NAMES, get_task
-from sim.workspace import extent, to_unit, to_world
 
 CENTRE = np.array([[0.55, 0.0]])
 

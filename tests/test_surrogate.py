@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
-from sim.layouts import fill_distance
+from core.layouts import fill_distance
+from core.regions import REGION_KEYS
 from workers.cohort import run_cohort
-from workers.spec import REGION_KEYS, TrialSpec
+from workers.spec import TrialSpec
 from workers.surrogate import make_target, run_surrogate_cohort
 
 METHODS = ["diverse", "anchor", "aca", "aca_random", "aca_fullft"]

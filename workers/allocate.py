@@ -1,6 +1,6 @@
 """Allocation: a TrialSpec becomes anchor points, repeats per anchor and probe points.
 
-Everything is in unit coordinates [0, 1]^d (sim.workspace.to_world maps to metres). Boundary
+Everything is in unit coordinates [0, 1]^d (core.workspace.to_world maps to metres). Boundary
 expansion points depend on the mined boundary, so they are drawn after Stage 1 by the worker
 with `policies.expansion_sampler`, shared by the sim and surrogate trials.
 """
@@ -13,7 +13,7 @@ from functools import lru_cache
 import numpy as np
 
 from analysis.theory import noise_aware_allocation, uniform_allocation
-from sim.layouts import layout
+from core.layouts import layout
 from workers.spec import TrialSpec
 
 

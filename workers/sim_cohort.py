@@ -18,6 +18,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from core.regions import REGION_KEYS
+from core.stats import wilson_interval
+from core.workspace import to_world
 from policies import (
     ChunkDataset,
     Ensemble,
@@ -35,10 +38,8 @@ from policies import (
 from sim.dataset import Demos, collect
 from sim.env import ACTION_UNITS, OBS_DIM, OBS_UNITS, ROTATION_ACTIONS, TabletopEnv
 from sim.evaluate import region_conditions, rollout_policy
-from sim.stats import wilson_interval
-from sim.workspace import to_world
 from workers.allocate import Allocation, allocate
-from workers.spec import REGION_KEYS, TrialResult, TrialSpec, cohort_key
+from workers.spec import TrialResult, TrialSpec, cohort_key
 
 CPU_EPISODES, GPU_EPISODES = 16, 200
 """Evaluation episodes per region when the spec leaves it open."""

@@ -14,12 +14,10 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from sim.layouts import LAYOUTS
+from core.layouts import LAYOUTS
 from sim.tasks import TASK_NAMES
 
 Method = Literal["diverse", "anchor", "aca", "aca_random", "aca_fullft"]
-REGION_KEYS = ("S_1", "S_2", "S_3")
-"""Success-rate keys for the nested regions covering 25 %, 50 % and 90 % of P."""
 
 STAGE2_METHODS = ("aca", "aca_random", "aca_fullft")
 

@@ -32,11 +32,11 @@ import numpy as np
 from scipy.optimize import minimize
 from scipy.spatial import cKDTree
 
-from analysis.stats import wilson_interval
+from core.regions import REGION_KEYS, sample_region
+from core.stats import wilson_interval
 from policies import expansion_sampler
-from sim.regions import sample_region
 from workers.allocate import Allocation, allocate
-from workers.spec import REGION_KEYS, TrialResult, TrialSpec
+from workers.spec import TrialResult, TrialSpec
 
 N_COMPONENTS = 8
 """Random Fourier components of the target f*."""

@@ -47,7 +47,7 @@ def study_name(base: str, task: str, N: int) -> str:
 
 def _base_name(task: str, base: str | None) -> str:
     from orchestrator.bases import BASE_NAMES, get_base
-    from sim.tasks import TASK_NAMES
+    from workers.spec import TASK_NAMES
 
     tasks = (*TASK_NAMES, "surrogate")
     if task not in tasks:
@@ -123,8 +123,8 @@ def build_plan(
     from optuna.trial import FixedTrial
     from pydantic import ValidationError
 
+    from core.layouts import LAYOUTS
     from orchestrator.bases import get_base
-    from sim.layouts import LAYOUTS
 
     fields = {k: v for k, v in get_base(base).items() if k not in SEARCHED}
     fields["task"] = task

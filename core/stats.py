@@ -1,4 +1,4 @@
-"""Success-rate intervals: pure numpy, so analysis/ and workers can use them without physics."""
+"""Success-rate intervals and the seed bootstrap: pure numpy, for workers and analysis alike."""
 
 from __future__ import annotations
 
@@ -24,3 +24,8 @@ def wilson_interval(successes: float, n: int, z: float = Z_95) -> tuple[float, f
     lo = 0.0 if successes <= 0 else float(max(0.0, centre - half))
     hi = 1.0 if successes >= n else float(min(1.0, centre + half))
     return lo, hi
+
+
+def bootstrap_indices(n: int, n_boot: int, rng: np.random.Generator) -> np.ndarray:
+    """(n_boot, n) resampling indices with replacement (seeds are resampled, not trials)."""
+    return rng.integers(0, n, size=(n_boot, n))

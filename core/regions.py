@@ -9,6 +9,8 @@ import numpy as np
 
 REGION_FRACTIONS = (0.25, 0.5, 0.9)
 """Area (volume) fraction of P covered by S@1, S@2, S@3."""
+REGION_KEYS = ("S_1", "S_2", "S_3")
+"""Success-rate keys of S@1, S@2, S@3 ('@' is not allowed in MLflow names)."""
 
 
 def region_bounds(i: int, d: int) -> tuple[np.ndarray, np.ndarray]:

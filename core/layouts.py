@@ -8,7 +8,7 @@ import warnings
 import numpy as np
 from scipy.stats import qmc
 
-from sim.regions import region_bounds
+from core.regions import region_bounds
 
 
 def _grid_in_box(K: int, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:

@@ -18,10 +18,8 @@ CUDA_GRAPH = os.environ.get("ANCHORSWEEP_CUDA_GRAPH", "1") == "1"
 """Capture and replay graphs on CUDA (ANCHORSWEEP_CUDA_GRAPH=0: launch kernel by kernel)."""
 CONTROL_GRAPH = CUDA_GRAPH and os.environ.get("ANCHORSWEEP_CONTROL_GRAPH", "1") == "1"
 """Also capture the rollouts' torch work: the control step around the physics (sim.env.ControlStep)
-and the policy's chunk decoding (Ensemble.chunk_sampler). On by default since bench.check_graph
-found them replaying what kernel-by-kernel launches compute on an H100, where they made the
-expert loop 1.10x faster at W = 8,192 and a 64-trial cohort's collection and evaluation 8 %
-faster (bench/README.md); ANCHORSWEEP_CONTROL_GRAPH=0 turns them off, leaving the physics and
+and the policy's chunk decoding (Ensemble.chunk_sampler), which bench.check_graph compares with
+kernel-by-kernel launches. ANCHORSWEEP_CONTROL_GRAPH=0 turns them off, leaving the physics and
 training graphs. Read at each use, so a benchmark can clear it for a before/after pair."""
 
 
