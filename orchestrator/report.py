@@ -19,6 +19,7 @@ import numpy as np
 from analysis.fit import fit_tradeoff, loglog_slope, slope_text, theory_slope
 from analysis.kstar import KStar, k_star_per_budget
 from analysis.plots import plot_kstar_vs_n, plot_success_vs_k
+from core.methods import method
 from core.regions import REGION_KEYS
 from core.stats import Z_95
 from orchestrator.sweepfile import Sweep
@@ -28,14 +29,9 @@ NO_VALUE = "-"
 """A table cell with nothing to show: no mining, no trials for a metric, no K = 0 baseline, no fit."""
 METRICS = (*REGION_KEYS, "S_mean")
 LABELS = {"S_1": "S@1", "S_2": "S@2", "S_3": "S@3", "S_mean": "mean"}
-STAGE2 = {
-    "diverse": (NO_VALUE, "none (Stage 1 only)"),
-    "anchor": (NO_VALUE, "none (Stage 1 only)"),
-    "aca": ("top-k deviation", "residual"),
-    "aca_random": ("random probes", "residual"),
-    "aca_fullft": ("top-k deviation", "full fine-tune"),
-}
-"""Per method: (boundary mining, Stage 2), the two ablation factors."""
+MINING_LABELS = {"none": NO_VALUE, "top_k": "top-k deviation", "random": "random probes"}
+STAGE2_LABELS = {"none": "none (Stage 1 only)", "lora": "residual", "full": "full fine-tune"}
+"""The two ablation factors of a method (boundary mining, Stage 2), as the tables spell them."""
 
 Record = Mapping[str, object]
 GATE_NOTE = (
@@ -120,14 +116,15 @@ def methods_table(sweep: Sweep, rs: Sequence[Record]) -> str | None:
 def ablation_table(sweep: Sweep, rs: Sequence[Record]) -> str | None:
     """Mining x Stage 2 rows for sweeps holding two or more ACA variants."""
     methods = list(dict.fromkeys(r["method"] for r in rs))
-    if sum(m.startswith("aca") for m in methods) < 2:
+    if sum(method(str(m)).has_stage2 for m in methods) < 2:
         return None
     keys = _row_keys(sweep, rs)
     rows = []
     for cell, cell_rs in _group(rs, keys).items():
-        for (method,), group in _group(cell_rs, ["method"]).items():
-            mining, stage2 = STAGE2[str(method)]
-            rows.append([*cell, method, mining, stage2, *(_summary(group, m) for m in METRICS)])
+        for (name,), group in _group(cell_rs, ["method"]).items():
+            m = method(str(name))
+            mining, stage2 = MINING_LABELS[m.mining], STAGE2_LABELS[m.stage2]
+            rows.append([*cell, name, mining, stage2, *(_summary(group, k) for k in METRICS)])
     return _table([*keys, "method", "boundary", "Stage 2", *(LABELS[m] for m in METRICS)], rows)
 
 

@@ -27,7 +27,7 @@ from typing import Any
 
 from core.layouts import LAYOUTS
 from core.regions import REGION_KEYS
-from workers.spec import STAGE2_METHODS, TrialSpec
+from workers.spec import TrialSpec
 
 SPACE_VERSION = 1
 """Bumped whenever the parameterisation changes, so older studies are refused, not mixed."""
@@ -241,7 +241,3 @@ def differences(old: Mapping[str, Any], new: Mapping[str, Any], limit: int = 3) 
     text = [f"{k}: {a.get(k, '-')} -> {b.get(k, '-')}" for k in keys[:limit]]
     more = f" and {len(keys) - limit} more" if len(keys) > limit else ""
     return ", ".join(text) + more
-
-
-def stage2_method(method: str) -> bool:
-    return method in STAGE2_METHODS

@@ -225,8 +225,8 @@ def train_stage1(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -> Non
 
 
 def _mine(spec: TrialSpec, e: np.ndarray) -> np.ndarray:
-    """Indices of the k boundary probes: the top-k deviation, or k at random for aca_random."""
-    if spec.method == "aca_random":
+    """Indices of the k boundary probes: the top-k deviation, or k at random."""
+    if spec.method_record.mining == "random":
         return np.random.default_rng(_seed(spec.trial_id, "random-k")).choice(
             spec.N_probe, spec.k, replace=False
         )
@@ -272,9 +272,9 @@ def collect_boundary(trials: Sequence[Trial], device: str, max_worlds: int | Non
 
 def train_stage2(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -> None:
     """Stage 2 on the mined probes and their expansion demos: LoRA residuals on the frozen
-    Stage-1 policies, or full fine-tunes (aca_fullft), one ensemble per kind."""
-    for trainable in ("lora", "all"):
-        group = [t for t in trials if (t.spec.method == "aca_fullft") == (trainable == "all")]
+    Stage-1 policies, or full fine-tunes, one ensemble per kind."""
+    for stage2, trainable in (("lora", "lora"), ("full", "all")):
+        group = [t for t in trials if t.spec.method_record.stage2 == stage2]
         if not group:
             continue
         data = [_dataset([t.probes.subset(t.picked), t.boundary_demos], cfg.horizon) for t in group]

@@ -15,12 +15,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from core.layouts import LAYOUTS
+from core.methods import METHODS, Method, MethodName, method
 from sim.tasks import TASK_NAMES
-
-Method = Literal["diverse", "anchor", "aca", "aca_random", "aca_fullft"]
-
-STAGE2_METHODS = ("aca", "aca_random", "aca_fullft")
-
 
 LATER_FIELDS = (("train", "matmul"),)
 """(settings group, field) of the fields added after trial ids were first issued."""
@@ -101,7 +97,7 @@ class TrialSpec(_Frozen):
 
     kind: Literal["sim", "surrogate"] = "sim"
     task: str = "stack"
-    method: Method = "aca"
+    method: MethodName = "aca"
     N: int = Field(..., ge=1, description="total demonstration budget")
     K: int = Field(..., ge=0, description="distinct anchor conditions (0: diverse)")
     layout: str = "center_rect"
@@ -128,10 +124,13 @@ class TrialSpec(_Frozen):
         if not isinstance(values, dict) or "N" not in values:
             return values
         v = dict(values)
-        n, method = int(v["N"]), v.get("method", "aca")
-        if method == "diverse":
+        n, name = int(v["N"]), v.get("method", "aca")
+        m = METHODS.get(name) if isinstance(name, str) else None
+        if m is None:
+            return v  # the method field's own check names the known methods
+        if not m.anchors:
             v.setdefault("K", 0)
-        if method in ("diverse", "anchor"):
+        if not m.has_stage2:
             for key, default in (("N_A", n), ("N_probe", 0), ("N_bd", 0), ("k", 0)):
                 v.setdefault(key, default)
             return v
@@ -159,9 +158,12 @@ class TrialSpec(_Frozen):
             )
         if self.K > self.N_A:
             raise ValueError(f"K: K = {self.K} exceeds N_A = {self.N_A}; use K <= N_A (or K = 0)")
-        if self.method == "diverse" and self.K != 0:
-            raise ValueError("K: method 'diverse' has no anchors; set K = 0 or use method 'anchor'")
-        if self.method in STAGE2_METHODS:
+        m = self.method_record
+        if not m.anchors and self.K != 0:
+            raise ValueError(
+                f"K: method {m.name!r} has no anchors; set K = 0 or use method 'anchor'"
+            )
+        if m.has_stage2:
             if not 1 <= self.k <= self.N_probe:
                 raise ValueError(
                     f"k: k = {self.k} must be in 1..N_probe = {self.N_probe} for method {self.method!r}"
@@ -191,8 +193,12 @@ class TrialSpec(_Frozen):
         return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
     @property
+    def method_record(self) -> Method:
+        return method(self.method)
+
+    @property
     def has_stage2(self) -> bool:
-        return self.method in STAGE2_METHODS
+        return self.method_record.has_stage2
 
     def flat_params(self) -> dict[str, Any]:
         """Every field as one flat mapping, nested settings as 'train.stage1_epochs' etc."""

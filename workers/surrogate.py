@@ -198,7 +198,7 @@ def mine_and_expand(
     """Probe once each, score e(p), pick k boundary probes, observe N_bd points around them."""
     y_probe = observe(f, probes, spec.sigma, noise_rng)
     deviation = np.abs(predict(stage1, probes, spec.surrogate.estimator) - y_probe)
-    if spec.method == "aca_random":
+    if spec.method_record.mining == "random":
         chosen = mining_rng.choice(spec.N_probe, spec.k, replace=False)
     else:
         chosen = np.argsort(-deviation, kind="stable")[: spec.k]
@@ -225,7 +225,7 @@ def make_estimate(spec: TrialSpec, stage1: Sites, stage2: Stage2 | None):
     estimator = spec.surrogate.estimator
     if stage2 is None:
         return lambda p: predict(stage1, p, estimator)
-    if spec.method == "aca_fullft":
+    if spec.method_record.stage2 == "full":
         both = stage1.union(stage2.data)
         return lambda p: predict(both, p, estimator)
     data = stage2.data

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from core.methods import method as method_record
 from orchestrator.errors import BadInput
 from orchestrator.search_space import (
     OBJECTIVES,
@@ -19,7 +20,6 @@ from orchestrator.search_space import (
     SearchPlan,
     SearchSpace,
     merge,
-    stage2_method,
 )
 
 
@@ -134,11 +134,15 @@ def build_plan(
         fields = merge(fields, _nested(key, value))
         fixed_keys.add(key)
     method = fields.get("method", "aca")
-    if method == "diverse":
+    try:
+        record = method_record(str(method))
+    except ValueError as e:
+        raise BadInput("--set", "method", str(e).removeprefix("method: ")) from None
+    if not record.anchors:
         raise BadInput(
-            "--set", "method", "'diverse' has no anchors (K = 0) to search", "use anchor or aca"
+            "--set", "method", f"{method!r} has no anchors (K = 0) to search", "use anchor or aca"
         )
-    stage2 = stage2_method(str(method))
+    stage2 = record.has_stage2
     space = SearchSpace(
         N,
         stage2,
