@@ -1,4 +1,5 @@
-"""PNG figures: success vs K per budget, K* vs N, layout maps over the regions, e(p) maps.
+"""PNG figures: success vs K per budget, K* vs N, layout maps over the regions, and each
+trial's anchor and e(p) maps.
 
 Figures are built with matplotlib's object API on the Agg canvas, so importing this module never
 touches the global pyplot backend of the process that imports it. Inputs are plain arrays and the
@@ -137,7 +138,7 @@ def _unit_axes(ax, title: str) -> None:
 
 def _xy(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """First two coordinates (d = 1 plots at height 0.5)."""
-    points = np.asarray(points)
+    points = np.asarray(points, dtype=float).reshape(len(points), -1)
     return points[:, 0], (points[:, 1] if points.shape[1] > 1 else np.full(len(points), 0.5))
 
 
@@ -157,34 +158,65 @@ def plot_layouts(
     return _save(fig, path)
 
 
+def _trial_axes(title: str, regions: Sequence[Box]):
+    """Small fixed axes over the unit workspace, the regions dashed. The driver draws two maps
+    per trial, so these skip what costs time in the report's figures: no automatic layout,
+    no tight bounding box, a low resolution."""
+    fig = Figure(figsize=(3.4, 3.4), dpi=72)
+    FigureCanvasAgg(fig)
+    ax = fig.add_axes((0.12, 0.1, 0.84, 0.8))
+    ax.set(xlim=(0, 1), ylim=(0, 1), aspect="equal")
+    ax.set_title(title, fontsize=8)
+    for lo, hi in regions:
+        y0, h = (lo[1], hi[1] - lo[1]) if len(lo) > 1 else (0.0, 1.0)
+        ax.add_patch(Rectangle((lo[0], y0), hi[0] - lo[0], h, fill=False, ls="--", ec="0.7"))
+    return fig, ax
+
+
+def _save_trial_map(fig: Figure, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    return path
+
+
+def plot_anchor_map(
+    arrays: Mapping[str, np.ndarray], path: str | Path, regions: Sequence[Box] = (), title: str = ""
+) -> Path:
+    """One trial's anchors sized by their repeats n_i, its probes, mined boundary and expansion
+    points, from its arrays (anchors, repeats, probe_points, boundary, expansion_points; each
+    optional)."""
+    fig, ax = _trial_axes(title, regions)
+    layers = (
+        ("probe_points", {"s": 8, "c": "0.55", "label": "probes"}),
+        ("expansion_points", {"s": 10, "c": "tab:orange", "marker": "x", "label": "expansion"}),
+        ("boundary", {"s": 45, "facecolors": "none", "edgecolors": "tab:red", "label": "boundary"}),
+    )
+    for key, style in layers:
+        if len(arrays.get(key, ())):
+            ax.scatter(*_xy(arrays[key]), **style)
+    if len(arrays.get("anchors", ())):
+        n_i = np.asarray(arrays.get("repeats", np.ones(len(arrays["anchors"]))), dtype=float)
+        ax.scatter(
+            *_xy(arrays["anchors"]), s=15 + 4 * n_i, c="tab:blue", label="anchors (size n_i)"
+        )
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=6, loc="upper right")
+    return _save_trial_map(fig, path)
+
+
 def plot_deviation_map(
     probe_points: np.ndarray,
     deviation: np.ndarray,
     path: str | Path,
-    anchors: np.ndarray | None = None,
     boundary: np.ndarray | None = None,
     regions: Sequence[Box] = (),
-    title: str = "",
+    title: str = "teacher-forced deviation e(p)",
 ) -> Path:
-    """e(p) at the (N_probe, d) probes as colour, with anchors (x) and mined boundary (circled)."""
-    fig = Figure(figsize=(5, 4.3))
-    ax = fig.add_subplot()
-    _draw_regions(ax, regions)
-    x, y = _xy(probe_points)
-    sc = ax.scatter(x, y, c=deviation, cmap="viridis", s=28, zorder=2)
-    fig.colorbar(sc, ax=ax, label="e(p)")
-    if anchors is not None and len(anchors):
-        ax.scatter(*_xy(anchors), marker="x", color="black", s=40, zorder=3, label="anchors")
+    """e(p) at the (N_probe, d) probes as colour, the mined boundary circled."""
+    fig, ax = _trial_axes(title, regions)
+    dots = ax.scatter(*_xy(probe_points), c=deviation, cmap="viridis", s=18)
     if boundary is not None and len(boundary):
-        ax.scatter(
-            *_xy(boundary),
-            facecolors="none",
-            edgecolors="red",
-            s=120,
-            zorder=4,
-            label="mined boundary",
-        )
-    _unit_axes(ax, title or "teacher-forced deviation e(p)")
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=7, loc="lower right")
-    return _save(fig, path)
+        ax.scatter(*_xy(boundary), s=60, facecolors="none", edgecolors="tab:red")
+    fig.colorbar(dots, ax=ax, shrink=0.7)
+    return _save_trial_map(fig, path)

@@ -7,7 +7,13 @@ from matplotlib.image import imread
 from analysis.figures import layouts_figure
 from analysis.fit import fit_tradeoff
 from analysis.kstar import k_star_per_budget
-from analysis.plots import plot_deviation_map, plot_kstar_vs_n, plot_layouts, plot_success_vs_k
+from analysis.plots import (
+    plot_anchor_map,
+    plot_deviation_map,
+    plot_kstar_vs_n,
+    plot_layouts,
+    plot_success_vs_k,
+)
 
 REGIONS_2D = [(np.full(2, 0.5 - h), np.full(2, 0.5 + h)) for h in (0.25, 0.354, 0.474)]
 
@@ -59,11 +65,24 @@ def test_deviation_map(tmp_path):
         probes,
         deviation,
         tmp_path / "e.png",
-        anchors=rng.random((6, 2)),
         boundary=boundary,
         regions=REGIONS_2D,
     )
     _png(path)
+
+
+@pytest.mark.parametrize("d", [1, 2, 3])
+def test_anchor_map(tmp_path, d):
+    rng = np.random.default_rng(d)
+    arrays = {
+        "anchors": rng.random((4, d)),
+        "repeats": np.array([3, 1, 2, 5]),
+        "probe_points": rng.random((12, d)),
+        "boundary": rng.random((3, d)),
+        "expansion_points": rng.random((6, d)),
+    }
+    _png(plot_anchor_map(arrays, tmp_path / "anchors.png", REGIONS_2D, title="a trial"))
+    _png(plot_anchor_map({"anchors": rng.random((4, d))}, tmp_path / "only_anchors.png"))
 
 
 def test_docs_layouts_figure_has_every_layout(tmp_path):
