@@ -96,19 +96,3 @@ def noise_aware_allocation(sigma_i, N: int) -> np.ndarray:
 def worst_anchor_error(sigma_i, n_i):
     """max_i sigma_i / sqrt(n_i): the largest standard deviation of an anchor's mean."""
     return float(np.max(np.asarray(sigma_i) / np.sqrt(np.asarray(n_i, dtype=np.float64))))
-
-
-def two_region_split(N: int, d: int, L=(1.0, 1.0), volume=(0.5, 0.5), sigma=(1.0, 1.0)):
-    """(N_core, N_boundary): the budget split between a core and a boundary region.
-
-    Each region r (volume V_r, Lipschitz L_r, noise sigma_r) runs its own trade-off (1), with fill
-    distance c (V_r / K_r)^(1/d). At its own optimum K_r*, its error is
-    E_r* ~ (L_r^d V_r sigma_r^2 / N_r)^(1 / (d + 2)), so the split that minimises the worse of the
-    two equalises them: N_r proportional to L_r^d V_r sigma_r^2. Rounded to integers summing to N
-    with at least one demonstration per region.
-    """
-    weight = np.asarray(L, dtype=np.float64) ** d * np.asarray(volume) * np.asarray(sigma) ** 2
-    if weight.shape != (2,) or (weight <= 0).any():
-        raise ValueError("L, volume, sigma: need two positive values each (core, boundary)")
-    n_core, n_boundary = noise_aware_allocation(np.sqrt(weight), N)
-    return int(n_core), int(n_boundary)

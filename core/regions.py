@@ -25,10 +25,3 @@ def sample_region(i: int, n: int, d: int, rng: np.random.Generator) -> np.ndarra
     """(n, d) points uniform in region S@i."""
     lo, hi = region_bounds(i, d)
     return lo + rng.random((n, d)) * (hi - lo)
-
-
-def in_region(u: np.ndarray, i: int) -> np.ndarray:
-    """(M,) bool: which unit points lie in region S@i."""
-    u = np.asarray(u)
-    lo, hi = region_bounds(i, u.shape[-1])
-    return ((u >= lo) & (u <= hi)).all(axis=-1)

@@ -12,7 +12,6 @@ from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, replace
 
 from orchestrator.cluster import Cluster
-from orchestrator.cohorts import plan_cohorts
 from workers.cohort import run_cohort
 from workers.spec import TrialResult, TrialSpec
 
@@ -99,14 +98,3 @@ def run_cohorts(
     finally:
         for ref in pending:
             ray.cancel(ref, force=True)
-
-
-def run_specs(
-    specs: Sequence[TrialSpec],
-    cluster: Cluster,
-    cohort_size: int | None = None,
-    max_in_flight: int | None = None,
-) -> Iterator[Outcome]:
-    """Every spec, in cohorts sized to the cluster's device; outcomes in completion order."""
-    cohorts = plan_cohorts(specs, cluster.device, cluster.slots, cohort_size)
-    return run_cohorts(cohorts, cluster, max_in_flight)

@@ -18,7 +18,7 @@ SCRIPT = textwrap.dedent(
     import ray
     ray.init(address="local", num_cpus=4, num_gpus=GPUS, include_dashboard=False, log_to_driver=False)
     from orchestrator.cluster import describe
-    from orchestrator.dispatch import run_specs
+    from orchestrator.dispatch import run_cohorts
     from workers.spec import TrialSpec
     cluster = describe(ray, PER_GPU)
     specs = [
@@ -26,7 +26,7 @@ SCRIPT = textwrap.dedent(
                   surrogate={"n_eval": 60000})
         for s in range(8)
     ]
-    out = [{"id": r.trial_id, **r.placement} for r in run_specs(specs, cluster, cohort_size=1)]
+    out = [{"id": r.trial_id, **r.placement} for r in run_cohorts([[s] for s in specs], cluster)]
     print(json.dumps({"device": cluster.device, "slots": cluster.slots, "out": out}))
     """
 )

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.dispatch import TrialFailure, run_cohorts, run_specs
+from orchestrator.dispatch import TrialFailure, run_cohorts
 from orchestrator.ledger import TAG_BEAT, TAG_HOST, TAG_PID
 from orchestrator.sweep import SweepOptions, run_sweep
 from orchestrator.sweepfile import load_sweep
@@ -85,11 +85,11 @@ def _parent_metric(uri: str, sweep: Path, key: str) -> list[float]:
     return [r.data.metrics.get(key) for r in _runs(uri, sweep, role="sweep")]
 
 
-def test_run_specs_yields_every_outcome_and_a_raising_cohort_fails_only_its_trials(ray_cluster):
+def test_run_cohorts_yields_every_outcome_and_a_raising_cohort_fails_only_its_trials(ray_cluster):
     specs = [
         TrialSpec(kind="surrogate", task="surrogate", method="anchor", N=40, K=k) for k in (2, 3, 4)
     ]
-    results = list(run_specs(specs, ray_cluster, cohort_size=1))
+    results = list(run_cohorts([[s] for s in specs], ray_cluster))
     assert sorted(r.trial_id for r in results) == sorted(s.trial_id for s in specs)
     assert all(isinstance(r, TrialResult) for r in results)
     mixed = [specs[0], TrialSpec(task="stack", method="anchor", N=40, K=2)]  # two kinds: it raises

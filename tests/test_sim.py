@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from core.layouts import LAYOUTS, fill_distance, layout
-from core.regions import REGION_FRACTIONS, in_region, region_bounds, sample_region
+from core.regions import REGION_FRACTIONS, region_bounds, sample_region
 from core.stats import wilson_interval
 from core.workspace import extent, to_unit, to_world
 from sim.dataset import Demos, collect, rollout_expert
@@ -166,15 +166,20 @@ def test_partial_reset_touches_only_the_named_worlds():
     assert env.steps[1] == 0 and env.steps[0] == 5
 
 
+def _inside(u: np.ndarray, i: int) -> np.ndarray:
+    lo, hi = region_bounds(i, u.shape[-1])
+    return ((u >= lo) & (u <= hi)).all(axis=-1)
+
+
 def test_regions_have_exact_areas_and_nest():
     for d in (1, 2, 3):
         for i, frac in zip((1, 2, 3), REGION_FRACTIONS):
             lo, hi = region_bounds(i, d)
             assert np.prod(hi - lo) == pytest.approx(frac, rel=1e-12)
         u = sample_region(1, 500, d, np.random.default_rng(0))
-        assert in_region(u, 1).all() and in_region(u, 2).all() and in_region(u, 3).all()
+        assert _inside(u, 1).all() and _inside(u, 2).all() and _inside(u, 3).all()
     u = sample_region(3, 4000, 2, np.random.default_rng(0))
-    assert 0.4 < in_region(u, 2).mean() / 1.0 < 0.7
+    assert 0.4 < _inside(u, 2).mean() / 1.0 < 0.7
 
 
 @pytest.mark.parametrize("name", LAYOUTS)

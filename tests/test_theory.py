@@ -159,27 +159,3 @@ def test_noise_aware_beats_uniform_on_worst_anchor_error():
         for n in (uniform, aware)
     ]
     assert worst[1] < 0.9 * worst[0]
-
-
-def test_two_region_split_hand_value():
-    # Weights L^d V sigma^2 = 1 * 0.5 and 4 * 0.5 at d = 2: one fifth to the core.
-    assert theory.two_region_split(100, 2, L=(1, 2), volume=(0.5, 0.5)) == (20, 80)
-    assert theory.two_region_split(100, 1, L=(1, 1), volume=(0.25, 0.75), sigma=(2, 1)) == (57, 43)
-    with pytest.raises(ValueError):
-        theory.two_region_split(100, 2, L=(1, 0))
-
-
-@pytest.mark.parametrize("d", [1, 2, 3])
-def test_two_region_split_minimises_the_worse_region(d):
-    # Brute force over every integer split: each region at its own optimal K (optimal_rate with
-    # the fill distance of a region of volume V, i.e. L c -> L V^(1/d)).
-    L, V, sigma, N = (1.0, 3.0), (0.6, 0.4), (1.0, 0.5), 200
-
-    def worse(n_core):
-        return max(
-            theory.optimal_rate(n, L[r] * V[r] ** (1 / d), sigma[r], d)
-            for r, n in enumerate((n_core, N - n_core))
-        )
-
-    brute = min(range(1, N), key=worse)
-    assert abs(theory.two_region_split(N, d, L, V, sigma)[0] - brute) <= 1
