@@ -18,6 +18,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from core.regions import REGION_KEYS
+from core.stats import wilson_interval
+from core.workspace import to_world
 from policies import (
     ChunkDataset,
     Ensemble,
@@ -35,10 +38,8 @@ from policies import (
 from sim.dataset import Demos, collect
 from sim.env import ACTION_UNITS, OBS_DIM, OBS_UNITS, ROTATION_ACTIONS, TabletopEnv
 from sim.evaluate import region_conditions, rollout_policy
-from sim.stats import wilson_interval
-from sim.workspace import to_world
 from workers.allocate import Allocation, allocate
-from workers.spec import REGION_KEYS, TrialResult, TrialSpec, cohort_key
+from workers.spec import TrialResult, TrialSpec, cohort_key
 
 CPU_EPISODES, GPU_EPISODES = 16, 200
 """Evaluation episodes per region when the spec leaves it open."""
@@ -224,8 +225,8 @@ def train_stage1(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -> Non
 
 
 def _mine(spec: TrialSpec, e: np.ndarray) -> np.ndarray:
-    """Indices of the k boundary probes: the top-k deviation, or k at random for aca_random."""
-    if spec.method == "aca_random":
+    """Indices of the k boundary probes: the top-k deviation, or k at random."""
+    if spec.method_record.mining == "random":
         return np.random.default_rng(_seed(spec.trial_id, "random-k")).choice(
             spec.N_probe, spec.k, replace=False
         )
@@ -271,9 +272,9 @@ def collect_boundary(trials: Sequence[Trial], device: str, max_worlds: int | Non
 
 def train_stage2(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -> None:
     """Stage 2 on the mined probes and their expansion demos: LoRA residuals on the frozen
-    Stage-1 policies, or full fine-tunes (aca_fullft), one ensemble per kind."""
-    for trainable in ("lora", "all"):
-        group = [t for t in trials if (t.spec.method == "aca_fullft") == (trainable == "all")]
+    Stage-1 policies, or full fine-tunes, one ensemble per kind."""
+    for stage2, trainable in (("lora", "lora"), ("full", "all")):
+        group = [t for t in trials if t.spec.method_record.stage2 == stage2]
         if not group:
             continue
         data = [_dataset([t.probes.subset(t.picked), t.boundary_demos], cfg.horizon) for t in group]

@@ -9,6 +9,8 @@ import numpy as np
 
 REGION_FRACTIONS = (0.25, 0.5, 0.9)
 """Area (volume) fraction of P covered by S@1, S@2, S@3."""
+REGION_KEYS = ("S_1", "S_2", "S_3")
+"""Success-rate keys of S@1, S@2, S@3 ('@' is not allowed in MLflow names)."""
 
 
 def region_bounds(i: int, d: int) -> tuple[np.ndarray, np.ndarray]:
@@ -23,10 +25,3 @@ def sample_region(i: int, n: int, d: int, rng: np.random.Generator) -> np.ndarra
     """(n, d) points uniform in region S@i."""
     lo, hi = region_bounds(i, d)
     return lo + rng.random((n, d)) * (hi - lo)
-
-
-def in_region(u: np.ndarray, i: int) -> np.ndarray:
-    """(M,) bool: which unit points lie in region S@i."""
-    u = np.asarray(u)
-    lo, hi = region_bounds(i, u.shape[-1])
-    return ((u >= lo) & (u <= hi)).all(axis=-1)
