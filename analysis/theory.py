@@ -1,4 +1,4 @@
-"""The coverage–density trade-off as pure functions (DESIGN §1).
+"""The coverage–density trade-off as pure functions (docs/architecture.md).
 
 With K anchors, n_i = N / K noisy demonstrations each (noise sigma) and an L-Lipschitz target,
 the worst-case field error of an order-beta interpolator obeys

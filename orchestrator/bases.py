@@ -49,7 +49,7 @@ BASES: tuple[Base, ...] = (
     ),
     _base(
         "franka_stack",
-        "Panda stack task at the DESIGN defaults (GPU-sized training and evaluation).",
+        "Panda stack task at the default settings (GPU-sized training and evaluation).",
         **_STACK,
     ),
     _base(

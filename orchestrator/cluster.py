@@ -9,11 +9,10 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 
 COHORTS_PER_GPU = 2
-"""Cohort tasks sharing each GPU in a sweep unless --cohorts-per-gpu says otherwise. Two: on an
-H100 the anchor-count sweep (two cohorts) ran 1.23x faster through the whole engine with both
-on the GPU at once than one after the other, since one's host-bound simulation overlaps the
-other's training; peak memory doubled, 9 GB to 18 (bench/README.md). A sweep of one cohort is
-halved to fill both slots, which measured even on an H200 (57.6 s against 56.4 s)."""
+"""Cohort tasks sharing each GPU in a sweep unless --cohorts-per-gpu says otherwise. Two, so that
+one cohort's host-bound simulation overlaps the other's training on the same card, at twice the
+memory (bench/README.md has the measurement). A sweep of one cohort is halved to fill both
+slots."""
 
 
 def check_cohorts_per_gpu(n: int) -> None:

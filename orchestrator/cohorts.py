@@ -1,4 +1,4 @@
-"""Cohorts: which trials a worker runs together on one device (DESIGN §5)."""
+"""Cohorts: which trials a worker runs together on one device (docs/architecture.md: batching)."""
 
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 the LoRA adapter, the action queue and seeding.
 
 Every parameter and normaliser buffer carries the member axis and every linear layer is one
-batched matmul over it, so M policies train and sample as one model (DESIGN §5). A single
+batched matmul over it, so M policies train and sample as one model (docs/architecture.md: batching). A single
 `FlowPolicy` is a one-member stack: the single and the ensemble path run the same code, which is
 why an ensemble member matches the same policy trained alone.
 """

@@ -1,4 +1,4 @@
-# DESIGN §8, ablation: mining (top-k deviation vs random probes) x Stage 2 (residual vs full
+# The experiments of docs/architecture.md, ablation: mining (top-k deviation vs random probes) x Stage 2 (residual vs full
 # fine-tune). The random-probes-with-full-fine-tune corner has no method of its own; 'anchor'
 # (no Stage 2 at all) is the reference row.
 description: Ablation - mining x residual at N = 100, K = 6.

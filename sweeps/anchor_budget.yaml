@@ -1,4 +1,4 @@
-# DESIGN §8, anchor budget: how much of N goes to the anchors (the rest to probes and expansion).
+# The experiments of docs/architecture.md, anchor budget: how much of N goes to the anchors (the rest to probes and expansion).
 description: Anchor budget - N = 100, K = 6, N_A in {50, ..., 100}.
 base: franka_stack
 set:

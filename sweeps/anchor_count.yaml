@@ -1,4 +1,4 @@
-# DESIGN §8, anchor count: the inverted U in K and K* per budget.
+# The experiments of docs/architecture.md, anchor count: the inverted U in K and K* per budget.
 # Stage 1 only ('anchor': all N demonstrations on the K anchors) isolates the coverage-density
 # trade-off the bound speaks about; K = 0 is the diverse baseline, reported beside K*.
 description: Anchor count - K in 0..12, N in {50, 100, 150}, center_rect, Stage 1 only.

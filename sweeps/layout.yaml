@@ -1,4 +1,4 @@
-# DESIGN §8, layout: where the K anchors sit, at a fixed budget.
+# The experiments of docs/architecture.md, layout: where the K anchors sit, at a fixed budget.
 description: Layout - N = 100, K = 6, ACA, four anchor layouts.
 base: franka_stack
 set:

@@ -1,4 +1,4 @@
-# DESIGN §8, main table: the diverse baseline against full ACA, on every task.
+# The experiments of docs/architecture.md, main table: the diverse baseline against full ACA, on every task.
 description: Main table - diverse vs ACA, N in {50, 100, 150}, K = 6 center_rect, every task.
 base: franka_stack
 set:

@@ -1,4 +1,4 @@
-# DESIGN §8, theory check on the analytic surrogate: K* per budget against
+# The experiments of docs/architecture.md, theory check on the analytic surrogate: K* per budget against
 # (L^2 N / sigma^2)^(d / (d + 2)), for d in {1, 2, 3}. 'spread' keeps the fill distance near its
 # K^(-1/d) rate, as the bound assumes; Stage 1 only, as in the bound. sigma = 0.3 puts K* inside
 # the K grid at every d (at sigma = 1 the noise term wins and K* sits at 1-2); err_max is the

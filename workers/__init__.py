@@ -1,1 +1,1 @@
-"""Workers: run one cohort of trials end to end on one device (DESIGN §3-5)."""
+"""Workers: run one cohort of trials end to end on one device (docs/architecture.md)."""

@@ -1,4 +1,4 @@
-"""The simulated trial, run as a cohort on one device (DESIGN §4-5).
+"""The simulated trial, run as a cohort on one device (docs/architecture.md: one trial, batching).
 
 All trials of a cohort share one batched collection per stage, one stacked ensemble per
 training stage and one batched evaluation. Every random stream is derived from the trial's own

@@ -1,6 +1,6 @@
 """TrialSpec and TrialResult: the frozen, validated record of one trial's inputs and outputs.
 
-Names follow DESIGN §2: N, K, N_A, N_probe, N_bd, k. MLflow forbids '@' in names, so the
+Names follow docs/architecture.md's terms: N, K, N_A, N_probe, N_bd, k. MLflow forbids '@' in names, so the
 success rates S@1, S@2, S@3 are spelled S_1, S_2, S_3 in every machine-readable key.
 """
 
@@ -82,7 +82,7 @@ class EvalSettings(_Frozen):
 
 
 class SurrogateSettings(_Frozen):
-    """The analytic surrogate trial (DESIGN §8 theory check)."""
+    """The analytic surrogate trial (the theory check of docs/architecture.md)."""
 
     L: float = Field(1.0, gt=0, description="Lipschitz constant of the target f*")
     estimator: Literal["nearest", "kernel"] = "nearest"

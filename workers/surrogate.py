@@ -5,7 +5,7 @@ A seeded L-Lipschitz target f*: [0, 1]^d -> R stands in for the expert's behavio
 Gaussian); the "policy" is an estimator of f* fitted to the observations:
 
 - nearest: each site's mean observation, extended to every p by its nearest site (the estimator
-  the bound of DESIGN §1 is written for: extrapolation error <= L * fill distance);
+  the bound of docs/architecture.md is written for: extrapolation error <= L * fill distance);
 - kernel: a Nadaraya–Watson smoother over the sites, weighted by their counts (a stable
   interpolator; bandwidth half the median nearest-site spacing).
 
