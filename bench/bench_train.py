@@ -6,8 +6,8 @@
 Each ensemble row times `train_ensemble` with M members (own synthetic dataset and seed each).
 The sequential column is the one-by-one baseline, `train` called per member: it is measured on
 `--sequential-members` members and scaled to M (training time does not depend on the member's
-data), which the JSON records. On CUDA the run is Stage 1 as a trial runs it (STAGE1: 4000
-steps), each step replayed as a CUDA graph in `--matmul` precision; at M = 64 (else the largest
+data), which the JSON records. On CUDA the run is Stage 1's default optimizer run (STAGE1: 4,000
+steps at batch 256; a trial sizes its steps by epochs), each step replayed as a CUDA graph in `--matmul` precision; at M = 64 (else the largest
 M) it adds a row in the other precision and, with --eager, one launched kernel by kernel, all
 in the same run.
 Writes bench/results/train_cpu.json or train_gpu.json.

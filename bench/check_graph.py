@@ -100,7 +100,9 @@ def _train(graph: bool) -> tuple[np.ndarray, list[np.ndarray]]:
     res = train_ensemble(
         cfg, TrainConfig(steps=60, warmup_steps=10), _data(cfg), [0, 1, 2, 3], device="cuda"
     )
-    return res.losses.numpy(), [p.detach().cpu().numpy() for p in res.ensemble.parameters()]
+    return torch.stack(res.losses).numpy(), [
+        p.detach().cpu().numpy() for p in res.ensemble.parameters()
+    ]
 
 
 def _check(name: str, fn) -> dict:
