@@ -1,51 +1,43 @@
 """Flow-matching action-chunk policies, trained as stacked ensembles, with teacher-forced
 deviation scoring and a time-modulated LoRA residual stage. Takes tensors; imports no other
-anchorsweep package than core (the CUDA graph helper the simulation's control step shares)."""
+anchorsweep package than core (the CUDA graph helper the simulation's control step shares).
 
-from policies.checkpoint import load_checkpoint, save_checkpoint
-from policies.config import (
-    RANGE_FLOOR,
-    STAGE1,
-    STAGE2,
-    LoraSpec,
-    PolicyConfig,
-    TrainConfig,
-    steps_for_epochs,
-)
-from policies.data import ChunkDataset
-from policies.model import matmul_precision
-from policies.policy import Ensemble, FlowPolicy
-from policies.scoring import deviation, expansion_sampler, top_k
-from policies.training import (
-    EnsembleTrainResult,
-    TrainResult,
-    ema_weight_at,
-    lr_at,
-    train,
-    train_ensemble,
-)
+The names below load their module on first use (PEP 562), so `policies.config`, which holds the
+recipe's defaults and imports no torch, can be read by the sweep driver without loading torch.
+"""
 
-__all__ = [
-    "RANGE_FLOOR",
-    "STAGE1",
-    "STAGE2",
-    "ChunkDataset",
-    "Ensemble",
-    "EnsembleTrainResult",
-    "FlowPolicy",
-    "LoraSpec",
-    "PolicyConfig",
-    "TrainConfig",
-    "TrainResult",
-    "deviation",
-    "ema_weight_at",
-    "expansion_sampler",
-    "load_checkpoint",
-    "lr_at",
-    "matmul_precision",
-    "save_checkpoint",
-    "steps_for_epochs",
-    "top_k",
-    "train",
-    "train_ensemble",
-]
+from importlib import import_module
+
+_HOME = {
+    "load_checkpoint": "checkpoint",
+    "save_checkpoint": "checkpoint",
+    "RANGE_FLOOR": "config",
+    "STAGE1": "config",
+    "STAGE2": "config",
+    "LoraSpec": "config",
+    "MatmulPrecision": "config",
+    "PolicyConfig": "config",
+    "TrainConfig": "config",
+    "steps_for_epochs": "config",
+    "ChunkDataset": "data",
+    "matmul_precision": "model",
+    "Ensemble": "policy",
+    "FlowPolicy": "policy",
+    "deviation": "scoring",
+    "expansion_sampler": "scoring",
+    "top_k": "scoring",
+    "EnsembleTrainResult": "training",
+    "TrainResult": "training",
+    "ema_weight_at": "training",
+    "lr_at": "training",
+    "train": "training",
+    "train_ensemble": "training",
+}
+
+__all__ = sorted(_HOME)
+
+
+def __getattr__(name: str):
+    if name not in _HOME:
+        raise AttributeError(f"module 'policies' has no attribute {name!r}")
+    return getattr(import_module(f"policies.{_HOME[name]}"), name)

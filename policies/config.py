@@ -7,6 +7,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
+
+MatmulPrecision = Literal["tf32", "fp32"]
+"""CUDA float32 matmul precision: 'tf32' on tensor cores, or 'fp32' (IEEE)."""
 
 RANGE_FLOOR = {
     "m": 1e-2,
@@ -58,9 +62,10 @@ class PolicyConfig:
     """Width of the sinusoidal flow-time embedding."""
     flow_steps: int = 10
     """Euler steps when sampling a chunk."""
-    noise_scale: float = 1.0
-    """Std of the initial noise a chunk is decoded from (1: the training distribution; 0: the
-    flow's deterministic mode-seeking path from the mean)."""
+    noise_scale: float = 0.0
+    """Std of the initial noise a chunk is decoded from (0: the flow's deterministic path from
+    the mean, the default because it is measured best, bench/README.md; 1: the training
+    distribution)."""
     obs_units: tuple[str, ...] = ()
     """Unit of every observation dimension (keys of RANGE_FLOOR); () treats all as '1'."""
     action_units: tuple[str, ...] = ()

@@ -18,10 +18,9 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from policies.config import LoraSpec
+from policies.config import LoraSpec, MatmulPrecision
 
 Trainable = Literal["all", "lora"]
-MatmulPrecision = Literal["tf32", "fp32"]
 
 
 @contextmanager

@@ -8,6 +8,8 @@ imports no other project package. Function-level imports count as much as module
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -68,3 +70,11 @@ def test_rule_catches_a_forbidden_import(tmp_path):
         "import numpy\n\n\ndef f():\n    from sim.env import OBS_DIM\n    return OBS_DIM\n"
     )
     assert forbidden_imports(tmp_path) == ["policies/model.py:5: policies -> sim"]
+
+
+def test_the_driver_loads_no_torch():
+    """Specs, sweep files and the CLI import policies.config for the recipe's defaults, and
+    that module (and the package's lazy names) must not pull torch into the driver."""
+    code = "import sys, orchestrator.cli, workers.spec; print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

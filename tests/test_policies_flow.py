@@ -7,7 +7,8 @@ import torch
 from policies import ChunkDataset, Ensemble, FlowPolicy, PolicyConfig, TrainConfig, train
 from policies.flow_matching import euler_integrate, interpolate, sample_time, target_velocity
 
-SMALL = PolicyConfig(obs_dim=3, horizon=4, hidden=32, depth=2, n_action_steps=3)
+# Sampled with the training noise, so that seeds and generators matter.
+SMALL = PolicyConfig(obs_dim=3, horizon=4, hidden=32, depth=2, n_action_steps=3, noise_scale=1.0)
 
 
 @pytest.fixture(autouse=True)

@@ -6,7 +6,8 @@ import torch
 
 from policies import ChunkDataset, Ensemble, PolicyConfig, deviation, expansion_sampler, top_k
 
-CFG = PolicyConfig(obs_dim=2, horizon=2, n_action_steps=1, hidden=16, depth=1)
+# Sampled with the training noise, so that the seed matters.
+CFG = PolicyConfig(obs_dim=2, horizon=2, n_action_steps=1, hidden=16, depth=1, noise_scale=1.0)
 
 
 @pytest.fixture(autouse=True)

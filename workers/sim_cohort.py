@@ -13,7 +13,7 @@ import time
 from collections import defaultdict
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -22,6 +22,8 @@ from core.regions import REGION_KEYS
 from core.stats import wilson_interval
 from core.workspace import to_world
 from policies import (
+    STAGE1,
+    STAGE2,
     ChunkDataset,
     Ensemble,
     FlowPolicy,
@@ -65,12 +67,18 @@ def policy_config(spec: TrialSpec) -> PolicyConfig:
 
 
 def _stage_config(spec: TrialSpec, stage: int, windows: int) -> TrainConfig:
-    """The TrainConfig of one trial's stage 1 or 2, its length sized by its `windows`."""
+    """The TrainConfig of one trial's stage 1 or 2 (STAGE1 or STAGE2 with the spec's settings),
+    its length sized by its `windows`."""
     t = spec.train
-    epochs, lr = (t.stage1_epochs, t.stage1_lr) if stage == 1 else (t.stage2_epochs, t.stage2_lr)
+    base, epochs, lr = (
+        (STAGE1, t.stage1_epochs, t.stage1_lr)
+        if stage == 1
+        else (STAGE2, t.stage2_epochs, t.stage2_lr)
+    )
     steps = steps_for_epochs(epochs, windows, t.batch_size, t.min_steps)
-    return TrainConfig(
-        steps=steps, lr=lr, warmup_steps=min(t.warmup_steps, steps), batch_size=t.batch_size,
+    warmup = t.warmup_steps if stage == 1 else base.warmup_steps
+    return replace(
+        base, steps=steps, lr=lr, warmup_steps=min(warmup, steps), batch_size=t.batch_size,
         weight_decay=t.weight_decay, ema_decay=t.ema_decay,
     )  # fmt: skip
 

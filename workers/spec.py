@@ -1,7 +1,8 @@
 """TrialSpec and TrialResult: the frozen, validated record of one trial's inputs and outputs.
 
-Names follow docs/architecture.md's terms: N, K, N_A, N_probe, N_bd, k. MLflow forbids '@' in names, so the
-success rates S@1, S@2, S@3 are spelled S_1, S_2, S_3 in every machine-readable key.
+Names follow docs/architecture.md's terms: N, K, N_A, N_probe, N_bd, k. MLflow forbids '@' in
+names, so the success rates S@1, S@2, S@3 are spelled S_1, S_2, S_3 in every machine-readable key.
+The module imports policies.config, which loads no torch, so the driver stays torch-free.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from core.layouts import LAYOUTS
 from core.methods import METHODS, Method, MethodName, method
+from policies.config import STAGE1, STAGE2, LoraSpec, MatmulPrecision, PolicyConfig
 from sim.tasks import TASK_NAMES
 
 LATER_FIELDS = (("train", "matmul"),)
@@ -27,29 +29,36 @@ class _Frozen(BaseModel):
 
 
 class TrainSettings(_Frozen):
-    """Flow-matching policy and its two training stages (policies/ reads these).
+    """Flow-matching policy and its two training stages. Every default but the stage lengths is
+    the policies package's own (policies.config: PolicyConfig, STAGE1, STAGE2), read from there.
 
     Stage lengths are in epochs of the stage's own data (windows seen per window, on average),
     so a larger budget trains as long per demonstration as a small one; `min_steps` keeps a
     tiny dataset's run long enough for its schedule.
     """
 
-    horizon: int = Field(16, ge=1, description="H: actions per predicted chunk")
-    hidden: int = Field(256, ge=8, description="width of the MLP velocity field")
-    depth: int = Field(3, ge=1, description="hidden layers of the velocity field")
+    horizon: int = Field(PolicyConfig.horizon, ge=1, description="H: actions per predicted chunk")
+    hidden: int = Field(PolicyConfig.hidden, ge=8, description="width of the MLP velocity field")
+    depth: int = Field(PolicyConfig.depth, ge=1, description="hidden layers of the velocity field")
     stage1_epochs: float = Field(200, gt=0, description="Stage-1 length, in epochs of its data")
-    stage1_lr: float = Field(1e-3, gt=0, description="Stage-1 peak learning rate")
-    warmup_steps: int = Field(100, ge=0, description="linear warm-up steps of either stage")
-    stage2_epochs: float = Field(100, gt=0, description="Stage-2 length, in epochs of its data")
-    stage2_lr: float = Field(5e-4, gt=0, description="Stage-2 peak learning rate")
-    min_steps: int = Field(500, ge=1, description="fewest optimizer steps of a stage")
-    batch_size: int = Field(256, ge=1)
-    weight_decay: float = Field(1e-4, ge=0, description="AdamW decoupled weight decay")
-    ema_decay: float = Field(
-        0.999, ge=0, lt=1, description="largest decay of the weights' moving average (0: none)"
+    stage1_lr: float = Field(STAGE1.lr, gt=0, description="Stage-1 peak learning rate")
+    warmup_steps: int = Field(
+        STAGE1.warmup_steps, ge=0, description="Stage-1 linear warm-up steps (Stage 2 has none)"
     )
-    # policies.model.MatmulPrecision, spelled here because the driver must not import torch.
-    matmul: Literal["tf32", "fp32"] = Field(
+    stage2_epochs: float = Field(100, gt=0, description="Stage-2 length, in epochs of its data")
+    stage2_lr: float = Field(STAGE2.lr, gt=0, description="Stage-2 peak learning rate")
+    min_steps: int = Field(500, ge=1, description="fewest optimizer steps of a stage")
+    batch_size: int = Field(STAGE1.batch_size, ge=1)
+    weight_decay: float = Field(
+        STAGE1.weight_decay, ge=0, description="AdamW decoupled weight decay"
+    )
+    ema_decay: float = Field(
+        STAGE1.ema_decay,
+        ge=0,
+        lt=1,
+        description="largest decay of the weights' moving average (0: none)",
+    )
+    matmul: MatmulPrecision = Field(
         "fp32", description="CUDA float32 matmul precision of training and sampling (CPU: fp32)"
     )
 
@@ -58,21 +67,27 @@ class DecodeSettings(_Frozen):
     """How an action chunk is sampled, alike in evaluation and in teacher-forced scoring."""
 
     noise_scale: float = Field(
-        0.0, ge=0, description="std of the initial noise (1: as trained; 0: deterministic)"
+        PolicyConfig.noise_scale,
+        ge=0,
+        description="std of the initial noise (0: deterministic; 1: as trained)",
     )
-    flow_steps: int = Field(10, ge=1, description="Euler steps from noise to a chunk")
+    flow_steps: int = Field(
+        PolicyConfig.flow_steps, ge=1, description="Euler steps from noise to a chunk"
+    )
 
 
 class LoraSettings(_Frozen):
-    rank: int = Field(32, ge=1)
-    alpha: float = Field(32.0, gt=0)
+    rank: int = Field(LoraSpec.rank, ge=1)
+    alpha: float = Field(LoraSpec.alpha, gt=0)
 
 
 class EvalSettings(_Frozen):
     episodes_per_region: int | None = Field(
         None, ge=1, description="None: 200 on a GPU, 16 on a CPU (stated in the result)"
     )
-    actions_per_chunk: int = Field(8, ge=1, description="actions executed per predicted chunk")
+    actions_per_chunk: int = Field(
+        PolicyConfig.n_action_steps, ge=1, description="actions executed per predicted chunk"
+    )
     gate_tolerance: float = Field(
         0.1,
         ge=0,
