@@ -8,6 +8,8 @@ imports no other project package. Function-level imports count as much as module
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -68,3 +70,17 @@ def test_rule_catches_a_forbidden_import(tmp_path):
         "import numpy\n\n\ndef f():\n    from sim.env import OBS_DIM\n    return OBS_DIM\n"
     )
     assert forbidden_imports(tmp_path) == ["policies/model.py:5: policies -> sim"]
+
+
+def test_the_driver_imports_no_torch():
+    """Every orchestrator module imported, as a driver imports them: torch loads only in workers."""
+    code = (
+        "import importlib, pkgutil, sys, orchestrator\n"
+        "for m in pkgutil.walk_packages(orchestrator.__path__, 'orchestrator.'):\n"
+        "    if m.name != 'orchestrator.__main__':\n"
+        "        importlib.import_module(m.name)\n"
+        "print('torch' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "False"
