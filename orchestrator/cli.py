@@ -8,12 +8,17 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import sys
 from pathlib import Path
 
+from orchestrator import plan
 from orchestrator.cluster import COHORTS_PER_GPU
+from orchestrator.driver import sigterm_as_interrupt
 from orchestrator.errors import BadInput
+from orchestrator.search import add_search_commands
+from orchestrator.sweep import SweepOptions, run_sweep
+from orchestrator.sweepfile import load_sweep
+from orchestrator.tracking import ARTIFACT_DIR, check_uri, resolve_uri
 
 DEFAULT_PORT = 5000
 
@@ -76,25 +81,17 @@ def _parser() -> argparse.ArgumentParser:
     )
     pl.add_argument("--reports-dir", type=Path, default=Path("reports"), help="default: reports/")
 
-    from orchestrator.search import add_search_commands  # Optuna is imported only from here on
-
     add_search_commands(sub)
     return p
 
 
 def _cmd_expand(args) -> int:
-    from orchestrator.sweepfile import load_sweep
-
     sweep = load_sweep(args.sweep)
     for t in sweep.trials:
         cell = ", ".join(f"{k}={v}" for k, v in t.cell.items())
         print(f"{t.spec.trial_id}  seed={t.spec.seed}  {cell}")
     print(f"{sweep.name}: {len(sweep.trials)} trials, base {sweep.base}", file=sys.stderr)
     return 0
-
-
-def _interrupt(signum, frame) -> None:
-    raise KeyboardInterrupt  # the same orderly stop as Ctrl-C: claims released, run KILLED
 
 
 def _print_summary(summary, uri: str) -> None:
@@ -110,27 +107,21 @@ def _print_summary(summary, uri: str) -> None:
 
 
 def _cmd_sweep(args) -> int:
-    from orchestrator.sweepfile import load_sweep
-    from orchestrator.tracking import check_uri, resolve_uri
-
+    """An interrupt, Ctrl-C or SIGTERM, releases the claims and ends the run KILLED."""
     sweep = load_sweep(args.sweep)  # first: a bad file stops here, before any store or Ray
     uri = resolve_uri(args.tracking_uri)
     check_uri(uri)
-    from orchestrator.sweep import SweepOptions, run_sweep
-
     opts = SweepOptions(
         uri, args.cohort_size, args.max_in_flight, args.num_cpus, args.reports_dir,
         args.cohorts_per_gpu,
     )  # fmt: skip
-    signal.signal(signal.SIGTERM, _interrupt)
-    summary = run_sweep(sweep, opts)
+    with sigterm_as_interrupt():
+        summary = run_sweep(sweep, opts)
     _print_summary(summary, uri)
     return 1 if summary.failures else 0
 
 
 def _cmd_ui(args) -> int:
-    from orchestrator.tracking import ARTIFACT_DIR, check_uri, resolve_uri
-
     uri = resolve_uri(args.tracking_uri)
     check_uri(uri)
     if uri.startswith(("http://", "https://")):
@@ -147,8 +138,6 @@ def _cmd_ui(args) -> int:
 
 
 def _cmd_plan(args) -> int:
-    from orchestrator import plan
-
     try:
         print(plan.main(args.N, str(args.source) if args.source else None, args.reports_dir))
     except ValueError as e:

@@ -6,20 +6,19 @@ and, on this host, its driver process exists; a claim whose owner is not alive i
 driver was killed) and is failed, deleted and rerun. Claims are made just before dispatch and
 then checked: a driver that sees anyone else's live claim or a finished run for the same trial
 drops its own. Two drivers racing for one trial may both drop it (neither proceeds twice) and
-it is claimed again on a later round, after a random pause.
-
-Assumes drivers' clocks agree to well within STALE_S.
+it is claimed again on a later round, after a random pause. Process liveness and the
+heartbeat's timing: orchestrator.driver.
 """
 
 from __future__ import annotations
 
 import os
 import socket
-import threading
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
+from orchestrator.driver import STALE_S, Heartbeat, end_lost_run, process_alive
 from orchestrator.tracking import (
     TAG_ROLE,
     Store,
@@ -31,25 +30,7 @@ from orchestrator.tracking import (
 )
 from workers.spec import TrialSpec
 
-HEARTBEAT_S = 10.0
-STALE_S = 60.0
-"""A parent run whose heartbeat is older than this is a lost driver's."""
 TAG_HOST, TAG_PID, TAG_BEAT = "anchorsweep.host", "anchorsweep.pid", "anchorsweep.heartbeat"
-
-
-def _pid_alive(pid: int) -> bool:
-    """Whether a process exists and is not a zombie (a killed child its parent has not reaped)."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return True
 
 
 def owner_alive(store: Store, run_id: str, now: float) -> bool:
@@ -64,8 +45,7 @@ def owner_alive(store: Store, run_id: str, now: float) -> bool:
         return False
     if now - float(tags.get(TAG_BEAT, 0)) > STALE_S:
         return False
-    same_host = tags.get(TAG_HOST) == socket.gethostname()
-    return not same_host or _pid_alive(int(tags.get(TAG_PID, -1)))
+    return process_alive(tags.get(TAG_HOST), int(tags.get(TAG_PID, -1))) is not False
 
 
 @dataclass
@@ -76,27 +56,24 @@ class Invocation:
     run_id: str
     claims: dict[str, str] = field(default_factory=dict)
     """trial id -> this invocation's RUNNING child run."""
-    _stop: threading.Event = field(default_factory=threading.Event)
+    _heartbeat: Heartbeat = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self._heartbeat = Heartbeat("anchorsweep-heartbeat", self._beat, lambda: (self.run_id,))
 
     @classmethod
     def start(cls, store: Store, run_name: str, tags: dict[str, str]) -> Invocation:
         own = {TAG_ROLE: "sweep", TAG_HOST: socket.gethostname(), TAG_PID: str(os.getpid())}
         own |= {TAG_BEAT: str(time.time()), "git_commit": git_commit()}
         run = store.client.create_run(store.experiment_id, run_name=run_name, tags=tags | own)
-        inv = cls(store, run.info.run_id)
-        threading.Thread(target=inv._beat, name="anchorsweep-heartbeat", daemon=True).start()
-        return inv
+        return cls(store, run.info.run_id)
 
-    def _beat(self) -> None:
-        while not self._stop.wait(HEARTBEAT_S):
-            try:
-                self.store.client.set_tag(self.run_id, TAG_BEAT, str(time.time()))
-            except Exception:  # noqa: BLE001 - a missed beat must not kill the driver
-                pass
+    def _beat(self, run_id: str) -> None:
+        self.store.client.set_tag(run_id, TAG_BEAT, str(time.time()))
 
     def end(self, status: str) -> None:
         """Ends the heartbeat; claims still open (an interrupt) are discarded, then the run ends."""
-        self._stop.set()
+        self._heartbeat.stop()
         for run_id in self.claims.values():
             discard_run(self.store, run_id, "KILLED")
         self.claims.clear()
@@ -142,8 +119,7 @@ def clean(store: Store, ledger: Ledger, rerun: Iterable[str] = ()) -> None:
     for owner in ledger.dead_owners:
         run = store.client.get_run(owner)
         if run.info.status == "RUNNING":
-            store.client.set_tag(owner, "anchorsweep.ended", "driver lost")
-            store.client.set_terminated(owner, "FAILED")
+            end_lost_run(store.client, owner)
 
 
 def claim(inv: Invocation, cohort: list[TrialSpec]) -> list[TrialSpec]:

@@ -3,16 +3,15 @@ report. Rerunning the same command resumes; see orchestrator.ledger for exactly-
 
 from __future__ import annotations
 
-import json
 import random
 import time
 from dataclasses import dataclass
-from datetime import datetime
 from pathlib import Path
 
 from orchestrator.cluster import COHORTS_PER_GPU, Cluster, ray_cluster
 from orchestrator.cohorts import plan_cohorts
 from orchestrator.dispatch import Outcome, TrialFailure, run_cohorts
+from orchestrator.driver import POLL_S, log_specs, stamp
 from orchestrator.ledger import Invocation, claim, clean, read_ledger
 from orchestrator.progress import SweepProgress
 from orchestrator.report import Report, record, write_report
@@ -24,9 +23,6 @@ from orchestrator.tracking import (
     finish_trial_run,
     open_store,
 )
-
-POLL_S = 2.0
-"""How often to look again at trials another live driver holds."""
 
 
 @dataclass(frozen=True)
@@ -60,8 +56,7 @@ def _log_inputs(inv: Invocation, sweep: Sweep) -> None:
     client = inv.store.client
     client.log_param(inv.run_id, "n_trials", len(sweep.trials))
     client.log_text(inv.run_id, sweep.text, "sweep.yaml")
-    lines = (json.dumps({"trial_id": s.trial_id, **s.model_dump(mode="json")}) for s in sweep.specs)
-    client.log_text(inv.run_id, "\n".join(lines) + "\n", "trials.jsonl")
+    log_specs(client, inv.run_id, sweep.specs, "trials.jsonl")
 
 
 def _log(inv: Invocation, outcome: Outcome) -> None:
@@ -126,9 +121,8 @@ def run_sweep(sweep: Sweep, opts: SweepOptions) -> SweepSummary:
     """Runs every trial of the sweep not yet finished in the store, then writes the report."""
     start = time.time()
     store = open_store(opts.tracking_uri, sweep.name)
-    stamp = datetime.now().strftime("%Y-%m-%d %H:%M:%S")
     tags = {"sweep_file": str(sweep.path), "sweep_base": sweep.base}
-    inv = Invocation.start(store, f"{sweep.name} {stamp}", tags)
+    inv = Invocation.start(store, f"{sweep.name} {stamp()}", tags)
     status = "KILLED"  # stays so on KeyboardInterrupt / SIGTERM
     try:
         _log_inputs(inv, sweep)

@@ -19,6 +19,7 @@ from functools import lru_cache
 from pathlib import Path
 
 from orchestrator.artifacts import write_trial_artifacts
+from orchestrator.driver import log_metrics, log_params
 from orchestrator.errors import BadInput
 from workers.spec import TrialResult, TrialSpec
 
@@ -33,8 +34,6 @@ _SCHEMES = ("sqlite", "postgresql", "mysql", "mssql", "http", "https", "file")
 TAG_ROLE = "anchorsweep.role"
 TAG_OWNER = "anchorsweep.owner"
 TAG_ERROR = "anchorsweep.error"
-_BATCH = 1000
-"""MLflow's log_batch limit on entries per call."""
 
 
 @dataclass(frozen=True)
@@ -186,8 +185,6 @@ def trial_runs(store: Store) -> Iterator[TrialRun]:
 
 def create_trial_run(store: Store, spec: TrialSpec, parent_id: str) -> str:
     """A RUNNING child run for one trial, with its tags and every spec field as a param."""
-    from mlflow.entities import Param
-
     tags = {
         TAG_ROLE: "trial",
         TAG_OWNER: parent_id,
@@ -199,9 +196,7 @@ def create_trial_run(store: Store, spec: TrialSpec, parent_id: str) -> str:
         "git_commit": git_commit(),
     }
     run = store.client.create_run(store.experiment_id, run_name=spec.trial_id, tags=tags)
-    params = [Param(k, str(v)) for k, v in spec.flat_params().items()]
-    for i in range(0, len(params), 100):  # MLflow's per-call param limit
-        store.client.log_batch(run.info.run_id, params=params[i : i + 100])
+    log_params(store.client, run.info.run_id, spec.flat_params())
     return run.info.run_id
 
 
@@ -221,10 +216,7 @@ def finish_trial_run(store: Store, run_id: str, result: TrialResult) -> None:
     """Logs a result and only then marks the run FINISHED, so FINISHED means fully logged."""
     from mlflow.entities import RunTag
 
-    metrics = _metrics(result)
-    tags = [RunTag("device", result.device)]
-    for i in range(0, len(metrics), _BATCH):
-        store.client.log_batch(run_id, metrics=metrics[i : i + _BATCH], tags=tags if i == 0 else [])
+    log_metrics(store.client, run_id, _metrics(result), [RunTag("device", result.device)])
     with tempfile.TemporaryDirectory() as tmp:
         write_trial_artifacts(result, Path(tmp))
         store.client.log_artifacts(run_id, tmp)

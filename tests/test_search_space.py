@@ -12,6 +12,7 @@ import pytest
 from optuna.trial import FixedTrial, TrialState
 
 from orchestrator.cli import main
+from orchestrator.driver import driver_alive, driver_id
 from orchestrator.errors import BadInput
 from orchestrator.search import (
     ATTR_DRIVER,
@@ -19,8 +20,6 @@ from orchestrator.search import (
     SearchOptions,
     build_plan,
     check_sampler,
-    driver_alive,
-    driver_id,
     make_sampler,
     open_storage,
     open_study,

@@ -10,7 +10,7 @@ sweep (orchestrator.dispatch), and a trial is told as soon as its last seed arri
 constant liar stands in for the trials still running.
 
 Resumption: the study (in --storage) is the record. A trial carries its driver's identity
-(host, pid, process start time) and a storage heartbeat. On start, and between rounds, RUNNING
+(host, pid, process start time: orchestrator.driver) and a storage heartbeat. On start, and between rounds, RUNNING
 trials of a driver that is gone (same host: its process is dead; another host: no heartbeat for
 STALE_S) are failed and their parameters re-enqueued, so the next ask() runs them again. A study
 remembers the fingerprint of what it searches (space, fixed settings, objective, seeds) and a
@@ -27,13 +27,13 @@ round failed every trial it ran); 2 bad input (one line naming the flag, nothing
 
 The package, one module a job (dependencies point down the list): `cli` (the commands, their
 flags and the summary printed), `loop` (one invocation: the ask-and-tell loop), `report` (K*
-per budget and reports/search_<study>/), `runs` (MLflow bookkeeping), `drivers` (driver
-identity and recovery of lost trials), `storage` (the study as the record: storage, samplers,
+per budget and reports/search_<study>/), `runs` (MLflow bookkeeping), `drivers` (recovery
+of lost drivers' trials), `storage` (the study as the record: storage, samplers,
 opening a study) and `options` (what a search is asked to do, and its plan).
 """
 
 from orchestrator.search.cli import add_search_commands
-from orchestrator.search.drivers import driver_alive, driver_id, recover
+from orchestrator.search.drivers import recover
 from orchestrator.search.options import SearchOptions, build_plan
 from orchestrator.search.report import fit_kstar
 from orchestrator.search.storage import (
@@ -52,8 +52,6 @@ __all__ = [
     "add_search_commands",
     "build_plan",
     "check_sampler",
-    "driver_alive",
-    "driver_id",
     "fit_kstar",
     "make_sampler",
     "open_storage",

@@ -6,16 +6,16 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import sys
-import threading
 from pathlib import Path
 
+from orchestrator.driver import sigterm_as_interrupt
 from orchestrator.errors import BadInput
 from orchestrator.search.loop import SearchSummary, run_search
-from orchestrator.search.options import SearchOptions, _base_name, build_plan, study_name
+from orchestrator.search.options import SearchOptions, base_name, build_plan, study_name
 from orchestrator.search.report import kstar_table
 from orchestrator.search.storage import SAMPLERS, check_sampler, check_storage, redact
+from orchestrator.tracking import check_uri, resolve_uri
 
 DEFAULT_STORAGE = "sqlite:///optuna.db"
 DEFAULT_UI_PORT = 8080
@@ -23,8 +23,6 @@ DEFAULT_UI_PORT = 8080
 
 def options_from_args(args: argparse.Namespace) -> SearchOptions:
     """Every check that can fail, in flag order, before anything is written or started."""
-    from orchestrator.tracking import check_uri, resolve_uri
-
     if args.trials < 1:
         raise BadInput("--trials", "", f"TRIALS = {args.trials} is below 1", "pass --trials 40")
     if args.seeds < 1:
@@ -32,7 +30,7 @@ def options_from_args(args: argparse.Namespace) -> SearchOptions:
     if args.batch is not None and args.batch < 1:
         raise BadInput("--batch", "", f"{args.batch} is below 1", "leave it out for the default")
     check_sampler(args.sampler)
-    base = _base_name(args.task, args.base)
+    base = base_name(args.task, args.base)
     plan = build_plan(
         args.N, base, args.task, args.set, args.objective, args.weights, args.seeds, args.ranks
     )
@@ -70,22 +68,12 @@ def print_summary(s: SearchSummary, opts: SearchOptions) -> None:
     print(f"MLflow: experiment '{s.study}' in {redact(opts.tracking_uri)} (make ui)")
 
 
-def _interrupt(signum, frame) -> None:
-    raise KeyboardInterrupt  # the same orderly stop as Ctrl-C: running trials requeued
-
-
 def cmd_search(args: argparse.Namespace) -> int:
     """Bad input and interrupts propagate to orchestrator.cli.main, which turns them into exit
-    codes 2 and 130 like every other command."""
-    previous = None
-    try:
-        opts = options_from_args(args)
-        if threading.current_thread() is threading.main_thread():
-            previous = signal.signal(signal.SIGTERM, _interrupt)
+    codes 2 and 130 like every other command; running trials are requeued on either."""
+    opts = options_from_args(args)
+    with sigterm_as_interrupt():
         summary = run_search(opts)
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
     print_summary(summary, opts)
     return 0 if summary.reached else 1
 

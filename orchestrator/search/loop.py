@@ -7,7 +7,6 @@ re-enqueued."""
 from __future__ import annotations
 
 import sys
-import threading
 import time
 import warnings
 from collections.abc import Iterator
@@ -17,33 +16,36 @@ from typing import Any
 
 import numpy as np
 
-from orchestrator.search.drivers import _tell_failed, driver_id, recover
+from orchestrator.cluster import ray_cluster
+from orchestrator.cohorts import plan_cohorts
+from orchestrator.dispatch import TrialFailure, run_cohorts
+from orchestrator.driver import POLL_S, Heartbeat, driver_id
+from orchestrator.progress import SweepProgress
+from orchestrator.search.drivers import recover, tell_failed
 from orchestrator.search.options import SearchOptions
 from orchestrator.search.report import BudgetRow, write_search_report
 from orchestrator.search.runs import (
-    _create_trial_run,
-    _end_trial_run,
-    _finish_trial_run,
-    _start_parent,
+    create_trial_run,
+    end_trial_run,
+    finish_trial_run,
     reconcile_runs,
+    start_parent,
 )
 from orchestrator.search.storage import (
     ATTR_DRIVER,
     ATTR_ERROR,
     ATTR_PER_SEED,
     ATTR_RUN,
-    HEARTBEAT_S,
     METRIC_KEYS,
-    _count,
-    _requeue,
+    count_trials,
     open_storage,
     open_study,
     redact,
+    requeue,
 )
 from orchestrator.search_space import Split
-
-POLL_S = 2.0
-"""How often to look again while other live drivers hold the trials still missing."""
+from orchestrator.tracking import open_store
+from workers.cohort import cohort_capacity
 
 HELD = ("COMPLETE", "RUNNING")
 """States that count towards --trials while a round asks (RUNNING ones may still fail)."""
@@ -77,8 +79,6 @@ class _Search:
     """One invocation's ask-and-tell loop; the study stays the record of everything."""
 
     def __init__(self, opts: SearchOptions, study, storage, store, parent: str, cluster, me: str):
-        from workers.cohort import cohort_capacity
-
         self.opts, self.study, self.storage, self.store = opts, study, storage, store
         self.parent, self.cluster, self.me = parent, cluster, me
         kind = str(opts.plan.fixed.get("kind", "sim"))
@@ -95,18 +95,11 @@ class _Search:
         self.bar = None
         self._round = (0, 0)
         """(ran, failed) when the current round began."""
-        self._stop = threading.Event()
-        threading.Thread(
-            target=self._beat, name="anchorsweep-search-heartbeat", daemon=True
-        ).start()
-
-    def _beat(self) -> None:
-        while not self._stop.wait(HEARTBEAT_S):
-            for p in list(self.pending.values()):
-                try:
-                    self.storage.record_heartbeat(p.storage_id)
-                except Exception:  # noqa: BLE001 - a missed beat must not kill the driver
-                    pass
+        self._heartbeat = Heartbeat(
+            "anchorsweep-search-heartbeat",
+            storage.record_heartbeat,
+            lambda: [p.storage_id for p in list(self.pending.values())],
+        )
 
     def _ask(self) -> list:
         """Asks one trial; returns its specs that must run (none when all are known)."""
@@ -127,9 +120,9 @@ class _Search:
         try:
             specs = self.opts.plan.specs(split)
         except ValidationError as e:  # a bug of the space, not of this trial's luck
-            _tell_failed(self.study, trial.number)
+            tell_failed(self.study, trial.number)
             raise RuntimeError(f"search space produced an invalid split {split}: {e}") from e
-        run_id = _create_trial_run(self.store, self.parent, self.opts, trial, specs, self.me)
+        run_id = create_trial_run(self.store, self.parent, self.opts, trial, specs, self.me)
         trial.set_user_attr(ATTR_RUN, run_id)
         p = _Pending(trial, storage_id, split, specs, run_id)
         self.pending[trial.number] = p
@@ -149,18 +142,14 @@ class _Search:
     def _cohorts(self) -> Iterator[list]:
         """Cohorts asked just in time: run_cohorts pulls one only when a slot frees, so every
         ask sees every result told so far."""
-        from orchestrator.cohorts import plan_cohorts
-
         while True:
-            missing = self.opts.trials - _count(self.study, *HELD)
+            missing = self.opts.trials - count_trials(self.study, *HELD)
             if missing <= 0 or self._failing():
                 return
             todo = [spec for _ in range(min(missing, self.batch)) for spec in self._ask()]
             yield from plan_cohorts(todo, self.cluster.device, 1, self.capacity)
 
     def _on_outcome(self, outcome) -> None:
-        from orchestrator.dispatch import TrialFailure
-
         for number in self.waiting.pop(outcome.trial_id, []):
             p = self.pending.get(number)
             if p is None:
@@ -187,9 +176,9 @@ class _Search:
             p.trial.set_user_attr(ATTR_PER_SEED, rows)
             self.study.tell(p.trial, value)
         except (ValueError, UpdateFinishedTrialError):  # another driver took it for lost
-            _end_trial_run(self.store, p.run_id, "FAILED", "failed by another driver meanwhile")
+            end_trial_run(self.store, p.run_id, "FAILED", "failed by another driver meanwhile")
             return
-        _finish_trial_run(self.store, p.run_id, value, means)
+        finish_trial_run(self.store, p.run_id, value, means)
         self.ran += 1
         self._progress()
 
@@ -200,8 +189,8 @@ class _Search:
             p.trial.set_user_attr(ATTR_ERROR, error[:500])
         except Exception:  # noqa: BLE001 - already finished elsewhere
             pass
-        _tell_failed(self.study, p.trial.number)
-        _end_trial_run(self.store, p.run_id, "FAILED", error)
+        tell_failed(self.study, p.trial.number)
+        end_trial_run(self.store, p.run_id, "FAILED", error)
         self.failed += 1
         self._progress()
 
@@ -212,20 +201,18 @@ class _Search:
 
     def _progress(self) -> None:
         if self.bar is not None:
-            self.bar.set(_count(self.study, "COMPLETE"), self.failed)
+            self.bar.set(count_trials(self.study, "COMPLETE"), self.failed)
 
     def run(self, bar) -> bool:
         """Rounds until the study holds TRIALS finished trials; False when a round's every
         trial failed (rerunning would fail them again)."""
-        from orchestrator.dispatch import run_cohorts
-
         self.bar = bar
         while True:
             lost = recover(self.study, self.me)
             if lost:
                 self.lost += lost
                 print(f"re-enqueued lost trials {lost}", file=sys.stderr, flush=True)
-            complete, held = _count(self.study, "COMPLETE"), _count(self.study, *HELD)
+            complete, held = count_trials(self.study, "COMPLETE"), count_trials(self.study, *HELD)
             bar.set(complete, self.failed)
             if complete >= self.opts.trials:
                 return True
@@ -240,12 +227,12 @@ class _Search:
 
     def close(self) -> None:
         """Stops the heartbeat; trials still running (an interrupt) are failed and requeued."""
-        self._stop.set()
+        self._heartbeat.stop()
         for p in list(self.pending.values()):
             del self.pending[p.trial.number]
-            if _tell_failed(self.study, p.trial.number):
-                _requeue(self.study, p.trial)
-            _end_trial_run(self.store, p.run_id, "KILLED", "interrupted; parameters re-enqueued")
+            if tell_failed(self.study, p.trial.number):
+                requeue(self.study, p.trial)
+            end_trial_run(self.store, p.run_id, "KILLED", "interrupted; parameters re-enqueued")
 
 
 @dataclass(frozen=True)
@@ -269,22 +256,18 @@ def run_search(opts: SearchOptions) -> SearchSummary:
     """Creates or resumes the study and runs it until it holds opts.trials finished trials."""
     import optuna
 
-    from orchestrator.cluster import ray_cluster
-    from orchestrator.progress import SweepProgress
-    from orchestrator.tracking import open_store
-
     start = time.time()
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     storage = open_storage(opts.storage)
     study = open_study(opts, storage)  # a refused study stops here, before MLflow and Ray
     store = open_store(opts.tracking_uri, opts.study)
     me = driver_id()
-    done = _count(study, "COMPLETE")
+    done = count_trials(study, "COMPLETE")
     print(
         f"study '{opts.study}' in {redact(opts.storage)}: {done} of {opts.trials} trials finished",
         flush=True,
     )
-    parent = _start_parent(store, opts, me)
+    parent = start_parent(store, opts, me)
     status, search = "KILLED", None  # stays KILLED on KeyboardInterrupt / SIGTERM
     try:
         reconcile_runs(store, study, me)
@@ -298,7 +281,7 @@ def run_search(opts: SearchOptions) -> SearchSummary:
         status = "FINISHED" if reached else "FAILED"
         wall = time.time() - start
         store.client.log_metric(parent, "wall_s", wall)
-        finished = _count(study, "COMPLETE")
+        finished = count_trials(study, "COMPLETE")
         return SearchSummary(
             opts.study,
             finished,

@@ -10,7 +10,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from core.layouts import LAYOUTS
 from core.methods import method as method_record
+from orchestrator.bases import BASE_NAMES, get_base
 from orchestrator.errors import BadInput
 from orchestrator.search_space import (
     OBJECTIVES,
@@ -21,6 +23,8 @@ from orchestrator.search_space import (
     SearchSpace,
     merge,
 )
+from orchestrator.sweepfile import SPEC_KEYS
+from workers.spec import TASK_NAMES
 
 
 @dataclass(frozen=True)
@@ -45,10 +49,9 @@ def study_name(base: str, task: str, N: int) -> str:
     return f"{base}-{task}-N{N}"
 
 
-def _base_name(task: str, base: str | None) -> str:
-    from orchestrator.bases import BASE_NAMES, get_base
-    from workers.spec import TASK_NAMES
-
+def base_name(task: str, base: str | None) -> str:
+    """The named base a search runs (--base, else the task's default); BadInput if it cannot
+    run the task."""
     tasks = (*TASK_NAMES, "surrogate")
     if task not in tasks:
         raise BadInput("--task", "", f"unknown task {task!r}", f"use one of {', '.join(tasks)}")
@@ -65,8 +68,6 @@ def _base_name(task: str, base: str | None) -> str:
 
 def _parse_set(item: str) -> tuple[str, Any]:
     import yaml
-
-    from orchestrator.sweepfile import SPEC_KEYS
 
     key, sep, text = item.partition("=")
     key = key.strip()
@@ -122,9 +123,6 @@ def build_plan(
     """The plan a study searches: the base's fields, the task and --set values held fixed."""
     from optuna.trial import FixedTrial
     from pydantic import ValidationError
-
-    from core.layouts import LAYOUTS
-    from orchestrator.bases import get_base
 
     fields = {k: v for k, v in get_base(base).items() if k not in SEARCHED}
     fields["task"] = task

@@ -14,8 +14,10 @@ from typing import Any
 
 import numpy as np
 
+from analysis.kstar import k_star_for_budget, smooth_peak
+from analysis.theory import k_star
 from orchestrator.search.options import SearchOptions
-from orchestrator.search.storage import ATTR_FAMILY, ATTR_N, METRIC_KEYS, _count
+from orchestrator.search.storage import ATTR_FAMILY, ATTR_N, METRIC_KEYS, count_trials
 from orchestrator.search_space import SEARCHED, SearchPlan
 
 
@@ -42,8 +44,6 @@ def fit_kstar(K, values, n_boot: int = 500, seed: int = 0) -> tuple[float, tuple
     """K* from the trials: the vertex of a quadratic in log K fitted to the profile (the best
     value found at each K, the other parameters at their best) around its peak, as the grid's
     smoothed K* (analysis.kstar.smooth_peak); a 95 % interval from resampling the trials."""
-    from analysis.kstar import smooth_peak
-
     K, values = np.asarray(K, dtype=np.int64), np.asarray(values, dtype=np.float64)
 
     def peak(idx: np.ndarray) -> float:
@@ -75,8 +75,6 @@ def _comparable_fields(plan: SearchPlan) -> dict[str, Any]:
 def grid_kstar(reports_dir: Path, plan: SearchPlan, N: int):
     """(sweep name, KStar) of the first sweep report holding >= 3 K values at N with the search's
     fixed settings, on the search's objective; None if there is none."""
-    from analysis.kstar import k_star_for_budget
-
     fixed = _comparable_fields(plan)
     for path in sorted(Path(reports_dir).glob("*/results.jsonl")):
         if path.parent.name.startswith("search_"):
@@ -99,8 +97,6 @@ def grid_kstar(reports_dir: Path, plan: SearchPlan, N: int):
 def _theory(plan: SearchPlan) -> float:
     """The bound's K* (analysis.theory, C = c = 1) for the surrogate, whose L and sigma are
     known; NaN for sim trials, whose L is not."""
-    from analysis.theory import k_star
-
     f = plan.fixed
     if f.get("kind") != "surrogate":
         return float("nan")
@@ -258,7 +254,7 @@ def write_search_report(study, opts: SearchOptions, storage) -> tuple[Path, list
         f"# Search `{opts.study}`",
         f"Objective `{plan.objective.name}` (weights S@1..S@3 = "
         f"{', '.join(f'{w:.3g}' for w in plan.objective.weights)}) over seeds {list(plan.seeds)}; "
-        f"space fingerprint `{plan.fingerprint()}`; {_count(study, 'COMPLETE')} finished trials.",
+        f"space fingerprint `{plan.fingerprint()}`; {count_trials(study, 'COMPLETE')} finished trials.",
         "## K* per budget",
         kstar_table(rows),
         "K* fit over K: the vertex of a quadratic in log K fitted to the best objective found at "
@@ -269,7 +265,7 @@ def write_search_report(study, opts: SearchOptions, storage) -> tuple[Path, list
     ]
     if rows:
         text.append("![K*](kstar.png)")
-    if _count(study, "COMPLETE"):
+    if count_trials(study, "COMPLETE"):
         text += ["## Best trial", _best_table(study)]
         _write_trials_csv(study, folder / "trials.csv")
     if rows:

@@ -7,20 +7,24 @@ from __future__ import annotations
 
 import json
 import time
-from datetime import datetime
 
-from orchestrator.search.drivers import driver_alive
+from orchestrator.driver import (
+    driver_alive,
+    end_lost_run,
+    log_metrics,
+    log_params,
+    log_specs,
+    stamp,
+)
 from orchestrator.search.options import SearchOptions
 from orchestrator.search.storage import ATTR_DRIVER, ATTR_ERROR, ATTR_FP, METRIC_KEYS, redact
+from orchestrator.tracking import TAG_ERROR, TAG_ROLE, git_commit
 
 TAG_STUDY, TAG_NUMBER = "optuna.study", "optuna.trial_number"
 ROLE_PARENT, ROLE_TRIAL = "search", "search_trial"
 
 
-def _start_parent(store, opts: SearchOptions, me: str) -> str:
-    from orchestrator.tracking import TAG_ROLE, git_commit
-
-    stamp = datetime.now().strftime("%Y-%m-%d %H:%M:%S")
+def start_parent(store, opts: SearchOptions, me: str) -> str:
     tags = {TAG_ROLE: ROLE_PARENT, TAG_STUDY: opts.study, ATTR_DRIVER: me}
     tags |= {
         "optuna.storage": redact(opts.storage),
@@ -28,16 +32,12 @@ def _start_parent(store, opts: SearchOptions, me: str) -> str:
         "git_commit": git_commit(),
     }
     tags |= {"trials_target": str(opts.trials), ATTR_FP: opts.plan.fingerprint()}
-    run = store.client.create_run(store.experiment_id, run_name=f"search {stamp}", tags=tags)
+    run = store.client.create_run(store.experiment_id, run_name=f"search {stamp()}", tags=tags)
     store.client.log_text(run.info.run_id, json.dumps(opts.plan.describe(), indent=1), "plan.json")
     return run.info.run_id
 
 
-def _create_trial_run(store, parent: str, opts: SearchOptions, trial, specs, me: str) -> str:
-    from mlflow.entities import Param
-
-    from orchestrator.tracking import TAG_ROLE
-
+def create_trial_run(store, parent: str, opts: SearchOptions, trial, specs, me: str) -> str:
     tags = {TAG_ROLE: ROLE_TRIAL, "mlflow.parentRunId": parent, TAG_STUDY: opts.study}
     tags |= {TAG_NUMBER: str(trial.number), ATTR_DRIVER: me}
     tags["trial_ids"] = ",".join(s.trial_id for s in specs)
@@ -47,29 +47,21 @@ def _create_trial_run(store, parent: str, opts: SearchOptions, trial, specs, me:
     params = {k: v for k, v in specs[0].flat_params().items() if k != "seed"}
     params |= {"seeds": ",".join(str(s.seed) for s in specs), "objective": opts.plan.objective.name}
     params |= {f"optuna.{k}": v for k, v in trial.params.items()}
-    entries = [Param(k, str(v)) for k, v in params.items()]
-    for i in range(0, len(entries), 100):  # MLflow's per-call param limit
-        store.client.log_batch(run.info.run_id, params=entries[i : i + 100])
-    # The resolved specs, written before the trial runs (what reran it needs to reproduce).
-    lines = "".join(
-        json.dumps({"trial_id": s.trial_id, **s.model_dump(mode="json")}) + "\n" for s in specs
-    )
-    store.client.log_text(run.info.run_id, lines, "specs.jsonl")
+    log_params(store.client, run.info.run_id, params)
+    log_specs(store.client, run.info.run_id, specs, "specs.jsonl")
     return run.info.run_id
 
 
-def _finish_trial_run(store, run_id: str, value: float, means: dict[str, float]) -> None:
+def finish_trial_run(store, run_id: str, value: float, means: dict[str, float]) -> None:
     from mlflow.entities import Metric
 
     now = int(time.time() * 1000)
     metrics = [Metric("value", value, now, 0)] + [Metric(k, v, now, 0) for k, v in means.items()]
-    store.client.log_batch(run_id, metrics=metrics)
+    log_metrics(store.client, run_id, metrics)
     store.client.set_terminated(run_id, "FINISHED")
 
 
-def _end_trial_run(store, run_id: str, status: str, error: str) -> None:
-    from orchestrator.tracking import TAG_ERROR
-
+def end_trial_run(store, run_id: str, status: str, error: str) -> None:
     store.client.set_tag(run_id, TAG_ERROR, error[:500])
     store.client.set_terminated(run_id, status)
 
@@ -78,8 +70,6 @@ def reconcile_runs(store, study, me: str) -> None:
     """Ends the runs that lost drivers left RUNNING, from what the study holds: a COMPLETE
     trial's run gets its values and FINISHED, any other finished trial's run FAILED."""
     from optuna.trial import TrialState
-
-    from orchestrator.tracking import TAG_ROLE
 
     runs = store.client.search_runs(
         [store.experiment_id], "attributes.status = 'RUNNING'", max_results=5000
@@ -93,13 +83,12 @@ def reconcile_runs(store, study, me: str) -> None:
         if tags.get(TAG_ROLE) == ROLE_PARENT:
             # Another host's parent run may be alive: only a dead process here is known lost.
             if owner and driver_alive(owner) is False:
-                store.client.set_tag(run_id, "anchorsweep.ended", "driver lost")
-                store.client.set_terminated(run_id, "FAILED")
+                end_lost_run(store.client, run_id)
             continue
         t = trials.get(int(tags.get(TAG_NUMBER, -1)))
         if t is None or t.state == TrialState.RUNNING:
             continue  # recover() fails it first
         if t.state == TrialState.COMPLETE:
-            _finish_trial_run(store, run_id, t.value, {k: t.user_attrs[k] for k in METRIC_KEYS})
+            finish_trial_run(store, run_id, t.value, {k: t.user_attrs[k] for k in METRIC_KEYS})
         else:
-            _end_trial_run(store, run_id, "FAILED", t.user_attrs.get(ATTR_ERROR, "driver lost"))
+            end_trial_run(store, run_id, "FAILED", t.user_attrs.get(ATTR_ERROR, "driver lost"))

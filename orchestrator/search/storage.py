@@ -12,15 +12,12 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+from orchestrator.driver import HEARTBEAT_S, STALE_S
 from orchestrator.errors import BadInput
 from orchestrator.search.options import SearchOptions
 from orchestrator.search_space import differences
 
 SAMPLERS = ("tpe", "gp", "cmaes")
-HEARTBEAT_S = 10
-"""Seconds between a driver's storage heartbeats for its running trials."""
-STALE_S = 60
-"""A trial without a heartbeat for this long belongs to a lost driver (on another host)."""
 
 ATTR_FP, ATTR_PLAN, ATTR_FAMILY = (
     "anchorsweep.fingerprint",
@@ -83,7 +80,7 @@ def check_storage(url: str, flag: str = "--storage") -> None:
 
 
 @contextmanager
-def _no_experimental_warnings() -> Iterator[None]:
+def no_experimental_warnings() -> Iterator[None]:
     """Heartbeats and fail_stale_trials are marked experimental; the driver relies on them
     knowingly, so their warnings would only clutter the progress bar."""
     from optuna.exceptions import ExperimentalWarning
@@ -103,13 +100,13 @@ def open_storage(url: str):
         engine = {"pool_pre_ping": True, "connect_args": {"connect_timeout": 5}}
     for attempt in range(3):
         try:
-            with _no_experimental_warnings():
+            with no_experimental_warnings():
                 return RDBStorage(
                     url,
                     engine_kwargs=engine,
                     heartbeat_interval=HEARTBEAT_S,
                     grace_period=STALE_S,
-                    heartbeat_stale_trial_callback=_requeue,
+                    heartbeat_stale_trial_callback=requeue,
                 )
         except (IntegrityError, ProgrammingError):
             # Two drivers creating the schema of a fresh database at once: one wins the
@@ -138,7 +135,7 @@ def make_sampler(name: str, seed: int):
     own way (CMA-ES samples the categorical layout independently)."""
     import optuna
 
-    with _no_experimental_warnings():
+    with no_experimental_warnings():
         if name == "tpe":
             return optuna.samplers.TPESampler(multivariate=True, constant_liar=True, seed=seed)
         if name == "gp":
@@ -187,13 +184,13 @@ def open_study(opts: SearchOptions, storage):
     return study
 
 
-def _count(study, *states: str) -> int:
+def count_trials(study, *states: str) -> int:
     """Trials in the named states ('COMPLETE', 'RUNNING', ...)."""
     from optuna.trial import TrialState
 
     return len(study.get_trials(deepcopy=False, states=tuple(TrialState[s] for s in states)))
 
 
-def _requeue(study, trial) -> None:
+def requeue(study, trial) -> None:
     """Puts a lost trial's parameters back in the queue: the next ask() runs them again."""
     study.enqueue_trial(dict(trial.params), user_attrs={ATTR_RETRY_OF: trial.number})

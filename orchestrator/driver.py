@@ -1,0 +1,156 @@
+"""What every driver, sweep or search, does the same way: who it is and whether another driver
+still lives, the heartbeat that says it does, how often it looks again at work others hold,
+MLflow writes batched to the store's per-call limits, the resolved-spec record, the end of a
+lost driver's parent run, and SIGTERM taken as Ctrl-C.
+
+A driver on this host is alive while its process is (checked by pid and, where recorded, by
+the process start time, so a recycled pid does not pass); one on another host is alive while
+its heartbeat is younger than STALE_S. Assumes drivers' clocks agree to well within STALE_S.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import threading
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from datetime import datetime
+from pathlib import Path
+
+from workers.spec import TrialSpec
+
+HEARTBEAT_S = 10
+"""Seconds between a driver's heartbeats (whole seconds: Optuna's storage takes an int)."""
+STALE_S = 60
+"""A driver whose last heartbeat is older than this is lost."""
+POLL_S = 2.0
+"""How often to look again while other live drivers hold the work still missing."""
+PARAMS_PER_CALL = 100
+"""MLflow's log_batch limit on params per call."""
+ENTRIES_PER_CALL = 1000
+"""MLflow's log_batch limit on entries per call."""
+TAG_ENDED = "anchorsweep.ended"
+"""Why a parent run was ended by a driver other than its own."""
+
+
+def proc_stat(pid: int) -> tuple[str, str] | None:
+    """(state, start time in clock ticks) of a process, from /proc; None if it has no entry."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return fields[0], fields[19]
+
+
+def driver_id() -> str:
+    """host:pid:start-ticks of this process."""
+    pid = os.getpid()
+    stat = proc_stat(pid)
+    return f"{socket.gethostname()}:{pid}:{stat[1] if stat else ''}"
+
+
+def process_alive(host: str | None, pid: int, started: str = "") -> bool | None:
+    """Whether the process lives; None where it cannot be checked from here (another host's,
+    or no pid recorded): heartbeats decide there."""
+    if host != socket.gethostname() or pid < 1:
+        return None
+    stat = proc_stat(pid)
+    if stat is not None:
+        return stat[0] != "Z" and (not started or stat[1] == started)  # a zombie is dead
+    if Path("/proc/self/stat").exists():
+        return False
+    try:  # no /proc (macOS): the pid alone
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass
+    return True
+
+
+def driver_alive(driver: str) -> bool | None:
+    """process_alive for a driver_id."""
+    host, pid, started = driver.rsplit(":", 2)
+    return process_alive(host, int(pid), started)
+
+
+class Heartbeat:
+    """A daemon thread that calls beat(target) for each of targets() every HEARTBEAT_S until
+    stopped. A beat that raises is skipped: a missed beat must not kill the driver, and
+    STALE_S leaves room for several."""
+
+    def __init__(
+        self, name: str, beat: Callable[[object], object], targets: Callable[[], Iterable]
+    ):
+        self._beat, self._targets = beat, targets
+        self._stop = threading.Event()
+        threading.Thread(target=self._run, name=name, daemon=True).start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(HEARTBEAT_S):
+            for target in list(self._targets()):
+                try:
+                    self._beat(target)
+                except Exception:  # noqa: BLE001 - see the class docstring
+                    pass
+
+    def stop(self) -> None:
+        self._stop.set()
+
+
+def stamp() -> str:
+    """Now, as parent run names carry it."""
+    return datetime.now().strftime("%Y-%m-%d %H:%M:%S")
+
+
+def log_params(client, run_id: str, params: Mapping[str, object]) -> None:
+    """Every param, as text, in as many log_batch calls as MLflow's limit needs."""
+    # mlflow takes seconds to import; commands that never log (expand, plan) do not pay it.
+    from mlflow.entities import Param
+
+    entries = [Param(k, str(v)) for k, v in params.items()]
+    for i in range(0, len(entries), PARAMS_PER_CALL):
+        client.log_batch(run_id, params=entries[i : i + PARAMS_PER_CALL])
+
+
+def log_metrics(client, run_id: str, metrics: Sequence, tags: Sequence = ()) -> None:
+    """mlflow Metric entries in as many log_batch calls as MLflow's limit needs; the tags go
+    with the first."""
+    for i in range(0, len(metrics), ENTRIES_PER_CALL):
+        batch = metrics[i : i + ENTRIES_PER_CALL]
+        client.log_batch(run_id, metrics=batch, tags=list(tags) if i == 0 else [])
+
+
+def log_specs(client, run_id: str, specs: Iterable[TrialSpec], name: str) -> None:
+    """The resolved specs as a JSON-lines artifact, one {"trial_id", **fields} object a line:
+    what a rerun needs to reproduce the trials, written before they run."""
+    lines = (json.dumps({"trial_id": s.trial_id, **s.model_dump(mode="json")}) for s in specs)
+    client.log_text(run_id, "".join(line + "\n" for line in lines), name)
+
+
+def end_lost_run(client, run_id: str) -> None:
+    """Ends the parent run of a driver known to be lost."""
+    client.set_tag(run_id, TAG_ENDED, "driver lost")
+    client.set_terminated(run_id, "FAILED")
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
+@contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM raises KeyboardInterrupt while inside, so a terminated driver stops in the same
+    orderly way as one stopped with Ctrl-C; signals reach only the main thread, so elsewhere
+    this does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
