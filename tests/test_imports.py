@@ -72,9 +72,16 @@ def test_rule_catches_a_forbidden_import(tmp_path):
     assert forbidden_imports(tmp_path) == ["policies/model.py:5: policies -> sim"]
 
 
-def test_the_driver_loads_no_torch():
-    """Specs, sweep files and the CLI import policies.config for the recipe's defaults, and
-    that module (and the package's lazy names) must not pull torch into the driver."""
-    code = "import sys, orchestrator.cli, workers.spec; print('torch' in sys.modules)"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+def test_the_driver_imports_no_torch():
+    """Every orchestrator module imported, as a driver imports them: torch loads only in workers
+    (workers.spec reads the recipe's defaults from policies.config, which must stay torch-free)."""
+    code = (
+        "import importlib, pkgutil, sys, orchestrator\n"
+        "for m in pkgutil.walk_packages(orchestrator.__path__, 'orchestrator.'):\n"
+        "    if m.name != 'orchestrator.__main__':\n"
+        "        importlib.import_module(m.name)\n"
+        "print('torch' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False"
