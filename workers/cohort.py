@@ -35,6 +35,8 @@ def run_cohort(specs: Sequence[TrialSpec], device: str | None = None) -> list[Tr
     if len(kinds) != 1:
         raise ValueError(f"kind: a cohort holds one kind of trial, got {sorted(kinds)}")
     device = pick_device(device)
+    # The trial modules load torch (and the simulator); here, not at the top, because the driver
+    # imports this module for cohort_capacity and must stay torch-free.
     if kinds == {"surrogate"}:
         from workers.surrogate import run_surrogate_cohort
 
@@ -47,6 +49,7 @@ def run_cohort(specs: Sequence[TrialSpec], device: str | None = None) -> list[Tr
 def run_naive(spec: TrialSpec, device: str | None = None) -> TrialResult:
     """One trial alone, every episode simulated one at a time (the benchmark's baseline)."""
     device = pick_device(device)
+    # Deferred for the same reason as in run_cohort.
     if spec.kind == "surrogate":
         from workers.surrogate import run_surrogate_cohort
 
