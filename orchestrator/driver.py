@@ -154,3 +154,13 @@ def sigterm_as_interrupt() -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+def with_installed_driver(url: str) -> str:
+    """A database URL with the installed PostgreSQL driver named: 'postgresql://' means
+    SQLAlchemy's default driver, which may not be the one installed (psycopg2)."""
+    return (
+        "postgresql+psycopg2://" + url.removeprefix("postgresql://")
+        if url.startswith("postgresql://")
+        else url
+    )

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import difflib
 import itertools
+import math
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -34,6 +35,31 @@ from orchestrator.errors import BadInput
 from workers.spec import TrialSpec
 
 TOP_KEYS = ("name", "description", "base", "set", "axes", "zip", "seeds")
+MAX_TRIALS = 100_000
+"""The most trials one sweep file may expand to: a bigger grid is counted and refused before a
+single spec is built (expanding 10^9 would take hours and grow without bound)."""
+
+
+class _DuplicateKey(Exception):
+    def __init__(self, key: object, first: int, again: int) -> None:
+        self.key, self.first, self.again = key, first, again
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """YAML's safe loader, refusing a key given twice in one mapping (YAML keeps the last one
+    silently, so a sweep would run what its author did not write)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen: dict[object, int] = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            line = key_node.start_mark.line + 1
+            if key in seen:
+                raise _DuplicateKey(key, seen[key], line)
+            seen[key] = line
+        return super().construct_mapping(node, deep=deep)
+
+
 _NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
 
 
@@ -82,6 +108,20 @@ def _spec_keys() -> dict[str, type[BaseModel] | None]:
 SPEC_KEYS = _spec_keys()
 
 
+def _field(key: str):
+    """The pydantic FieldInfo of a TrialSpec key, dotted keys included."""
+    head, _, sub = key.partition(".")
+    info = TrialSpec.model_fields[head]
+    return SPEC_KEYS[head].model_fields[sub] if sub else info
+
+
+def _takes_bool(key: str) -> bool:
+    """Whether the field's type admits a boolean (YAML reads yes/no/true/false as booleans,
+    which pydantic would otherwise take as 1 and 0)."""
+    ann = _field(key).annotation
+    return ann is bool or bool in getattr(ann, "__args__", ())
+
+
 class _Reader:
     """Validates one file's structure; every error names this file."""
 
@@ -104,6 +144,14 @@ class _Reader:
             raise self.fail(f"{section}.{key}", "not a TrialSpec field", hint)
         return key
 
+    def value(self, section: str, key: str, v: Any) -> Any:
+        if isinstance(v, bool) and not _takes_bool(key):
+            raise self.fail(
+                f"{section}.{key}", f"{str(v).lower()} is a boolean, not a value for {key}",
+                "write a number or a name (quote it if it reads as yes/no/true/false)",
+            )  # fmt: skip
+        return v
+
     def flat_mapping(self, section: str, value: Any) -> dict[str, Any]:
         """A mapping of overrides, nested settings flattened to dotted keys."""
         if not isinstance(value, Mapping):
@@ -117,6 +165,8 @@ class _Reader:
             key = self.check_key(section, key)
             if SPEC_KEYS[key] is not None and isinstance(v, Mapping):
                 out.update(self.flat_mapping(section, {f"{key}.{k}": x for k, x in v.items()}))
+            elif section == "set":
+                out[key] = self.value(section, key, v)
             else:
                 out[key] = v
         return out
@@ -135,6 +185,7 @@ class _Reader:
                     "axis values must be scalars",
                     "sweep nested settings by dotted keys, e.g. 'train.stage1_epochs'",
                 )
+            self.value(section, key, v)
         return values
 
     def seeds(self, value: Any) -> list[int]:
@@ -159,9 +210,20 @@ class _Reader:
 def _read_yaml(path: Path, r: _Reader) -> tuple[str, dict[str, Any]]:
     if not path.is_file():
         raise r.fail("", "no such sweep file", "check the path (sweeps live in sweeps/)")
-    text = path.read_text()
+    raw = path.read_bytes()
     try:
-        data = yaml.safe_load(text)
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise r.fail(
+            "", f"not UTF-8 text (byte 0x{raw[e.start]:02x} at offset {e.start})",
+            "save the file as UTF-8",
+        ) from None  # fmt: skip
+    try:
+        data = yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
+    except _DuplicateKey as e:
+        raise r.fail(
+            str(e.key), f"given twice in one mapping (lines {e.first} and {e.again})", "keep one"
+        ) from None
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         line = f" at line {mark.line + 1}" if mark else ""
@@ -220,10 +282,22 @@ def _flatten(nested: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
+_TYPE_FIX = {
+    "int_parsing": "write a whole number",
+    "int_from_float": "write a whole number",
+    "float_parsing": "write a number",
+    "int_type": "write a whole number",
+    "float_type": "write a number",
+}
+"""The fix to suggest for pydantic's type errors, by error type."""
+
+
 def _validation_error(e: ValidationError) -> tuple[str, str]:
     """(key, problem) from pydantic's first error; TrialSpec's own checks start with 'key: '."""
     err = e.errors()[0]
     msg = str(err["msg"]).removeprefix("Value error, ")
+    if err["type"] in _TYPE_FIX:
+        msg = f"{msg}, got {err['input']!r}; {_TYPE_FIX[err['type']]}"
     if err["loc"]:
         return ".".join(str(p) for p in err["loc"]), msg
     head, sep, rest = msg.partition(": ")
@@ -291,7 +365,15 @@ def load_sweep(path: str | Path) -> Sweep:
     for key in swept:
         if key in overrides or swept.count(key) > 1:
             raise r.fail(key, "is given more than once (in 'set', 'axes' or 'zip')", "keep one")
-    trials = _expand(r, base_fields | overrides, groups, r.seeds(data.get("seeds")))
+    seeds = r.seeds(data.get("seeds"))
+    count = math.prod(len(rows) for _, rows in groups) * len(seeds)
+    if count > MAX_TRIALS:
+        raise r.fail(
+            ",".join(swept) or "seeds",
+            f"the grid expands to {count:,} trials, over the limit of {MAX_TRIALS:,}",
+            "split it into several sweep files or sweep fewer values",
+        )
+    trials = _expand(r, base_fields | overrides, groups, seeds)
     desc = str(data.get("description") or "")
     return Sweep(name, path, base, desc, text, tuple(trials), tuple(keys for keys, _ in groups))
 

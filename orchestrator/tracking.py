@@ -19,7 +19,7 @@ from functools import lru_cache
 from pathlib import Path
 
 from orchestrator.artifacts import write_trial_artifacts
-from orchestrator.driver import log_metrics, log_params
+from orchestrator.driver import log_metrics, log_params, with_installed_driver
 from orchestrator.errors import BadInput
 from workers.spec import TrialResult, TrialSpec
 
@@ -58,8 +58,9 @@ class TrialRun:
 
 
 def resolve_uri(flag: str | None) -> str:
-    """--tracking-uri, else MLFLOW_TRACKING_URI, else the local SQLite default."""
-    return flag or os.environ.get("MLFLOW_TRACKING_URI") or DEFAULT_URI
+    """--tracking-uri, else MLFLOW_TRACKING_URI, else the local SQLite default (a plain
+    postgresql:// URL gets the installed driver)."""
+    return with_installed_driver(flag or os.environ.get("MLFLOW_TRACKING_URI") or DEFAULT_URI)
 
 
 def check_uri(uri: str) -> None:

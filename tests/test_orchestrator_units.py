@@ -16,16 +16,19 @@ import pytest
 from orchestrator.cli import main
 from orchestrator.cluster import Cluster
 from orchestrator.cohorts import plan_cohorts
+from orchestrator.driver import with_installed_driver
 from orchestrator.ledger import TAG_BEAT, TAG_HOST, TAG_PID, Invocation, claim, clean, read_ledger
 from orchestrator.report import record, write_report
 from orchestrator.sweepfile import load_sweep
 from orchestrator.tracking import (
     TAG_ERROR,
     TAG_ROLE,
+    check_uri,
     create_trial_run,
     fail_trial_run,
     finish_trial_run,
     open_store,
+    resolve_uri,
     trial_runs,
 )
 from workers.spec import TrialResult, TrialSpec
@@ -283,6 +286,16 @@ def test_bad_flags_and_uris_are_one_line_and_exit_2(tmp_path, capsys, monkeypatc
         capsys, ["sweep", smoke, "--tracking-uri", "sqlite:///no/such/dir/m.db"]
     )
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_plain_postgresql_url_gets_the_installed_driver(monkeypatch):
+    assert with_installed_driver("postgresql://u@h:5432/db") == "postgresql+psycopg2://u@h:5432/db"
+    for url in ("postgresql+psycopg2://u@h/db", "sqlite:///m.db", "http://127.0.0.1:5000"):
+        assert with_installed_driver(url) == url
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", "postgresql://postgres@127.0.0.1:5432/test")
+    uri = resolve_uri(None)
+    assert uri.startswith("postgresql+psycopg2://")
+    check_uri(uri)  # the local PostgreSQL: connects, so no error
 
 
 def test_expand_lists_trials_and_writes_nothing(tmp_path, capsys, monkeypatch):

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from orchestrator import sweepfile
 from orchestrator.bases import BASE_NAMES, get_base
 from orchestrator.errors import BadInput
 from orchestrator.sweepfile import expand, load_sweep
@@ -128,6 +129,11 @@ BAD = {
         "remove the duplicate",
     ),
     "yaml syntax": ("base: surrogate\naxes: {N: [1\n", "", "invalid YAML"),
+    "duplicate key": ("base: surrogate\naxes:\n  N: [10]\n  N: [20]\n", "'N'", "lines 3 and 4"),
+    "duplicate key under set": ("base: surrogate\nset:\n  K: 2\n  K: 3\n", "'K'", "keep one"),
+    "boolean number": ("base: surrogate\nset: {N: true}\n", "set.N", "boolean"),
+    "boolean on an axis": ("base: surrogate\naxes: {sigma: [0.5, no]}\n", "axes.sigma", "quote"),
+    "word for a number": ("base: surrogate\naxes: {N: [forty]}\n", "'N'", "write a whole number"),
     "not a mapping": ("- base\n", "", "YAML mapping"),
 }
 
@@ -142,6 +148,30 @@ def test_bad_files_name_the_file_the_key_and_the_fix(tmp_path, case):
     assert "\n" not in message
     assert message.startswith(str(path))
     assert key in message and fix in message
+
+
+def test_non_utf8_bytes_are_one_line(tmp_path):
+    path = tmp_path / "latin1.yaml"
+    path.write_bytes("base: surrogate\ndescription: caf\u00e9\n".encode("latin-1"))
+    with pytest.raises(BadInput, match=r"not UTF-8 text \(byte 0xe9 at offset 32\); save the file"):
+        expand(path)
+
+
+def test_a_grid_past_the_cap_is_counted_and_refused_before_any_spec(tmp_path, monkeypatch):
+    """10^9 trials: refused at once with the count, not after hours of building specs."""
+    axes = "\n".join(f"  {k}: [{', '.join(str(v) for v in range(1, 1001))}]" for k in ("K", "N"))
+    path = _write(
+        tmp_path,
+        f"base: surrogate\naxes:\n{axes}\n  sigma: [{', '.join(str(0.001 * i) for i in range(1, 1001))}]\n",
+        "big.yaml",
+    )
+
+    def no_spec_built(*args, **kwargs):
+        raise AssertionError("a spec was built")
+
+    monkeypatch.setattr(sweepfile, "_expand", no_spec_built)
+    with pytest.raises(BadInput, match="1,000,000,000 trials, over the limit of 100,000"):
+        expand(path)
 
 
 def test_a_missing_file_is_bad_input(tmp_path):

@@ -107,6 +107,10 @@ class SurrogateSettings(_Frozen):
     n_eval: int = Field(2048, ge=16, description="dense evaluation points")
 
 
+def _whole(x: Any) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
 class TrialSpec(_Frozen):
     """Every input of one trial. Budget fields left out are filled from N and the method."""
 
@@ -136,8 +140,8 @@ class TrialSpec(_Frozen):
     def _fill_budget(cls, values: Any) -> Any:
         """Derives the split when omitted: Stage-1 methods spend all N on anchors; ACA keeps
         20 % for probes and 10 % for boundary expansion, and mines k = N_probe // 3."""
-        if not isinstance(values, dict) or "N" not in values:
-            return values
+        if not isinstance(values, dict) or not _whole(values.get("N")):
+            return values  # no N, or not a number: the field's own check says which
         v = dict(values)
         n, name = int(v["N"]), v.get("method", "aca")
         m = METHODS.get(name) if isinstance(name, str) else None

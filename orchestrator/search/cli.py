@@ -9,7 +9,7 @@ import os
 import sys
 from pathlib import Path
 
-from orchestrator.driver import sigterm_as_interrupt
+from orchestrator.driver import sigterm_as_interrupt, with_installed_driver
 from orchestrator.errors import BadInput
 from orchestrator.search.loop import SearchSummary, run_search
 from orchestrator.search.options import SearchOptions, base_name, build_plan, study_name
@@ -34,6 +34,7 @@ def options_from_args(args: argparse.Namespace) -> SearchOptions:
     plan = build_plan(
         args.N, base, args.task, args.set, args.objective, args.weights, args.seeds, args.ranks
     )
+    args.storage = with_installed_driver(args.storage)
     check_storage(args.storage)
     uri = resolve_uri(args.tracking_uri)
     check_uri(uri)
@@ -81,6 +82,7 @@ def cmd_search(args: argparse.Namespace) -> int:
 def cmd_optuna_ui(args: argparse.Namespace) -> int:
     """Serves optuna-dashboard for the storage on 127.0.0.1 (replaces this process)."""
     try:
+        args.storage = with_installed_driver(args.storage)
         check_storage(args.storage)
     except BadInput as e:
         print(f"error: {e}", file=sys.stderr)
