@@ -1,6 +1,10 @@
-"""The live progress bar: trials done (of the whole sweep), failed, elapsed and ETA."""
+"""The live progress bar: trials done (of the whole sweep), failed, elapsed and ETA; where
+stderr is no terminal (a log file, a scheduler), a plain line instead, at most every
+LOG_EVERY_S seconds and at the end."""
 
 from __future__ import annotations
+
+import time
 
 from rich.console import Console
 from rich.progress import (
@@ -11,6 +15,8 @@ from rich.progress import (
     TimeElapsedColumn,
     TimeRemainingColumn,
 )
+
+LOG_EVERY_S = 10.0
 
 
 class SweepProgress:
@@ -30,17 +36,42 @@ class SweepProgress:
             console=console or Console(stderr=True),
         )
         self._task = self._bar.add_task(name, total=total, failed=0, note="")
+        self._plain = not self._bar.console.is_terminal
+        self._start = self._last_line = time.monotonic()
 
     def __enter__(self) -> SweepProgress:
-        self._bar.start()
+        if not self._plain:
+            self._bar.start()
         return self
 
     def __exit__(self, *exc) -> None:
-        self._bar.stop()
+        if self._plain:
+            self._line()
+        else:
+            self._bar.stop()
 
     def set(self, done: int, failed: int, note: str = "") -> None:
         self._bar.update(self._task, completed=done + failed, failed=failed, note=note)
+        self._tick()
 
     def advance(self, failed: bool) -> None:
         fields = self._bar.tasks[0].fields
         self._bar.update(self._task, advance=1, failed=fields["failed"] + int(failed))
+        self._tick()
+
+    def _tick(self) -> None:
+        task = self._bar.tasks[0]
+        if self._plain and (
+            task.completed >= task.total or time.monotonic() - self._last_line >= LOG_EVERY_S
+        ):
+            self._line()
+
+    def _line(self) -> None:
+        task, now = self._bar.tasks[0], time.monotonic()
+        self._last_line = now
+        note = f", {task.fields['note']}" if task.fields["note"] else ""
+        self._bar.console.print(
+            f"{task.description}: {task.completed:.0f} of {task.total:.0f} trials "
+            f"({task.fields['failed']} failed), {now - self._start:.0f} s{note}",
+            highlight=False,
+        )

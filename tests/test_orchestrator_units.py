@@ -3,6 +3,7 @@ report tables, and the CLI's bad-input contract."""
 
 from __future__ import annotations
 
+import io
 import os
 import socket
 import subprocess
@@ -12,7 +13,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rich.console import Console
 
+from orchestrator import progress
 from orchestrator.cli import main
 from orchestrator.cluster import Cluster
 from orchestrator.cohorts import plan_cohorts
@@ -323,3 +326,17 @@ def test_methods_sit_side_by_side_without_what_the_method_decides(tmp_path):
     zipped_budget = "base: surrogate\nset: {N: 100, K: 6}\nzip: [{N_A: [60, 80, 100], method: [aca, aca, anchor]}]\n"
     md = _report_of(tmp_path, zipped_budget)
     assert "| N_A | aca | anchor |" in md and "| 60 | 0.500 | - |" in md
+
+
+def test_progress_prints_plain_lines_where_stderr_is_no_terminal(monkeypatch):
+    """A log file gets a line every LOG_EVERY_S seconds and one at the end, not a silent bar."""
+    out = io.StringIO()
+    console = Console(file=out, force_terminal=False, width=200)
+    monkeypatch.setattr(progress, "LOG_EVERY_S", 0.0)
+    with progress.SweepProgress("demo", 3, console=console) as bar:
+        bar.set(1, 0, note="1 resumed")
+        bar.advance(failed=False)
+        bar.advance(failed=True)
+    lines = out.getvalue().strip().splitlines()
+    assert lines[0] == "demo: 1 of 3 trials (0 failed), 0 s, 1 resumed"
+    assert lines[-1].startswith("demo: 3 of 3 trials (1 failed)") and len(lines) == 4
