@@ -16,9 +16,10 @@ from orchestrator.cluster import COHORTS_PER_GPU
 from orchestrator.driver import sigterm_as_interrupt
 from orchestrator.errors import BadInput
 from orchestrator.search import add_search_commands
+from orchestrator.search.storage import redact
 from orchestrator.sweep import SweepOptions, run_sweep
 from orchestrator.sweepfile import load_sweep
-from orchestrator.tracking import ARTIFACT_DIR, check_uri, resolve_uri
+from orchestrator.tracking import ARTIFACT_DIR, DEFAULT_URI, check_uri, resolve_uri
 
 DEFAULT_PORT = 5000
 
@@ -102,7 +103,12 @@ def _print_summary(summary, uri: str) -> None:
     for f in summary.failures[:5]:
         print(f"  failed {f.trial_id}: {f.error}")
     print(f"Report: {summary.report.folder / 'summary.md'}")
-    where = uri if uri.startswith("http") else f"make ui (http://127.0.0.1:{DEFAULT_PORT})"
+    if uri.startswith("http"):
+        where = uri
+    elif uri == DEFAULT_URI:
+        where = f"make ui (http://127.0.0.1:{DEFAULT_PORT})"
+    else:
+        where = f"python -m orchestrator ui --tracking-uri '{redact(uri)}' (http://127.0.0.1:{DEFAULT_PORT})"
     print(f"Dashboard: {where}, experiment '{summary.name}'")
 
 

@@ -203,7 +203,7 @@ def kstar_section(sweep: Sweep, rs: Sequence[Record], folder: Path) -> tuple[lis
                 plot_kstar_vs_n(kstars, folder / f"kstar_vs_N_{name}.png", d, fit)
                 slope, se = loglog_slope([k.N for k in kstars], [k.k_smooth for k in kstars])
                 text.append(
-                    f"- {_slug(cell)}, {metric}: log K* / log N slope {slope_text(slope, se)} "
+                    f"- {_slug(cell)}, {metric}: log K* / log N slope of the smoothed K* {slope_text(slope, se)} "
                     f"against the theory's d/(d+2) = {theory_slope(d):.2f}"
                 )
     return rows, "\n".join(text)

@@ -230,7 +230,8 @@ def test_report_tables_cover_regions_methods_ablations_and_k_star(tmp_path):
     assert "| 40 | 2 | anchor | 2 |" in md
     assert "random probes" in md and "full fine-tune" not in md
     # Two budgets: a slope through two points, said so instead of "± nan".
-    assert "log K* / log N slope" in md and "(two budgets, no standard error)" in md
+    assert "log K* / log N slope of the smoothed K*" in md
+    assert "(two budgets, no standard error)" in md
     assert "nan" not in md.split("## K* per budget")[1]
     best = {
         (r["method"], r["N"]): r["K_best"] for r in report.kstar_rows if r["metric"] == "S_mean"
@@ -340,3 +341,24 @@ def test_progress_prints_plain_lines_where_stderr_is_no_terminal(monkeypatch):
     lines = out.getvalue().strip().splitlines()
     assert lines[0] == "demo: 1 of 3 trials (0 failed), 0 s, 1 resumed"
     assert lines[-1].startswith("demo: 3 of 3 trials (1 failed)") and len(lines) == 4
+
+
+def test_the_last_line_opens_the_store_the_sweep_used(capsys, tmp_path):
+    from types import SimpleNamespace
+
+    from orchestrator.cli import _print_summary
+
+    report = SimpleNamespace(markdown="", folder=tmp_path)
+    summary = SimpleNamespace(name="s", ran=1, failures=[], total=1, wall_s=1.0, report=report)
+    for uri, shown in (
+        ("sqlite:///mlflow.db", "make ui"),
+        ("sqlite:///other/m.db", "python -m orchestrator ui --tracking-uri 'sqlite:///other/m.db'"),
+        (
+            "postgresql+psycopg2://u:secret@h/db",
+            "--tracking-uri 'postgresql+psycopg2://u:***@h/db'",
+        ),
+        ("http://127.0.0.1:5001", "Dashboard: http://127.0.0.1:5001"),
+    ):
+        _print_summary(summary, uri)
+        last = capsys.readouterr().out.strip().splitlines()[-1]
+        assert shown in last and "secret" not in last, last
