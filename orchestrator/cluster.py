@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -82,10 +84,15 @@ def ray_cluster(num_cpus: int | None = None, cohorts_per_gpu: int = 1) -> Iterat
         yield describe(ray, cohorts_per_gpu)
         return
     quiet = {"logging_level": logging.WARNING, "log_to_driver": False}
+    # ray.init installs its own SIGTERM handler, which exits at once; the driver's handler (an
+    # orderly stop: claims released, the parent run KILLED) is put back over it.
+    handler = signal.getsignal(signal.SIGTERM)
     if address:
         ray.init(address=address, **quiet)
     else:
         ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, **quiet)
+    if handler is not None and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, handler)
     try:
         yield describe(ray, cohorts_per_gpu)
     finally:

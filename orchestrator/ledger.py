@@ -72,9 +72,16 @@ class Invocation:
         self.store.client.set_tag(run_id, TAG_BEAT, str(time.time()))
 
     def end(self, status: str) -> None:
-        """Ends the heartbeat; claims still open (an interrupt) are discarded, then the run ends."""
+        """Ends the heartbeat; claims still open (an interrupt) are discarded, then the run ends.
+        The store is asked too: an interrupt inside claim() can land after a run was created and
+        before this invocation knew its id."""
         self._heartbeat.stop()
-        for run_id in self.claims.values():
+        mine = {
+            r.run_id
+            for r in trial_runs(self.store)
+            if r.owner == self.run_id and r.status == "RUNNING"
+        }
+        for run_id in mine | set(self.claims.values()):
             discard_run(self.store, run_id, "KILLED")
         self.claims.clear()
         self.store.client.set_terminated(self.run_id, status)

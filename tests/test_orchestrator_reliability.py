@@ -249,6 +249,26 @@ def test_sigkill_of_the_driver_then_rerun_runs_only_the_missing_trials(
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_sigterm_and_sigint_stop_the_driver_in_order(tmp_path, tracking_uri, ray_cluster, sig):
+    """What a cluster scheduler or `docker stop` (SIGTERM) and Ctrl-C (SIGINT) do mid-sweep:
+    exit 130, the parent run KILLED, no run left RUNNING; a rerun completes each trial once."""
+    sweep = _sweep(tmp_path, 12, n_eval=20_000)
+    first = _driver(tmp_path, sweep, tracking_uri, ray_cluster, "--cohort-size", "1")
+    _wait_finished(tracking_uri, sweep, 2, first)
+    first.send_signal(sig)
+    rc = first.wait(timeout=120)
+    log = (tmp_path / "driver.log").read_text()
+    assert rc == 130, log[-3000:]
+    assert "rerun the same command to resume" in log
+    assert [r.info.status for r in _runs(tracking_uri, sweep, role="sweep")] == ["KILLED"]
+    assert [r for r in _runs(tracking_uri, sweep) if r.info.status == "RUNNING"] == []
+    second = run_sweep(load_sweep(sweep), SweepOptions(tracking_uri, reports_dir=tmp_path))
+    assert second.failures == ()
+    assert_each_trial_exactly_once(tracking_uri, sweep)
+
+
+@pytest.mark.slow
 def test_two_concurrent_invocations_never_duplicate_a_trial(tmp_path, tracking_uri, ray_cluster):
     sweep = _sweep(tmp_path, 12, n_eval=5_000)
     open_store(tracking_uri, load_sweep(sweep).name)  # the store exists, as on any second run
