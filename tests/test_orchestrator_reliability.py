@@ -69,11 +69,20 @@ def assert_each_trial_exactly_once(uri: str, sweep: Path) -> list:
     return runs
 
 
+def _sigint_as_at_a_terminal() -> None:
+    # A test run started in the background inherits SIGINT ignored (POSIX shells ignore it for
+    # background jobs); the driver under test must get Ctrl-C as a user at a terminal does.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _driver(tmp_path, sweep, uri, cluster, *flags, log="driver.log") -> subprocess.Popen:
     env = {**os.environ, "RAY_ADDRESS": cluster.address}
     cmd = [sys.executable, "-m", "orchestrator", "sweep", str(sweep), "--tracking-uri", uri, *flags]
     out = open(tmp_path / log, "w")  # noqa: SIM115 - closed when the process is reaped
-    return subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=out, stderr=subprocess.STDOUT)
+    return subprocess.Popen(
+        cmd, cwd=tmp_path, env=env, stdout=out, stderr=subprocess.STDOUT,
+        preexec_fn=_sigint_as_at_a_terminal,
+    )  # fmt: skip
 
 
 def _finish(proc: subprocess.Popen, tmp_path: Path, log="driver.log", timeout=240) -> None:
