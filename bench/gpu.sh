@@ -7,7 +7,7 @@
 #      report under bench/results/<sweep>_gpu/), each timed into bench/results/steps_gpu.txt;
 #      arguments follow the name with ':' for spaces (sweeps/anchor_count.yaml:--cohorts-per-gpu:2).
 # GPU utilisation and memory are sampled every 2 s into bench/results/gpu_util_gpu.log, and
-# everything lands in bench/results/gpu_campaign.tgz (and in $OUT on the lent machine).
+# everything lands in bench/results/gpu_campaign.tgz (and in $OUT when that is set).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-python3}
@@ -17,8 +17,8 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | 
 nvidia-smi --query-gpu=timestamp,utilization.gpu,memory.used --format=csv,nounits -l 2 > "$R/gpu_util_gpu.log" 2>&1 &
 mon=$!
 stamp() { echo "== $(date +%T) $*"; }
-# CHECK_GRAPH=0 skips the check (about 2 minutes with the cold kernel compile) when device time
-# is short and an earlier campaign on the same versions passed it.
+# CHECK_GRAPH=0 skips the check (about 2 minutes with the cold kernel compile) when an earlier
+# campaign on the same package versions passed it.
 if [[ ${CHECK_GRAPH:-1} == 1 ]]; then
     stamp check_graph
     $PY -m bench.check_graph
