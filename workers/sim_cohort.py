@@ -144,7 +144,7 @@ def _gate(metrics: dict[str, float], expert: float, tolerance: float) -> dict[st
     """The credibility gate: a policy that trails the expert on its own training conditions by
     more than `tolerance` is under-trained, whatever its held-out success says."""
     flag = metrics["S_train"] < expert - tolerance
-    return {"expert_train": float(expert), "under_trained": float(flag)}
+    return {"expert_train": expert, "under_trained": float(flag)}
 
 
 def _collect(specs, conditions_unit, tag, device, max_worlds) -> list[Demos | None]:
@@ -192,7 +192,6 @@ class Trial:
     boundary_demos: Demos | None = None
     curves: dict[str, list[float]] = field(default_factory=dict)
     artifacts: dict[str, np.ndarray] = field(default_factory=dict)
-    metrics: dict[str, float] = field(default_factory=dict)
 
     @property
     def training_conditions(self) -> np.ndarray:
@@ -307,10 +306,10 @@ def evaluate_trials(
     whose members share a LoRA spec are evaluated as one ensemble. `policies` (one ensemble per
     LoRA spec, in first-appearance order) replaces the trials' own, e.g. decoded otherwise."""
     out: list[dict[str, float]] = [{} for _ in trials]
-    specs = {}
+    by_lora: dict = {}
     for i, t in enumerate(trials):
-        specs.setdefault(t.policy.lora, []).append(i)
-    for j, idx in enumerate(specs.values()):
+        by_lora.setdefault(t.policy.lora, []).append(i)
+    for j, idx in enumerate(by_lora.values()):
         group = [trials[i] for i in idx]
         ens = policies[j] if policies else Ensemble.stack([t.policy for t in group])
         found = _evaluate(
@@ -318,11 +317,8 @@ def evaluate_trials(
             max_worlds,
         )  # fmt: skip
         for i, t, metrics in zip(idx, group, found, strict=True):
-            first = t.anchor_demos.attempts
-            out[i] = {
-                **metrics,
-                **_gate(metrics, len(first) / first.sum(), t.spec.eval.gate_tolerance),
-            }
+            expert = _success_rate(t.anchor_demos.attempts)
+            out[i] = {**metrics, **_gate(metrics, expert, t.spec.eval.gate_tolerance)}
     return out
 
 
@@ -332,13 +328,15 @@ def episodes_per_region(spec: TrialSpec, device: str) -> int:
     )
 
 
+def _success_rate(attempts: np.ndarray) -> float:
+    """The expert's success per attempt: demonstrations over the collections they took."""
+    return float(len(attempts) / attempts.sum())
+
+
 def _demo_stats(t: Trial) -> dict[str, float]:
     parts = [d for d in (t.anchor_demos, t.probes, t.boundary_demos) if d is not None]
     attempts = np.concatenate([d.attempts for d in parts])
-    return {
-        "demo_attempts": float(attempts.sum()),
-        "expert_success": float(len(attempts) / attempts.sum()),
-    }
+    return {"demo_attempts": float(attempts.sum()), "expert_success": _success_rate(attempts)}
 
 
 PHASE_LISTENERS: list[Callable[[str, float, float], None]] = []
