@@ -8,7 +8,7 @@ On-disk format (`Demos.save`, numpy .npz, readable without this project):
     placed      (M, d) float64   where the object was really put (nominal plus reset jitter)
     success     (M,) bool
     attempts    (M,) int64       collections it took (failed demos are recollected)
-    meta        0-d str          JSON: task, sigma, seed, backend, control_hz, obs_layout
+    meta        0-d str          JSON: task, backend, control_hz, embodiment, obs_layout
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import torch
 
 from core.workspace import check_conditions, extent
 from sim.env import OBS_DIM, OBS_LAYOUT, ControlStep, TabletopEnv
-from sim.expert import NOISE, ScriptedExpert
+from sim.expert import NOISE, PLAIN, ScriptedExpert
 
 
 @dataclass(frozen=True)
@@ -105,11 +105,16 @@ def rollout_expert(
     sigma: np.ndarray,
     seeds: np.ndarray,
     graph: bool | None = None,
+    difficulty=PLAIN,
+    obs_noise=0.0,
+    obs_jitter=0.0,
 ):
     """One batched expert episode per world; returns (obs (W,T,D), actions (W,T,7), lengths, success).
-    graph: capture the control step on CUDA (ControlStep; None: core.graphs.CONTROL_GRAPH)."""
-    env.reset(placed)
-    expert = ScriptedExpert(env, sigma, seeds)
+    graph: capture the control step on CUDA (ControlStep; None: core.graphs.CONTROL_GRAPH);
+    difficulty (one or (W,)) and the perception noise (one or (W,) each): see sim.expert and
+    TabletopEnv.reset, every draw from the world's seed."""
+    env.reset(placed, obs_noise=obs_noise, obs_jitter=obs_jitter, seeds=seeds)
+    expert = ScriptedExpert(env, sigma, seeds, difficulty)
     w, steps, dev = env.nworld, env.max_steps, env.device
     # Recorded on the env's device and copied once at the end: a copy per step would make the
     # host wait for the GPU every control step.
@@ -146,24 +151,34 @@ def collect(
     backend: str | None = None,
     max_attempts: int = 5,
     max_worlds: int | None = None,
+    difficulty=PLAIN,
+    obs_noise=0.0,
+    obs_jitter=0.0,
+    embodiment: dict | None = None,
 ) -> Demos:
     """Runs all M expert episodes in one batched simulation (or batches of `max_worlds`).
 
-    sigma and seed are one value or one per episode (M,); episode j's noise and reset jitter
-    depend on (seed[j], j-th occurrence of that seed) only. Failed demonstrations are recollected,
-    each attempt with a fresh placement and expert noise, up to `max_attempts` in all."""
+    sigma, seed, difficulty (sim.expert.Difficulty), obs_noise and obs_jitter (m) are one value
+    or one per episode (M,); episode j's noise, reset jitter, strategy, operator and perception
+    noise depend on (seed[j], j-th occurrence of that seed) only. Failed demonstrations are
+    recollected, each attempt with a fresh placement and expert noise, up to `max_attempts` in
+    all. embodiment: TabletopEnv's tcp_offset and action_gain (default: the target robot)."""
     nominal = check_conditions(conditions)
     m = len(nominal)
     sigma = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (m,))
     if not (np.isfinite(sigma).all() and (sigma >= 0).all()):
         raise ValueError("sigma: every sigma must be a finite number >= 0")
     seed = np.broadcast_to(np.asarray(seed, dtype=np.int64), (m,))
+    difficulty = list(difficulty) if isinstance(difficulty, list | tuple) else [difficulty] * m
+    noise = np.stack(
+        [np.broadcast_to(np.asarray(x, float), (m,)) for x in (obs_noise, obs_jitter)], 1
+    )
     # Number each episode within its seed, so per-episode streams do not depend on the batch.
     index = np.zeros(m, dtype=np.int64)
     for s in np.unique(seed):
         index[seed == s] = np.arange(int((seed == s).sum()))
     size = min(m, max_worlds or m)
-    env = TabletopEnv(task, size, device=device, backend=backend)
+    env = TabletopEnv(task, size, device=device, backend=backend, **(embodiment or {}))
     obs = np.zeros((m, env.max_steps, OBS_DIM), np.float32)
     acts = np.zeros((m, env.max_steps, 7), np.float32)
     lengths, success = np.zeros(m, np.int64), np.zeros(m, bool)
@@ -177,7 +192,10 @@ def collect(
             k = len(ids)
             # A short last batch repeats its last episode to fill the env's worlds.
             rows = np.concatenate([ids, np.repeat(ids[-1:], size - k)])
-            o, a, n, ok = rollout_expert(env, placed[rows], sigma[rows], streams[rows])
+            o, a, n, ok = rollout_expert(
+                env, placed[rows], sigma[rows], streams[rows], difficulty=[difficulty[i] for i in rows],
+                obs_noise=noise[rows, 0], obs_jitter=noise[rows, 1],
+            )  # fmt: skip
             obs[ids, : o.shape[1]], acts[ids, : a.shape[1]] = o[:k], a[:k]
             lengths[ids], success[ids] = n[:k], ok[:k]
         attempts[todo] += 1
@@ -186,5 +204,6 @@ def collect(
             break
     t = int(lengths.max())
     meta = {"task": task, "backend": env.physics.name, "control_hz": env.control_hz,
+            "embodiment": embodiment or {},
             "obs_layout": [list(x) for x in OBS_LAYOUT]}  # fmt: skip
     return Demos(obs[:, :t], acts[:, :t], lengths, nominal, placed, success, attempts, meta)

@@ -113,17 +113,24 @@ class TabletopEnv:
         device: str = "cpu",
         backend: str | None = None,
         control_hz: float = 20.0,
-        obs_noise: float = 0.0,
         sync_every: int | None = None,
+        tcp_offset: float = 0.0,
+        action_gain: float = 1.0,
     ):
         """sync_every: control steps between host reads of the device (see `finished`);
-        None: SYNC_EVERY_CUDA on CUDA, 1 (every step) on the CPU, where a read costs nothing."""
+        None: SYNC_EVERY_CUDA on CUDA, 1 (every step) on the CPU, where a read costs nothing.
+        tcp_offset, action_gain: the embodiment. A robot whose TCP calibration is off by
+        tcp_offset (m, along x) reports its TCP there; one with gain g moves g times each
+        position delta. The default (0, 1) is the target robot; a pretrained base's source
+        robot differs."""
         self.task = get_task(task) if isinstance(task, str) else task
         if nworld < 1:
             raise ValueError(f"nworld: {nworld} must be >= 1")
         if sync_every is not None and sync_every < 1:
             raise ValueError(f"sync_every: {sync_every} must be >= 1 (or None for the default)")
-        self.nworld, self.control_hz, self.obs_noise = nworld, control_hz, obs_noise
+        if not 0.2 < action_gain <= 5:
+            raise ValueError(f"action_gain: {action_gain} must be in (0.2, 5]")
+        self.nworld, self.control_hz, self.action_gain = nworld, control_hz, action_gain
         self.mjm = make_model(self.task)
         substeps = round(1.0 / (control_hz * TIMESTEP))
         self.physics = make_physics(self.mjm, nworld, substeps, device, backend)
@@ -138,8 +145,10 @@ class TabletopEnv:
         z = torch.zeros(nworld, device=self.device)
         self.steps, self.hold = z.long(), z.long()
         self.success = z.bool()
-        self._noise_gen = torch.Generator(device=self.device)
+        self._tcp_shift = torch.tensor([tcp_offset, 0.0, 0.0], device=self.device)
         self._obs_offset = torch.zeros(nworld, 3, device=self.device)
+        self._obs_jitter = torch.zeros(nworld, self.max_steps, 3, device=self.device)
+        self._world = torch.arange(nworld, device=self.device)
         self.tcp_pos_des = self.tcp_pos.clone()
         self.tcp_mat_des = self.tcp_mat.clone()
         self.q_cmd = self.arm_q.clone()
@@ -195,8 +204,15 @@ class TabletopEnv:
         return self.physics.qpos[:, self._arm_q].float()
 
     # --- reset / step ------------------------------------------------------------------------
-    def reset(self, conditions, seed: int = 0, world_ids=None) -> torch.Tensor:
-        """Places the object at `conditions` (M, d) metres in worlds `world_ids` (all if None)."""
+    def reset(
+        self, conditions, world_ids=None, obs_noise=0.0, obs_jitter=0.0, seeds=0
+    ) -> torch.Tensor:
+        """Places the object at `conditions` (M, d) metres in worlds `world_ids` (all if None).
+
+        Perception noise on the reported object position: a per-episode offset of std
+        `obs_noise` and a per-step jitter of std `obs_jitter` (m, one value or (M,) each), drawn
+        from each episode's own seed (one or (M,)), so an episode's noise does not depend on
+        which others share the batch."""
         ids = (
             torch.arange(self.nworld, device=self.device)
             if world_ids is None
@@ -230,10 +246,27 @@ class TabletopEnv:
         self.tcp_mat_des[ids] = self.tcp_mat[ids]
         self.q_cmd[ids] = self.arm_q[ids]
         self.gripper_cmd[ids] = 0.0
-        self._noise_gen.manual_seed(int(seed))
-        noise = torch.randn(len(ids), 3, generator=self._noise_gen, device=self.device)
-        self._obs_offset[ids] = self.obs_noise * noise
+        self._perceive(ids, obs_noise, obs_jitter, seeds)
         return self.observe()
+
+    def _perceive(self, ids: torch.Tensor, obs_noise, obs_jitter, seeds) -> None:
+        m, t = ids.numel(), self.max_steps
+        scale = np.stack(
+            [np.broadcast_to(np.asarray(x, float), (m,)) for x in (obs_noise, obs_jitter)], 1
+        )
+        if not (np.isfinite(scale).all() and (scale >= 0).all()):
+            raise ValueError("obs_noise/obs_jitter: every std must be a finite number >= 0 (m)")
+        if not scale.any():
+            self._obs_offset[ids], self._obs_jitter[ids] = 0.0, 0.0
+            return
+        seeds = np.broadcast_to(np.asarray(seeds, dtype=np.int64), (m,))
+        draws = np.stack(
+            [np.random.default_rng([int(s), 7]).standard_normal(3 + 3 * t) for s in seeds]
+        )
+        noise = torch.as_tensor(draws, dtype=torch.float32, device=self.device)
+        scale = torch.as_tensor(scale, dtype=torch.float32, device=self.device)
+        self._obs_offset[ids] = noise[:, :3] * scale[:, :1]
+        self._obs_jitter[ids] = noise[:, 3:].reshape(m, t, 3) * scale[:, 1:, None]
 
     def observe(self) -> torch.Tensor:
         """(W, OBS_DIM) float32, see OBS_LAYOUT."""
@@ -242,16 +275,20 @@ class TabletopEnv:
             [
                 self.arm_q,
                 self.finger_opening[:, None],
-                self.tcp_pos,
+                self.tcp_pos + self._tcp_shift,
                 mat_to_rot6d(self.tcp_mat),
-                self.object_pos + self._obs_offset,
+                self.object_pos + self._obs_offset + self._perceived_jitter(),
                 mat_to_rot6d(self.object_mat),
                 self.target_pos.expand(w, 3),
-                self.tcp_pos_des,
+                self.tcp_pos_des + self._tcp_shift,
                 self.gripper_cmd[:, None],
             ],
             dim=1,
         )
+
+    def _perceived_jitter(self) -> torch.Tensor:
+        """(W, 3) this step's jitter, indexed on the device so a captured step replays it."""
+        return self._obs_jitter[self._world, self.steps.clamp(max=self.max_steps - 1)]
 
     def _check_actions(self, actions) -> torch.Tensor:
         a = torch.as_tensor(actions, device=self.device)
@@ -293,7 +330,7 @@ class TabletopEnv:
         the previous joint target, and a fraction of the gap between the desired and measured TCP
         pose is fed back. Feeding back the whole gap each period oscillates: the servos lag by
         about one period (their kv / kp is ~60 ms)."""
-        dpos = a[:, :3].clamp(-MAX_DPOS, MAX_DPOS)
+        dpos = (self.action_gain * a[:, :3]).clamp(-MAX_DPOS, MAX_DPOS)
         drot = a[:, 3:6]
         drot = drot * (MAX_DROT / drot.norm(dim=-1, keepdim=True).clamp_min(MAX_DROT))
         pos = self.tcp_pos

@@ -38,15 +38,18 @@ def rollout_policy(
     policy: PolicyFn,
     conditions: np.ndarray,
     actions_per_chunk: int,
-    seed: int,
+    seeds=0,
     graph: bool | None = None,
+    obs_noise=0.0,
+    obs_jitter=0.0,
 ) -> np.ndarray:
     """Runs every world closed loop from its condition; returns (W,) bool success.
     graph: capture the control step on CUDA (ControlStep; None: core.graphs.CONTROL_GRAPH);
-    the policy is called once per chunk, outside the step's graphs."""
+    the policy is called once per chunk, outside the step's graphs. seeds, obs_noise and
+    obs_jitter: the perception noise of TabletopEnv.reset, one or (W,) each."""
     if actions_per_chunk < 1:
         raise ValueError(f"actions_per_chunk: {actions_per_chunk} must be >= 1")
-    obs = env.reset(conditions, seed=seed)
+    obs = env.reset(conditions, obs_noise=obs_noise, obs_jitter=obs_jitter, seeds=seeds)
     done = torch.zeros(env.nworld, dtype=torch.bool, device=env.device)
     # The chunk's next action goes through one fixed tensor, which a captured step reads.
     action = torch.zeros(env.nworld, 7, device=env.device)
@@ -90,7 +93,7 @@ def evaluate(
         conditions = region_conditions(region, n_episodes, d, seed)
     conditions = check_conditions(conditions)
     env = TabletopEnv(task, len(conditions), device=device, backend=backend)
-    success = rollout_policy(env, policy, conditions, actions_per_chunk, seed)
+    success = rollout_policy(env, policy, conditions, actions_per_chunk, seeds=seed)
     return EvalResult(
         success, float(success.mean()), wilson_interval(int(success.sum()), len(success))
     )

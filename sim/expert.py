@@ -9,6 +9,21 @@ Noise model, every term scaled by the one knob sigma (sigma = 0: the noise-free 
 - reset jitter (applied by sim.collect, not here): a repeated nominal condition is re-placed with
   xy ~ N(0, (5 mm sigma)^2) and, for d = 3, yaw ~ N(0, (0.05 rad sigma)^2).
 The expert reads the true state (privileged), not the possibly noisy observation.
+
+Beyond sigma, a Difficulty (all off by default) makes the demonstrations more like a team of
+human teleoperators', each draw per demonstration and independent of its condition:
+- strategies: one of `modes` transit routes, bowing sideways by up to `mode_separation` on the
+  way to the target (pick-and-place) or to the push's stand-off point, the first with
+  probability 1 - mode_prob; the bow shrinks as the TCP closes in, so the route is a function of
+  the state and the strategy alone;
+- operator noise: heavy-tailed (Student-t, 3 degrees of freedom, clipped at 4 scales) offsets of
+  scale `operator_noise` on the free-space waypoints (the hovers above the grasp and the place
+  point, the cruise height), which the contact waypoints then correct, so the expert still
+  succeeds; the contact waypoints keep their millimetre noise;
+- operators: `operators` styles (a speed and a constant hover bias of scale operator_noise),
+  the same team in every trial, one operator drawn per demonstration;
+- pauses: with probability `pause_prob` the demonstration holds still for 5-20 steps at the
+  start of its transit, the phase's timeout extended by as much.
 """
 
 from __future__ import annotations
@@ -56,6 +71,105 @@ class NoiseScales:
 
 NOISE = NoiseScales()
 
+
+@dataclass(frozen=True)
+class Difficulty:
+    """The expert's sources of difficulty beyond sigma (see the module docstring)."""
+
+    modes: int = 1
+    mode_prob: float = 0.5
+    mode_separation: float = 0.06
+    operator_noise: float = 0.0
+    operators: int = 1
+    pause_prob: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.modes < 1 or self.operators < 1:
+            raise ValueError(f"modes/operators: {self.modes}/{self.operators} must be >= 1")
+        for name in ("mode_prob", "pause_prob"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"{name}: {getattr(self, name)} must be in [0, 1]")
+        for name in ("mode_separation", "operator_noise"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(f"{name}: {getattr(self, name)} must be a finite number >= 0 (m)")
+
+    def route_offsets(self) -> np.ndarray:
+        """(modes,) the strategies' sideways bows (m): symmetric about the straight route."""
+        if self.modes == 1:
+            return np.zeros(1)
+        return self.mode_separation * np.linspace(-1.0, 1.0, self.modes)
+
+    def mode_probs(self) -> np.ndarray:
+        """(modes,) the first strategy keeps 1 - mode_prob, the others share mode_prob."""
+        if self.modes == 1:
+            return np.ones(1)
+        rest = np.full(self.modes - 1, self.mode_prob / (self.modes - 1))
+        return np.concatenate([[1.0 - self.mode_prob], rest])
+
+
+PLAIN = Difficulty()
+OPERATOR_SEED = 20_261_218
+"""The team of operators is the same in every trial: styles come from this seed alone."""
+STUDENT_DOF = 3
+PAUSE_STEPS = (5, 20)
+TRANSIT_BOW_RANGE = 0.15
+"""The strategies' bow is full this far (m) from where the transit is heading, then shrinks."""
+
+
+@dataclass(frozen=True)
+class Demonstrator:
+    """(W, ...) per-demonstration draws of a Difficulty, on the host."""
+
+    route: np.ndarray
+    """(W,) sideways bow (m) of the transit route."""
+    hover: np.ndarray
+    """(W, 3) offset (m) of the hover above the grasp (or the push's stand-off)."""
+    place_hover: np.ndarray
+    """(W, 2) offset (m) of the hover above the place point."""
+    cruise: np.ndarray
+    """(W,) offset (m) of the cruise height."""
+    speed: np.ndarray
+    """(W,) the operator's speed factor."""
+    pause: np.ndarray
+    """(W,) steps held still at the start of the transit (0: none)."""
+
+
+def _operator_styles(n: int, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 2) hover biases (m) and (n,) speed factors of a team of n operators; a team of one
+    is the nominal operator."""
+    if n == 1:
+        return np.zeros((1, 2)), np.ones(1)
+    z = np.random.default_rng(OPERATOR_SEED).standard_normal((n, 3))
+    return z[:, :2] * scale, np.exp(0.25 * z[:, 2])
+
+
+def demonstrators(difficulty, seeds: np.ndarray) -> Demonstrator:
+    """The draws of one Difficulty (or one per world) for worlds with `seeds` (W,); each
+    world's draws come from its own seed, on a stream apart from the sigma noise, so a plain
+    Difficulty leaves every demonstration as it was."""
+    w = len(seeds)
+    diffs = [difficulty] * w if isinstance(difficulty, Difficulty) else list(difficulty)
+    if len(diffs) != w:
+        raise ValueError(f"difficulty: {len(diffs)} given for {w} world(s)")
+    out = {k: [] for k in ("route", "hover", "place_hover", "cruise", "speed", "pause")}
+    for diff, seed in zip(diffs, seeds, strict=True):
+        rng = np.random.default_rng([int(seed), 11])
+        mode = rng.choice(diff.modes, p=diff.mode_probs())
+        t = np.clip(rng.standard_t(STUDENT_DOF, 6), -4, 4) * diff.operator_noise
+        bias, speeds = _operator_styles(diff.operators, diff.operator_noise)
+        who = rng.integers(diff.operators)
+        pause = rng.random() < diff.pause_prob
+        steps = rng.integers(PAUSE_STEPS[0], PAUSE_STEPS[1] + 1)
+        out["route"].append(diff.route_offsets()[mode])
+        # The hover stays above the table and the cruise above the tallest fixture.
+        out["hover"].append([t[0] + bias[who, 0], t[1] + bias[who, 1], max(t[2], -0.03)])
+        out["place_hover"].append([t[3] + bias[who, 0], t[4] + bias[who, 1]])
+        out["cruise"].append(max(t[5], -0.03))
+        out["speed"].append(speeds[who])
+        out["pause"].append(steps if pause else 0)
+    return Demonstrator(**{k: np.asarray(v, dtype=np.float64) for k, v in out.items()})
+
+
 HOME_DOWN = ((0.0, 1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, -1.0))
 """The home TCP orientation: pointing down."""
 PICK_PLACE_TOL = (0.01, 0.004, math.inf, 0.02, 0.012, 0.004, math.inf, 0.0)
@@ -71,6 +185,9 @@ RELEASED_MARGIN = 0.01
 task's own success test."""
 PICK_PLACE_TIMEOUT = (60, 30, 30, 30, 60, 30, 30, 10**6)
 """Per phase: control steps after which the expert moves on regardless."""
+TRANSIT_PHASE = {"pick_place": 4, "push": 0}
+"""The free-space move the strategies' routes bow and a pause holds: to above the place point,
+or to above the push's stand-off point."""
 PUSH_TOL = (0.01, 0.005, 0.0, 0.0, 0.01)
 """Per push phase: distance (m) to the waypoint that counts as reached."""
 PLACE_LIFT = 0.004
@@ -90,9 +207,10 @@ def _wrap_quarter(yaw: torch.Tensor) -> torch.Tensor:
 class ScriptedExpert:
     """Batched state machine for every world of `env`; `act()` returns (W, 7) actions."""
 
-    def __init__(self, env: TabletopEnv, sigma, seeds):
-        """sigma and seeds: one for every world, or (W,) each. Each world's noise comes from its
-        own seed alone, so a demonstration does not depend on which others share the batch."""
+    def __init__(self, env: TabletopEnv, sigma, seeds, difficulty=PLAIN):
+        """sigma and seeds: one for every world, or (W,) each; difficulty: one Difficulty or one
+        per world. Each world's noise comes from its own seed alone, so a demonstration does not
+        depend on which others share the batch."""
         w, dev = env.nworld, env.device
         sigma = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (w,))
         if not (np.isfinite(sigma).all() and (sigma >= 0).all()):
@@ -109,7 +227,14 @@ class ScriptedExpert:
         self.grasp_off = torch.cat([z[:, 0:2] * NOISE.grasp_xy, z[:, 2:3] * NOISE.grasp_z], 1)
         self.approach_dz = z[:, 3] * NOISE.approach_z
         self.place_off = z[:, 4:6] * NOISE.place_xy
-        self.speed = torch.exp(z[:, 6] * NOISE.log_speed)
+        demo = demonstrators(difficulty, seeds)
+        f64 = {"device": dev, "dtype": torch.float32}
+        self.speed = torch.exp(z[:, 6] * NOISE.log_speed) * torch.as_tensor(demo.speed, **f64)
+        self.route = torch.as_tensor(demo.route, **f64)
+        self.hover = torch.as_tensor(demo.hover, **f64)
+        self.place_hover = torch.as_tensor(demo.place_hover, **f64)
+        self.cruise_dz = torch.as_tensor(demo.cruise, **f64)
+        self.pause = torch.as_tensor(demo.pause, device=dev, dtype=torch.long)
         scale = torch.tensor([NOISE.step_pos] * 3 + [NOISE.step_rot] * 3, device=dev)
         self._eps = z[:, 7:].reshape(w, env.max_steps, 6) * scale
         self.ar = torch.zeros(w, 6, device=dev)
@@ -128,6 +253,7 @@ class ScriptedExpert:
         self._tol = torch.tensor(PUSH_TOL if t.kind == "push" else PICK_PLACE_TOL, **f32)
         self._width = 2 * max(t.object_half[:2])
         self._timeout = torch.tensor(PICK_PLACE_TIMEOUT, device=dev)
+        self._transit = TRANSIT_PHASE[t.kind]
 
     def _object_yaw(self) -> torch.Tensor:
         r = self.env.object_mat
@@ -139,6 +265,17 @@ class ScriptedExpert:
         self.t += 1
         self.ar.copy_(AR_RHO * self.ar + math.sqrt(1 - AR_RHO**2) * eps)
         return self.ar
+
+    def _transit_goal(self, goal: torch.Tensor) -> torch.Tensor:
+        """(W, 3) the transit waypoint `goal` moved sideways by the strategy's bow, which fades
+        within TRANSIT_BOW_RANGE of it; while a pause lasts, the commanded pose itself."""
+        to = goal[:, :2] - self.env.tcp_pos[:, :2]
+        dist = to.norm(dim=-1, keepdim=True)
+        side = torch.stack([-to[:, 1], to[:, 0]], dim=-1) / dist.clamp_min(1e-6)
+        bow = self.route[:, None] * (dist / TRANSIT_BOW_RANGE).clamp(max=1.0)
+        bowed = torch.cat([goal[:, :2] + side * bow, goal[:, 2:]], dim=1)
+        holding = (self.phase == self._transit) & (self.timer < self.pause)
+        return torch.where(holding[:, None], self.env.tcp_pos_des, bowed)
 
     def act(self) -> torch.Tensor:
         env = self.env
@@ -166,14 +303,16 @@ class ScriptedExpert:
         grasp = obj + self.grasp_off
         target = env.target_pos.expand_as(obj).clone()
         target[:, :2] += self.place_off
-        cruise = torch.full_like(obj[:, 2], CRUISE_Z) + self.approach_dz
+        cruise = torch.full_like(obj[:, 2], CRUISE_Z) + self.approach_dz + self.cruise_dz
+        hover = grasp + self.hover
+        above = target[:, :2] + self.place_hover
         goal = torch.stack(
             [
-                torch.stack([grasp[:, 0], grasp[:, 1], grasp[:, 2] + 0.08 + self.approach_dz], 1),
+                torch.stack([hover[:, 0], hover[:, 1], hover[:, 2] + 0.08 + self.approach_dz], 1),
                 grasp,
                 grasp,
                 torch.stack([tcp[:, 0], tcp[:, 1], cruise], 1),
-                torch.stack([target[:, 0], target[:, 1], cruise], 1),
+                self._transit_goal(torch.stack([above[:, 0], above[:, 1], cruise], 1)),
                 target + self._release,
                 tcp,
                 torch.stack([tcp[:, 0], tcp[:, 1], cruise], 1),
@@ -188,8 +327,9 @@ class ScriptedExpert:
             opening < self._width + GRIPPED_MARGIN,
             (ph != OPEN_PHASE) | (opening > self._width + RELEASED_MARGIN),
         )
-        reached = ((dist < self._tol[last]) & gripper_ready) | (self.timer >= self._timeout[last])
-        reached &= ph < 7
+        timeout = self._timeout[last] + torch.where(ph == self._transit, self.pause, 0)
+        reached = ((dist < self._tol[last]) & gripper_ready) | (self.timer >= timeout)
+        reached &= (ph < 7) & ((ph != self._transit) | (self.timer >= self.pause))
         grip = ((ph >= 2) & (ph <= 5)).float()
         fine = (ph == 1) | (ph == 5)
         speed = torch.where(fine, FINE_SPEED, SPEED)
@@ -213,10 +353,11 @@ class ScriptedExpert:
         contact = obj[:, :2] - direction * (task.object_half[0] + 0.006) + steer
         push_to = contact + direction * dist_goal[:, None].clamp(max=0.03)
         z_push = torch.full_like(obj[:, 2], PUSH_Z) + self.grasp_off[:, 2]
-        z_high = torch.full_like(obj[:, 2], 0.10) + self.approach_dz
+        z_high = torch.full_like(obj[:, 2], 0.10) + self.approach_dz + self.cruise_dz
+        hover = torch.cat([standoff + self.hover[:, :2], (z_high + self.hover[:, 2])[:, None]], 1)
         goal = torch.stack(
             [
-                torch.cat([standoff, z_high[:, None]], 1),
+                self._transit_goal(hover),
                 torch.cat([standoff, z_push[:, None]], 1),
                 torch.cat([push_to, z_push[:, None]], 1),
                 torch.cat([tcp[:, :2] - self.push_dir * 0.05, z_high[:, None]], 1),
@@ -228,8 +369,9 @@ class ScriptedExpert:
         tol = self._tol[ph]
         # Stop pushing near the goal, or once the object has passed it along the push line.
         passed = (to_goal * self.push_dir).sum(-1) < 0.005
-        reached = torch.where(ph == 2, (dist_goal < 0.015) | passed, dist < tol) | (
-            self.timer >= 120
+        holding = (ph == self._transit) & (self.timer < self.pause)
+        reached = (torch.where(ph == 2, (dist_goal < 0.015) | passed, dist < tol) & ~holding) | (
+            self.timer >= 120 + self.pause
         )
         entering = (ph == 1) & reached
         self.push_dir.copy_(torch.where(entering[:, None], direction, self.push_dir))

@@ -333,14 +333,33 @@ def test_expert_handles_yaw_conditions(task):
     assert demos.conditions.shape == (32, 3)
 
 
-def test_perception_noise_moves_only_the_reported_object_pose():
-    env = TabletopEnv("stack", 2, obs_noise=0.01)
-    obs = env.reset(np.repeat(CENTRE, 2, axis=0), seed=4)
+def _reported_object(obs: torch.Tensor) -> torch.Tensor:
     names = [name for name, _ in OBS_LAYOUT]
     start = sum(size for _, size in OBS_LAYOUT[: names.index("object_pos")])
-    reported = obs[:, start : start + 3]
-    true = env.object_pos
+    return obs[:, start : start + 3]
+
+
+def test_perception_noise_moves_only_the_reported_object_pose():
+    """A per-episode offset and a per-step jitter, each world's from its own seed: the same
+    seed gives the same noise in any batch; the true pose and the rest of the observation stay."""
+    env = TabletopEnv("stack", 3)
+    quiet = env.reset(np.repeat(CENTRE, 3, axis=0))
+    obs = env.reset(np.repeat(CENTRE, 3, axis=0), obs_noise=0.01, seeds=[4, 5, 4])
+    reported, true = _reported_object(obs), env.object_pos
     offset = (reported - true).norm(dim=1)
     assert (offset > 1e-4).all() and (offset < 0.06).all()
-    assert not torch.equal(reported[0], reported[1])
-    np.testing.assert_allclose(true[:, :2].numpy(), np.repeat(CENTRE, 2, axis=0), atol=1e-6)
+    assert not torch.equal(reported[0], reported[1]) and torch.equal(reported[0], reported[2])
+    rest = torch.ones(obs.shape[1], dtype=torch.bool)
+    rest[_reported_object(torch.arange(obs.shape[1])[None])[0]] = False
+    assert torch.equal(obs[:, rest], quiet[:, rest])
+    np.testing.assert_allclose(true[:, :2].numpy(), np.repeat(CENTRE, 3, axis=0), atol=1e-6)
+    alone = TabletopEnv("stack", 1)
+    single = alone.reset(CENTRE, obs_noise=0.01, seeds=[5])
+    assert torch.equal(_reported_object(single)[0], reported[1])
+    # Jitter: the reported pose moves from step to step while the object rests.
+    env.reset(np.repeat(CENTRE, 3, axis=0), obs_jitter=0.01, seeds=[1, 2, 3])
+    first = _reported_object(env.observe()).clone()
+    env.step(np.zeros((3, 7), np.float32))
+    second = _reported_object(env.step(np.zeros((3, 7), np.float32)).obs)
+    assert ((second - first).norm(dim=1) > 1e-3).all()
+    assert (env.object_pos - true).norm(dim=1).max() < 2e-3

@@ -40,6 +40,7 @@ from policies import (
 from sim.dataset import Demos, collect
 from sim.env import ACTION_UNITS, OBS_DIM, OBS_UNITS, ROTATION_ACTIONS, TabletopEnv
 from sim.evaluate import region_conditions, rollout_policy
+from sim.expert import Difficulty
 from workers.allocate import Allocation, allocate
 from workers.spec import TrialResult, TrialSpec, cohort_key
 
@@ -105,6 +106,9 @@ def _evaluate(
         ]
     )
     m, per = len(specs), 4 * n
+    # Perception noise is drawn per evaluation episode, from the trial's id and the episode.
+    seeds = np.array([_seed(s.trial_id, "eval-perception", j) for s in specs for j in range(per)])
+    perception = _perception(specs, [per] * m)
     size = min(len(conds), max_worlds or len(conds))
     env = TabletopEnv(specs[0].task, size, device=device)
     success = np.zeros(len(conds), bool)
@@ -123,7 +127,10 @@ def _evaluate(
             chunks = decode(obs.to(ensemble.device).reshape(m, -1, OBS_DIM), generator=gen)
             return chunks.reshape(len(obs), *chunks.shape[2:]).to(obs.device)
 
-        ok = rollout_policy(env, policy, conds[rows], specs[0].eval.actions_per_chunk, seed=0)
+        ok = rollout_policy(
+            env, policy, conds[rows], specs[0].eval.actions_per_chunk, seeds=seeds[rows],
+            **{key: std[rows] for key, std in perception.items()},
+        )  # fmt: skip
         success[rows] = ok
     out = []
     for i in range(m):
@@ -147,6 +154,19 @@ def _gate(metrics: dict[str, float], expert: float, tolerance: float) -> dict[st
     return {"expert_train": expert, "under_trained": float(flag)}
 
 
+def expert_difficulty(spec: TrialSpec) -> Difficulty:
+    """The spec's difficulty as the expert takes it (the perception fields go to the env)."""
+    return Difficulty(**spec.difficulty.model_dump(exclude={"obs_noise", "obs_jitter"}))
+
+
+def _perception(specs: Sequence[TrialSpec], counts: Sequence[int]) -> dict[str, np.ndarray]:
+    """Per-episode perception noise stds of `counts[i]` episodes of each spec i."""
+    return {
+        key: np.repeat([getattr(s.difficulty, key) for s in specs], counts)
+        for key in ("obs_noise", "obs_jitter")
+    }
+
+
 def _collect(specs, conditions_unit, tag, device, max_worlds) -> list[Demos | None]:
     """One batched collection of every trial's conditions; returns one Demos per trial."""
     counts = [len(c) for c in conditions_unit]
@@ -155,7 +175,13 @@ def _collect(specs, conditions_unit, tag, device, max_worlds) -> list[Demos | No
     conds = np.concatenate([to_world(c) for c in conditions_unit if len(c)])
     sigma = np.repeat([s.sigma for s in specs], counts)
     seeds = np.repeat([_seed(s.trial_id, tag) for s in specs], counts)
-    demos = collect(specs[0].task, conds, sigma, seeds, device=device, max_worlds=max_worlds)
+    difficulty = [
+        expert_difficulty(s) for s, n in zip(specs, counts, strict=True) for _ in range(n)
+    ]
+    demos = collect(
+        specs[0].task, conds, sigma, seeds, device=device, max_worlds=max_worlds,
+        difficulty=difficulty, **_perception(specs, counts),
+    )  # fmt: skip
     bounds = np.cumsum([0, *counts])
     return [
         demos.subset(np.arange(a, b)) if b > a else None for a, b in zip(bounds[:-1], bounds[1:])
@@ -190,6 +216,8 @@ class Trial:
     picked: np.ndarray | None = None
     """Indices of the mined boundary probes."""
     boundary_demos: Demos | None = None
+    locality: dict[str, float] = field(default_factory=dict)
+    """Teacher-forced error against distance to the training conditions (`locality`)."""
     curves: dict[str, list[float]] = field(default_factory=dict)
     artifacts: dict[str, np.ndarray] = field(default_factory=dict)
 
@@ -266,6 +294,19 @@ def mine_boundary(trials: Sequence[Trial]) -> None:
             probe_points=t.alloc.probe_conditions, deviation=e, boundary=centres,
             expansion_points=expansion,
         )  # fmt: skip
+        t.locality = locality(t.alloc.probe_conditions, e, t.training_conditions)
+
+
+def locality(points: np.ndarray, e: np.ndarray, train: np.ndarray) -> dict[str, float]:
+    """How the Stage-1 policy's teacher-forced error grows away from its data: the least-squares
+    line e(p) = locality_e0 + locality_slope * dist(p), dist the distance (unit coordinates) from
+    probe p (points (M, d), e (M,)) to the nearest distinct training condition (train (n, d))."""
+    dist = np.linalg.norm(points[:, None, :] - train[None, :, :], axis=-1).min(axis=1)
+    out = {"locality_dist_mean": float(dist.mean()), "locality_e_mean": float(e.mean())}
+    if len(e) < 2 or np.ptp(dist) == 0:
+        return {**out, "locality_e0": float(e.mean())}  # no spread of distances: no slope
+    slope, e0 = np.polyfit(dist, e, 1)
+    return {**out, "locality_e0": float(e0), "locality_slope": float(slope)}
 
 
 def collect_boundary(trials: Sequence[Trial], device: str, max_worlds: int | None) -> None:
@@ -385,7 +426,7 @@ def _run_group(specs: list[TrialSpec], device: str, naive: bool) -> list[TrialRe
     return [
         TrialResult(
             spec=t.spec,
-            metrics={**m, **_demo_stats(t)},
+            metrics={**m, **_demo_stats(t), **t.locality},
             device=device,
             episodes_per_region=n,
             curves=t.curves,

@@ -20,8 +20,9 @@ from core.methods import METHODS, Method, MethodName, method
 from policies.config import STAGE1, STAGE2, LoraSpec, MatmulPrecision, PolicyConfig
 from sim.tasks import TASK_NAMES
 
-LATER_FIELDS = (("train", "matmul"),)
-"""(settings group, field) of the fields added after trial ids were first issued."""
+LATER_FIELDS = (("train", "matmul"), ("difficulty", None), ("pretrain", None))
+"""(settings group, field) of the fields added after trial ids were first issued; field None:
+the whole group."""
 
 
 class _Frozen(BaseModel):
@@ -96,6 +97,57 @@ class EvalSettings(_Frozen):
     )
 
 
+class DifficultySettings(_Frozen):
+    """Sources of difficulty beyond the expert's sigma (docs/regimes.md), each off by default.
+
+    Every draw is per demonstration or per episode, from that episode's own seed, and never
+    depends on its condition: a strategy or an operator is not a function of where the object is.
+    """
+
+    modes: int = Field(
+        1, ge=1, le=4, description="strategies the expert picks among, once per demonstration"
+    )
+    mode_prob: float = Field(
+        0.5, ge=0, le=1, description="probability of a strategy other than the first"
+    )
+    mode_separation: float = Field(
+        0.06, ge=0, le=0.15, description="lateral spread (m) of the strategies' transport routes"
+    )
+    operator_noise: float = Field(
+        0.0, ge=0, le=0.05, description="scale (m) of heavy-tailed per-demo free-space offsets"
+    )
+    operators: int = Field(
+        1, ge=1, le=16, description="operators, each with a style, one drawn per demonstration"
+    )
+    pause_prob: float = Field(
+        0.0, ge=0, le=1, description="probability that a demonstration holds still mid-transport"
+    )
+    obs_noise: float = Field(
+        0.0,
+        ge=0,
+        le=0.05,
+        description="std (m) of the perceived object position's per-episode offset",
+    )
+    obs_jitter: float = Field(
+        0.0, ge=0, le=0.05, description="std (m) of the perceived object position's per-step jitter"
+    )
+
+
+class PretrainSettings(_Frozen):
+    """A base policy pretrained on a source embodiment (docs/regimes.md): demos 0 trains every
+    Stage 1 from scratch. The base is content-hashed, trained once and shared by every trial
+    whose task, condition dimension, network, noise, difficulty and these settings match."""
+
+    demos: int = Field(0, ge=0, description="diverse source demonstrations (0: no base)")
+    epochs: float = Field(100, gt=0, description="pretraining length, in epochs of its data")
+    tcp_offset: float = Field(
+        0.02, ge=-0.05, le=0.05, description="source TCP calibration offset along x (m)"
+    )
+    action_gain: float = Field(
+        1.0, gt=0.2, le=5, description="source position-action gain (target: 1)"
+    )
+
+
 class SurrogateSettings(_Frozen):
     """The analytic surrogate trial (the theory check of docs/architecture.md)."""
 
@@ -133,6 +185,8 @@ class TrialSpec(_Frozen):
     decode: DecodeSettings = DecodeSettings()
     lora: LoraSettings = LoraSettings()
     eval: EvalSettings = EvalSettings()
+    difficulty: DifficultySettings = DifficultySettings()
+    pretrain: PretrainSettings = PretrainSettings()
     surrogate: SurrogateSettings = SurrogateSettings()
 
     @model_validator(mode="before")
@@ -206,7 +260,11 @@ class TrialSpec(_Frozen):
         so adding an option renames no existing trial and finished ones stay finished."""
         fields = self.model_dump(mode="json")
         for group, key in LATER_FIELDS:
-            if fields[group][key] == type(getattr(self, group)).model_fields[key].default:
+            settings = getattr(self, group)
+            if key is None:
+                if settings == type(settings)():
+                    del fields[group]
+            elif fields[group][key] == type(settings).model_fields[key].default:
                 del fields[group][key]
         blob = json.dumps(fields, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:12]
@@ -246,13 +304,14 @@ PER_MEMBER_TRAIN = frozenset(
 
 def cohort_key(spec: TrialSpec) -> tuple:
     """Trials that may share a cohort: same kind, task and condition dimension, and the same
-    network shape, batch size, weight decay, matmul precision, decoding, LoRA and evaluation
-    settings, so that one MuJoCo batch and one stacked ensemble can hold them all. Budgets, K,
-    layout, method, noise, seed and each stage's length, learning rate and averaging may differ:
-    members train in lockstep, each on its own schedule."""
+    network shape, batch size, weight decay, matmul precision, decoding, LoRA, evaluation and
+    pretraining settings, so that one MuJoCo batch and one stacked ensemble can hold them all.
+    Budgets, K, layout, method, noise, difficulty, seed and each stage's length, learning rate
+    and averaging may differ: members train in lockstep, each on its own schedule, and every
+    episode carries its own noise and difficulty."""
     shared = spec.model_dump(
         mode="json",
-        include={"train", "decode", "lora", "eval", "surrogate"},
+        include={"train", "decode", "lora", "eval", "pretrain", "surrogate"},
         exclude={"train": set(PER_MEMBER_TRAIN)},
     )
     return spec.kind, spec.task, spec.d, json.dumps(shared, sort_keys=True)
