@@ -111,7 +111,12 @@ PLAIN = Difficulty()
 OPERATOR_SEED = 20_261_218
 """The team of operators is the same in every trial: styles come from this seed alone."""
 STUDENT_DOF = 3
+OPERATOR_LOG_SPEED = 0.2
+"""Spread of the operators' log speed factors."""
 PAUSE_STEPS = (5, 20)
+LINE_UP = 0.025
+"""A descent starts only within this (m) sideways of its goal; the nominal expert's hovers end
+within 2 cm (their tolerance), so only operator noise makes the expert line up first."""
 TRANSIT_BOW_RANGE = 0.15
 """The strategies' bow is full this far (m) from where the transit is heading, then shrinks."""
 
@@ -140,7 +145,8 @@ def _operator_styles(n: int, scale: float) -> tuple[np.ndarray, np.ndarray]:
     if n == 1:
         return np.zeros((1, 2)), np.ones(1)
     z = np.random.default_rng(OPERATOR_SEED).standard_normal((n, 3))
-    return z[:, :2] * scale, np.exp(0.25 * z[:, 2])
+    # Centred: the team is as fast as the nominal operator on average, some faster, some slower.
+    return z[:, :2] * scale, np.exp(OPERATOR_LOG_SPEED * (z[:, 2] - z[:, 2].mean()))
 
 
 def demonstrators(difficulty, seeds: np.ndarray) -> Demonstrator:
@@ -277,6 +283,17 @@ class ScriptedExpert:
         holding = (self.phase == self._transit) & (self.timer < self.pause)
         return torch.where(holding[:, None], self.env.tcp_pos_des, bowed)
 
+    def _lining_up(self, goal: torch.Tensor) -> torch.Tensor:
+        """(W,) bool: the TCP is more than LINE_UP (m) sideways of the descent's goal."""
+        return (goal[:, :2] - self.env.tcp_pos[:, :2]).norm(dim=-1) > LINE_UP
+
+    def _line_up(self, goal: torch.Tensor) -> torch.Tensor:
+        """(W, 3) a descent's goal, held at the TCP's height until the TCP is above it: a hover
+        left off to the side (operator noise) is corrected sideways before going down, so the
+        open jaw never sweeps into the object. The nominal expert always starts within LINE_UP."""
+        held = torch.cat([goal[:, :2], self.env.tcp_pos[:, 2:]], dim=1)
+        return torch.where(self._lining_up(goal)[:, None], held, goal)
+
     def act(self) -> torch.Tensor:
         env = self.env
         if env.task.kind == "push":
@@ -309,11 +326,11 @@ class ScriptedExpert:
         goal = torch.stack(
             [
                 torch.stack([hover[:, 0], hover[:, 1], hover[:, 2] + 0.08 + self.approach_dz], 1),
-                grasp,
+                self._line_up(grasp),
                 grasp,
                 torch.stack([tcp[:, 0], tcp[:, 1], cruise], 1),
                 self._transit_goal(torch.stack([above[:, 0], above[:, 1], cruise], 1)),
-                target + self._release,
+                self._line_up(target + self._release),
                 tcp,
                 torch.stack([tcp[:, 0], tcp[:, 1], cruise], 1),
             ],
@@ -331,7 +348,7 @@ class ScriptedExpert:
         reached = ((dist < self._tol[last]) & gripper_ready) | (self.timer >= timeout)
         reached &= (ph < 7) & ((ph != self._transit) | (self.timer >= self.pause))
         grip = ((ph >= 2) & (ph <= 5)).float()
-        fine = (ph == 1) | (ph == 5)
+        fine = ((ph == 1) | (ph == 5)) & ~self._lining_up(goal)
         speed = torch.where(fine, FINE_SPEED, SPEED)
         return goal, grip, speed, self.grip_yaw, reached
 
@@ -358,7 +375,7 @@ class ScriptedExpert:
         goal = torch.stack(
             [
                 self._transit_goal(hover),
-                torch.cat([standoff, z_push[:, None]], 1),
+                self._line_up(torch.cat([standoff, z_push[:, None]], 1)),
                 torch.cat([push_to, z_push[:, None]], 1),
                 torch.cat([tcp[:, :2] - self.push_dir * 0.05, z_high[:, None]], 1),
                 torch.cat([self.backoff, z_high[:, None]], 1),
