@@ -41,7 +41,7 @@ optuna-ui: $(STAMP)
 	$(BIN)/python -m orchestrator optuna-ui
 
 plan: $(STAMP)
-	$(BIN)/python -m orchestrator plan --N $(N) $(if $(FROM),--from $(FROM),)
+	$(BIN)/python -m orchestrator plan --N $(N) $(if $(FROM),--from $(FROM),) $(if $(REGIME),--regime '$(REGIME)',)
 
 bench-sim: $(STAMP)
 	$(BIN)/python -m bench.bench_sim

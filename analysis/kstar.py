@@ -68,9 +68,10 @@ class KStar:
         }
 
 
-def _matrix(records: list[Mapping], N: int, metric: str):
-    """(K_values (m,), seeds (S,), values (m, S) with NaN where a (K, seed) trial is missing)."""
-    rows = [r for r in records if int(r["N"]) == N and int(r["K"]) > 0 and metric in r]
+def seed_matrix(records: list[Mapping], N: int, metric: str, k_min: int = 1):
+    """(K_values (m,), seeds (S,), values (m, S) with NaN where a (K, seed) trial is missing),
+    over K >= k_min (k_min = 0 puts the diverse baseline in row 0 where it was run)."""
+    rows = [r for r in records if int(r["N"]) == N and int(r["K"]) >= k_min and metric in r]
     K_values = np.array(sorted({int(r["K"]) for r in rows}))
     seeds = sorted({int(r["seed"]) for r in rows})
     values = np.full((len(K_values), len(seeds)), np.nan)
@@ -122,7 +123,7 @@ def _stderr(values: np.ndarray) -> np.ndarray:
     return out
 
 
-def _bootstrap_means(values: np.ndarray, n_boot: int, rng: np.random.Generator) -> np.ndarray:
+def bootstrap_means(values: np.ndarray, n_boot: int, rng: np.random.Generator) -> np.ndarray:
     """(n_boot, m) per-K means over seeds resampled with replacement."""
     n_seeds = values.shape[1]
     draws = bootstrap_indices(n_seeds, n_boot, rng)
@@ -157,13 +158,13 @@ def k_star_for_budget(
     seed: int = 0,
 ) -> KStar:
     """K* of budget N (see the module docstring); needs at least one record with K > 0 at N."""
-    K_values, seeds, values = _matrix(records, N, metric)
+    K_values, seeds, values = seed_matrix(records, N, metric)
     if len(K_values) == 0:
         raise ValueError(f"records: no trials with K > 0 and metric {metric!r} at N = {N}")
     sign = 1.0 if higher_is_better else -1.0
     score = sign * np.nanmean(values, axis=1)
     j = int(np.nanargmax(score))
-    boot = sign * _bootstrap_means(values, n_boot, np.random.default_rng(seed))
+    boot = sign * bootstrap_means(values, n_boot, np.random.default_rng(seed))
     boot_best = np.argmax(np.where(np.isnan(boot), -np.inf, boot), axis=1)
     boot_smooth = np.array([smooth_peak(K_values, b, window) for b in boot])
     return KStar(

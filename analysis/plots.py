@@ -1,5 +1,5 @@
-"""PNG figures: success vs K per budget, K* vs N, layout maps over the regions, and each
-trial's anchor and e(p) maps.
+"""PNG figures: success vs K per budget, K* vs N, layout maps over the regions, each trial's
+anchor and e(p) maps, and the regime map's heatmaps.
 
 Figures are built with matplotlib's object API on the Agg canvas, so importing this module never
 touches the global pyplot backend of the process that imports it. Inputs are plain arrays and the
@@ -12,6 +12,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
+from matplotlib import colormaps
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
@@ -23,6 +24,8 @@ from core.stats import Z_95
 
 Box = tuple[np.ndarray, np.ndarray]
 """A region's lower and upper corner, each (d,), in unit coordinates."""
+NO_VALUE_TEXT = "-"
+"""A heatmap cell with nothing to show."""
 
 
 def _save(fig: Figure, path: str | Path) -> Path:
@@ -220,3 +223,47 @@ def plot_deviation_map(
         ax.scatter(*_xy(boundary), s=60, facecolors="none", edgecolors="tab:red")
     fig.colorbar(dots, ax=ax, shrink=0.7)
     return _save_trial_map(fig, path)
+
+
+def plot_regime_map(
+    value: np.ndarray,
+    interval: tuple[np.ndarray, np.ndarray],
+    rows: Sequence[str],
+    budgets: Sequence[int],
+    path: str | Path,
+    title: str,
+    diverging: bool = False,
+) -> Path:
+    """A heatmap over (regimes, budgets): value (r, c) as colour, each cell annotated with its value
+    and its interval (lo, hi), each (r, c); NaN cells grey and '-'. diverging: a red-blue scale
+    centred on 0 (a gap, blue where anchors win), else viridis from 0 (a fraction)."""
+    value = np.asarray(value, dtype=float)
+    lo, hi = (np.asarray(x, dtype=float) for x in interval)
+    finite = value[np.isfinite(value)]
+    top = float(np.abs(finite).max()) if len(finite) else 1.0
+    top = top if top > 0 else 1.0
+    cmap = colormaps["RdBu" if diverging else "viridis"].with_extremes(bad="0.85")
+    fig = Figure(figsize=(2.0 + 1.4 * len(budgets), 1.2 + 0.6 * len(rows)))
+    ax = fig.add_subplot()
+    image = ax.imshow(
+        np.ma.masked_invalid(value),
+        cmap=cmap,
+        vmin=-top if diverging else 0.0,
+        vmax=top,
+        aspect="auto",
+    )
+    # A gap reads in hundredths of success; a fraction K*/N can be well below 0.01.
+    spec = "+.2f" if diverging else ".2g"
+    for i, j in np.ndindex(value.shape):
+        text = NO_VALUE_TEXT
+        if np.isfinite(value[i, j]):
+            text = f"{value[i, j]:{spec}}\n[{lo[i, j]:{spec}}, {hi[i, j]:{spec}}]"
+        # A pale box keeps the text readable on the dark ends of either scale.
+        ax.text(j, i, text, ha="center", va="center", fontsize=7,
+                bbox={"facecolor": "white", "alpha": 0.6, "lw": 0, "pad": 1})  # fmt: skip
+    ax.set_xticks(range(len(budgets)), [str(n) for n in budgets])
+    ax.set_yticks(range(len(rows)), list(rows), fontsize=7)
+    ax.set_xlabel("N (budget)")
+    ax.set_title(title, fontsize=9)
+    fig.colorbar(image, ax=ax, shrink=0.8)
+    return _save(fig, path)

@@ -81,6 +81,10 @@ def _parser() -> argparse.ArgumentParser:
         help="a finished sweep (its reports/) or a results .jsonl",
     )
     pl.add_argument("--reports-dir", type=Path, default=Path("reports"), help="default: reports/")
+    pl.add_argument(
+        "--regime",
+        help="plan from the trials of this regime (a label of the report's regime map)",
+    )
 
     add_search_commands(sub)
     return p
@@ -145,7 +149,8 @@ def _cmd_ui(args) -> int:
 
 def _cmd_plan(args) -> int:
     try:
-        print(plan.main(args.N, str(args.source) if args.source else None, args.reports_dir))
+        source = str(args.source) if args.source else None
+        print(plan.main(args.N, source, args.reports_dir, args.regime))
     except ValueError as e:
         raise BadInput("plan", "", str(e)) from None
     return 0

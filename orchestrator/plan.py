@@ -1,14 +1,20 @@
-"""The planner behind `make plan N=120 [FROM=<sweep>]`: what a team takes to the real robot.
+"""The planner behind `make plan N=120 [FROM=<sweep>] [REGIME=<label>]`: what a team takes to the
+real robot.
 
-`main(N, from_sweep)` returns a Markdown plan: the recommended K, the N_A / N_probe / N_bd split, k,
-the layout, and every anchor's coordinates in metres with its repeats.
+`main(N, from_sweep, reports_dir, regime)` returns a Markdown plan: the recommended K, the
+N_A / N_probe / N_bd split, k, the layout, and every anchor's coordinates in metres with its
+repeats.
 
 Where the numbers come from:
-- K: with a finished sweep, its fitted trade-off (analysis.fit, eq. 4 on S_mean against the anchor
-  budget N_A, the N of the bound's sqrt(K / N) term) gives K*(N_A), and K is the better of floor /
-  ceil under the fitted model; when the fit has no interior optimum (a or b <= 0), the sweep's
-  empirical K* at the nearest budget. Without a sweep, the bound with
-  stated defaults (L = sigma = C = 1, c = 1/2, d = 2), i.e. K* = sqrt(N_A) / 2 at d = 2.
+- K: where the sweep has trials with locality metrics (the ACA trials of a pilot), the pilot fit
+  (analysis.locality: a from their intercepts against sqrt(K / N_A), L from their slopes, c from
+  the plan's layout) gives the bound's integer optimum at N_A; those trials must be of one regime
+  (analysis.regimes; `regime` picks one of several). Otherwise, or where that fit is degenerate,
+  the sweep's fitted trade-off (analysis.fit, eq. 4 on S_mean against the anchor budget N_A, the
+  N of the bound's sqrt(K / N) term) gives K*(N_A), and K is the better of floor / ceil under the
+  fitted model; when the fit has no interior optimum (a or b <= 0), the sweep's empirical K* at
+  the nearest budget. Without a sweep, the bound with stated defaults (L = sigma = C = 1,
+  c = 1/2, d = 2), i.e. K* = sqrt(N_A) / 2 at d = 2.
 - split: the sweep's best N_A / N fraction among ACA trials when it varied N_A, else the default
   70 / 20 / 10 % (TrialSpec's own default), with k = N_probe // 3.
 - layout: the sweep's best layout (mean S_mean) when it compared layouts, else `spread`, the
@@ -30,9 +36,11 @@ import numpy as np
 
 from analysis.fit import TradeoffFit, cell_means, fit_tradeoff
 from analysis.kstar import k_star_per_budget
+from analysis.locality import LocalityFit, fit_locality, predicted_k_star
+from analysis.regimes import regime_label
 from analysis.theory import best_integer_k, k_star, uniform_allocation
 from core.workspace import to_world
-from orchestrator.sweepfile import load_sweep
+from orchestrator.sweepfile import REGIME_DEFAULTS, load_sweep
 from workers.allocate import anchor_points
 
 DEFAULT_SPLIT = (0.7, 0.2, 0.1)
@@ -140,22 +148,59 @@ def _k_from_fit(
     return int(np.clip(round(nearest.k_smooth), 1, N_A)), nearest.k_smooth, note
 
 
-def _choose_k(N: int, N_A: int, d: int, records: list[Mapping]) -> tuple[int, float, str]:
-    """(K, continuous K*, where they came from): the sweep's fit when it has enough (N, K) cells."""
+def _pilot_fit(layout: str, records: list[Mapping]) -> LocalityFit | None:
+    """The locality fit of the trials holding locality metrics (c for the plan's layout); None
+    without any."""
+    pilot = [r for r in records if "locality_e0" in r]
+    if not pilot:
+        return None
+    labels = sorted({regime_label(r, REGIME_DEFAULTS) for r in pilot})
+    if len(labels) > 1:
+        raise ValueError(
+            f"--from: the trials with locality metrics span regimes {', '.join(labels)}; "
+            "pass --regime with one of them"
+        )
+    return fit_locality(pilot, layout)
+
+
+def _choose_k(
+    N: int, N_A: int, d: int, layout: str, records: list[Mapping]
+) -> tuple[int, float, str]:
+    """(K, continuous K*, where they came from): the pilot's locality fit where the sweep has a
+    usable one, else the sweep's fit when it has enough (N, K) cells, else the stated defaults."""
+    pilot = _pilot_fit(layout, records)
+    K = predicted_k_star(N_A, pilot) if pilot is not None else None
+    if K is not None:
+        note = f"pilot locality fit of {pilot.n_trials} trials: {pilot.text()}"
+        return K, pilot.k_star(N_A), f"{note}; the bound's integer optimum at N_A"
+    prefix = "" if pilot is None else f"pilot locality fit degenerate ({pilot.why}); "
     budget_key = "N_A" if records and "N_A" in records[0] else "N"
     if len(cell_means(records, "S_mean", budget_key)[0]) >= 4:
         fit = fit_tradeoff(records, d, budget_key=budget_key)
         K, ks, note = _k_from_fit(N, N_A, fit, records)
-        return K, ks, f"sweep ({len(records)} trials): {note}"
+        return K, ks, f"{prefix}sweep ({len(records)} trials): {note}"
     K = best_integer_k(N_A, d=d, K_max=N_A, **DEFAULT_BOUND)
     ks = float(k_star(N_A, d=d, **DEFAULT_BOUND))
     why = "no sweep" if not records else "too few (N, K) cells in the sweep to fit"
-    return K, ks, f"{why}: stated defaults {DEFAULT_BOUND} at N_A"
+    return K, ks, f"{prefix}{why}: stated defaults {DEFAULT_BOUND} at N_A"
 
 
-def make_plan(N: int, records: list[Mapping] | None = None) -> Plan:
-    """The plan for budget N from a sweep's records (or the stated defaults when None / empty)."""
+def _of_regime(records: list[Mapping], regime: str) -> list[Mapping]:
+    """The records of one regime (analysis.regimes.regime_label); an error naming those there are."""
+    labels = [regime_label(r, REGIME_DEFAULTS) for r in records]
+    if regime not in labels:
+        raise ValueError(
+            f"--regime: no trials of regime {regime!r}; the sweep has {', '.join(sorted(set(labels)))}"
+        )
+    return [r for r, label in zip(records, labels, strict=True) if label == regime]
+
+
+def make_plan(N: int, records: list[Mapping] | None = None, regime: str | None = None) -> Plan:
+    """The plan for budget N from a sweep's records (or the stated defaults when None / empty),
+    from the trials of one regime where `regime` names it."""
     records = list(records or [])
+    if regime is not None:
+        records = _of_regime(records, regime)
     if N < 3:
         raise ValueError(f"--N: a plan needs N >= 3 (anchors, probes, expansion), got {N}")
     ds = sorted({int(r["d"]) for r in records if "d" in r})
@@ -165,7 +210,7 @@ def make_plan(N: int, records: list[Mapping] | None = None) -> Plan:
     N_A, N_probe, N_bd, split_note = _split(N, records)
     layout, n_layouts = _best_by(records, "layout")
     layout = layout if n_layouts >= 2 else DEFAULT_LAYOUT
-    K, ks, source = _choose_k(N, N_A, d, records)
+    K, ks, source = _choose_k(N, N_A, d, layout, records)
     return Plan(
         N=N,
         K=K,
@@ -182,7 +227,13 @@ def make_plan(N: int, records: list[Mapping] | None = None) -> Plan:
     )
 
 
-def main(N: int, from_sweep: str | None = None, reports_dir: Path = Path("reports")) -> str:
-    """`python -m orchestrator plan --N 120 [--from SWEEP] [--reports-dir DIR]`: the plan as Markdown."""
+def main(
+    N: int,
+    from_sweep: str | None = None,
+    reports_dir: Path = Path("reports"),
+    regime: str | None = None,
+) -> str:
+    """`python -m orchestrator plan --N 120 [--from SWEEP] [--reports-dir DIR] [--regime LABEL]`:
+    the plan as Markdown."""
     records = load_records(from_sweep, reports_dir) if from_sweep else None
-    return make_plan(N, records).to_markdown()
+    return make_plan(N, records, regime).to_markdown()

@@ -1,8 +1,9 @@
 """The sweep report: aggregate over seeds, K* per budget, plots, and the study's Markdown tables.
 
-Written to reports/<sweep>/ (summary.md, results.csv and .jsonl, kstar.csv, PNGs) and logged by the driver
-as artifacts of its parent run. Input records are flat mappings: every spec field (dotted keys
-for nested settings, as in TrialSpec.flat_params) plus the trial's metrics.
+Written to reports/<sweep>/ (summary.md, results.csv and .jsonl, kstar.csv, regimes.csv, PNGs)
+and logged by the driver as artifacts of its parent run. Input records are flat mappings: every
+spec field (dotted keys for nested settings, as in TrialSpec.flat_params) plus the trial's
+metrics.
 """
 
 from __future__ import annotations
@@ -18,11 +19,12 @@ import numpy as np
 
 from analysis.fit import fit_tradeoff, loglog_slope, slope_text, theory_slope
 from analysis.kstar import KStar, k_star_per_budget
-from analysis.plots import plot_kstar_vs_n, plot_success_vs_k
+from analysis.plots import plot_kstar_vs_n, plot_regime_map, plot_success_vs_k
+from analysis.regimes import MIN_GAP, REGIME_FIELDS, RegimeCell, regime_cells, regime_label
 from core.methods import method
 from core.regions import REGION_KEYS
 from core.stats import Z_95
-from orchestrator.sweepfile import Sweep
+from orchestrator.sweepfile import REGIME_DEFAULTS, Sweep
 from workers.spec import TrialSpec
 
 NO_VALUE = "-"
@@ -40,6 +42,15 @@ GATE_NOTE = (
     "conditions by more than eval.gate_tolerance is under-trained, and its K* says more about "
     "the training recipe than about coverage and density."
 )
+REGIME_NOTE = (
+    "One row per regime (the noise, difficulty and pretraining fields set away from their "
+    "defaults), budget and anchor method: the diverse baseline (K = 0) against the best anchor "
+    "count, each with the Wilson interval of its pooled episodes where the records give one; "
+    "their gap with a 95 % seed-bootstrap interval (the best K chosen again in every resample); "
+    "K*/N with its bootstrap interval; and the K* the regime's pilot locality fit predicts at "
+    f"the cell's N_A. A verdict needs |gap| >= {MIN_GAP:.2f} and intervals that separate; the "
+    "gate counts the cell's under-trained trials."
+)
 
 
 @dataclass(frozen=True)
@@ -47,6 +58,7 @@ class Report:
     folder: Path
     markdown: str
     kstar_rows: tuple[dict, ...]
+    regime_rows: tuple[dict, ...]
 
 
 def record(spec: TrialSpec, metrics: Mapping[str, float]) -> dict[str, object]:
@@ -241,6 +253,91 @@ def _shown(x: float, spec: str = "g") -> str:
     return format(x, spec) if np.isfinite(x) else NO_VALUE
 
 
+def _with_interval(x: float, interval: tuple[float, float] | None, sign: str = "") -> str:
+    """'0.512 [0.47, 0.55]' (sign '+': '+0.290 [+0.25, +0.33]'), the value alone without an
+    interval, NO_VALUE for a NaN value."""
+    if not np.isfinite(x):
+        return NO_VALUE
+    if interval is None or not np.isfinite(interval).all():
+        return f"{x:{sign}.3f}"
+    lo, hi = interval
+    return f"{x:{sign}.3f} [{lo:{sign}.2f}, {hi:{sign}.2f}]"
+
+
+def _wants_regime_map(rs: Sequence[Record]) -> bool:
+    """Several regimes, or one whose diverse and anchor trials span several budgets."""
+    if len({regime_label(r, REGIME_DEFAULTS) for r in rs}) > 1:
+        return True
+    budgets = {r["N"] for r in rs if int(r["K"]) > 0}
+    return any(int(r["K"]) == 0 for r in rs) and len(budgets) >= 2
+
+
+def _regime_name(cell: RegimeCell, methods: int) -> str:
+    """A heatmap row: the regime, the other held keys, and the method where several ran."""
+    name = ", ".join([cell.regime, *(f"{k}={v}" for k, v in cell.held)])
+    return name + (f" · {cell.method}" if methods > 1 else "")
+
+
+def _regime_heatmaps(cells: Sequence[RegimeCell], folder: Path) -> None:
+    """regime_map_kstar.png (K*/N) and regime_map_gap.png over (regime rows x N columns)."""
+    methods = len({c.method for c in cells})
+    names = list(dict.fromkeys(_regime_name(c, methods) for c in cells))
+    budgets = sorted({c.N for c in cells})
+    frac = np.full((3, len(names), len(budgets)), np.nan)
+    gap = frac.copy()
+    for c in cells:
+        at = (slice(None), names.index(_regime_name(c, methods)), budgets.index(c.N))
+        f, (f_lo, f_hi) = c.k_star_fraction
+        frac[at], gap[at] = (f, f_lo, f_hi), (c.gap, *c.gap_ci)
+    plot_regime_map(
+        frac[0], (frac[1], frac[2]), names, budgets, folder / "regime_map_kstar.png",
+        "K*/N: the best anchor count over the budget [95 % bootstrap CI]",
+    )  # fmt: skip
+    plot_regime_map(
+        gap[0], (gap[1], gap[2]), names, budgets, folder / "regime_map_gap.png",
+        "gap: best anchor S - diverse S [95 % bootstrap CI]", diverging=True,
+    )  # fmt: skip
+
+
+def _fit_notes(cells: Sequence[RegimeCell]) -> list[str]:
+    """One line per regime with a pilot: its locality fit's constants, or why it gives no K*."""
+    notes = {}
+    for c in cells:
+        if c.fit is not None:
+            what = f"degenerate, {c.fit.why}" if c.fit.why else c.fit.text()
+            name = _regime_name(c, methods=1)
+            notes[name] = f"- {name}: pilot locality fit of {c.fit.n_trials} trials: {what}"
+    return list(notes.values())
+
+
+def regime_section(sweep: Sweep, rs: Sequence[Record], folder: Path) -> tuple[list[dict], str]:
+    """The regime map (analysis.regimes) where the sweep spans regimes or budgets: its table,
+    the pilot fits behind the predicted K*, and the two heatmaps."""
+    if not _wants_regime_map(rs):
+        return [], ""
+    by = [k for k in _row_keys(sweep, rs) if k not in ("N", "K", *REGIME_FIELDS)]
+    cells = regime_cells(rs, REGIME_DEFAULTS, by=by)
+    if not cells:
+        return [], ""
+    _regime_heatmaps(cells, folder)
+    body = []
+    for c in cells:
+        frac, interval = c.k_star_fraction
+        gate = f"under-trained: {c.under_trained} of {c.trials}" if c.under_trained else "ok"
+        body.append(
+            [c.regime, *(v for _, v in c.held), c.N, c.method,
+             _with_interval(c.diverse, c.diverse_interval), c.best_K,
+             _with_interval(c.best, c.best_interval), _with_interval(c.gap, c.gap_ci, "+"),
+             _with_interval(frac, interval), NO_VALUE if c.predicted_K is None else c.predicted_K,
+             c.verdict, gate]
+        )  # fmt: skip
+    headers = ["regime", *by, "N", "method", "diverse S", "best K", "best S", "gap [95% CI]"]
+    headers += ["K*/N [CI]", "predicted K*", "verdict", "gate"]
+    notes = _fit_notes(cells)
+    text = "\n\n".join([REGIME_NOTE, _table(headers, body), *(["\n".join(notes)] if notes else [])])
+    return [c.row() for c in cells], text
+
+
 def _write_csv(path: Path, rows: Sequence[Mapping[str, object]]) -> None:
     fields = list(dict.fromkeys(k for r in rows for k in r))
     with path.open("w", newline="") as f:
@@ -249,8 +346,10 @@ def _write_csv(path: Path, rows: Sequence[Mapping[str, object]]) -> None:
         writer.writerows(rows)
 
 
-def _sections(sweep: Sweep, rs: Sequence[Record], folder: Path) -> tuple[list[str], list[dict]]:
-    """The report's Markdown sections (those that apply to this sweep) and its K* rows."""
+def _sections(
+    sweep: Sweep, rs: Sequence[Record], folder: Path
+) -> tuple[list[str], list[dict], list[dict]]:
+    """The report's Markdown sections (those that apply to this sweep), its K* and regime rows."""
     parts = ["## Success by region and budget\n\n" + success_table(sweep, rs)]
     for title, table in (
         ("Credibility gate", gate_table(sweep, rs)),
@@ -264,7 +363,10 @@ def _sections(sweep: Sweep, rs: Sequence[Record], folder: Path) -> tuple[list[st
         keys = [k for k in sweep.swept_keys if k not in ("N", "K")]
         table = _kstar_table(rows, keys) + ("\n\n" + slopes if slopes else "")
         parts.append("## K* per budget\n\n" + GATE_NOTE + "\n\n" + table)
-    return parts, rows
+    regime_rows, regime_text = regime_section(sweep, rs, folder)
+    if regime_rows:
+        parts.append("## Regime map\n\n" + regime_text)
+    return parts, rows, regime_rows
 
 
 def write_report(sweep: Sweep, rs: Sequence[Record], folder: Path, missing: int = 0) -> Report:
@@ -272,13 +374,15 @@ def write_report(sweep: Sweep, rs: Sequence[Record], folder: Path, missing: int 
     folder.mkdir(parents=True, exist_ok=True)
     head = f"# Sweep `{sweep.name}`\n\n{sweep.description}\n\n{len(rs)} finished trials "
     head += f"({missing} missing or failed), base `{sweep.base}`, file `{sweep.path}`."
-    parts, rows = _sections(sweep, rs, folder) if rs else ([], [])
+    parts, rows, regime_rows = _sections(sweep, rs, folder) if rs else ([], [], [])
     if rs:
         _write_csv(folder / "results.csv", rs)
         # One record a line with its types intact: what `orchestrator plan --from` reads.
         (folder / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rs))
     if rows:
         _write_csv(folder / "kstar.csv", rows)
+    if regime_rows:
+        _write_csv(folder / "regimes.csv", regime_rows)
     markdown = "\n\n".join([head, *parts]) + "\n"
     (folder / "summary.md").write_text(markdown)
-    return Report(folder, markdown, tuple(rows))
+    return Report(folder, markdown, tuple(rows), tuple(regime_rows))

@@ -108,7 +108,10 @@ def _report(store: Store, inv: Invocation, sweep: Sweep, outcomes, opts) -> Repo
     for spec in sweep.specs:
         outcome = outcomes.get(spec.trial_id)
         if outcome is not None and not isinstance(outcome, TrialFailure):
-            records.append(record(spec, outcome.metrics))
+            # As the store has it (tracking logs it beside the metrics): the regime map pools
+            # episodes for its Wilson intervals.
+            episodes = {"episodes_per_region": outcome.episodes_per_region}
+            records.append(record(spec, {**outcome.metrics, **episodes}))
         elif spec.trial_id in finished:
             records.append(record(spec, finished[spec.trial_id].metrics))
     missing = len(sweep.specs) - len(records)

@@ -30,6 +30,7 @@ from typing import Any
 import yaml
 from pydantic import BaseModel, ValidationError
 
+from analysis.regimes import REGIME_FIELDS
 from orchestrator.bases import BASE_NAMES, get_base
 from orchestrator.errors import BadInput
 from workers.spec import TrialSpec
@@ -113,6 +114,11 @@ def _field(key: str):
     head, _, sub = key.partition(".")
     info = TrialSpec.model_fields[head]
     return SPEC_KEYS[head].model_fields[sub] if sub else info
+
+
+REGIME_DEFAULTS = {key: _field(key).default for key in REGIME_FIELDS}
+"""TrialSpec's defaults of the fields that name a regime, for analysis.regimes (which reads
+results only and may not import workers)."""
 
 
 def _takes_bool(key: str) -> bool:
