@@ -32,7 +32,7 @@ from pydantic import BaseModel, ValidationError
 
 from orchestrator.bases import BASE_NAMES, get_base
 from orchestrator.errors import BadInput
-from workers.spec import TrialSpec
+from workers.spec import TrialSpec, flatten
 
 TOP_KEYS = ("name", "description", "base", "set", "axes", "zip", "seeds")
 MAX_TRIALS = 100_000
@@ -272,16 +272,6 @@ def _unflatten(flat: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _flatten(nested: Mapping[str, Any]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in nested.items():
-        if isinstance(value, Mapping):
-            out.update({f"{key}.{k}": v for k, v in value.items()})
-        else:
-            out[key] = value
-    return out
-
-
 _TYPE_FIX = {
     "int_parsing": "write a whole number",
     "int_from_float": "write a whole number",
@@ -319,7 +309,7 @@ def _resolve(data: dict[str, Any], r: _Reader) -> tuple[str, dict[str, Any], dic
             f"unknown base {base!r}" if base else "missing",
             f"use one of {', '.join(BASE_NAMES)} (orchestrator/bases.py)",
         )
-    return base, _flatten(get_base(base)), r.flat_mapping("set", data.get("set") or {})
+    return base, flatten(get_base(base)), r.flat_mapping("set", data.get("set") or {})
 
 
 def _expand(r: _Reader, fixed: dict[str, Any], groups, seeds: list[int]) -> list[Trial]:

@@ -1,7 +1,8 @@
 """The worker entry point: run a cohort of trials of one kind together on one device.
 
-The orchestrator calls `run_cohort` inside a Ray task; `run_naive` is the one-trial,
-one-episode-at-a-time baseline the sweep benchmark compares against.
+The orchestrator calls `run_cohort` inside a Ray task, and `run_base` in one for each pretrained
+base before the cohorts that fine-tune it; `run_naive` is the one-trial, one-episode-at-a-time
+baseline the sweep benchmark compares against.
 """
 
 from __future__ import annotations
@@ -57,3 +58,21 @@ def run_naive(spec: TrialSpec, device: str | None = None) -> TrialResult:
     from workers.sim_cohort import run_sim_cohort
 
     return run_sim_cohort([spec], device=device, naive=True)[0]
+
+
+def run_base(spec: TrialSpec, device: str | None = None) -> tuple[dict[str, float], bytes]:
+    """Trains the pretrained base of a sim spec into the cache, or finds it there; returns its
+    info and its checkpoint file's bytes (no torch object, so the driver logs it torch-free,
+    from whichever node trained it)."""
+    device = pick_device(device)
+    # Deferred for the same reason as in run_cohort.
+    import torch
+
+    from workers.pretrain import cached_base
+
+    # As run_sim_cohort sets torch, so a base trained here equals one a cohort would train.
+    torch.manual_seed(0)
+    if device == "cpu":
+        torch.set_num_threads(1)
+    path, info = cached_base(spec, device)
+    return info, path.read_bytes()

@@ -42,7 +42,7 @@ from sim.env import ACTION_UNITS, OBS_DIM, OBS_UNITS, ROTATION_ACTIONS, Tabletop
 from sim.evaluate import region_conditions, rollout_policy
 from sim.expert import Difficulty
 from workers.allocate import Allocation, allocate
-from workers.spec import TrialResult, TrialSpec, cohort_key
+from workers.spec import TrialResult, TrialSpec, base_key, cohort_key, needs_base
 
 CPU_EPISODES, GPU_EPISODES = 16, 200
 """Evaluation episodes per region when the spec leaves it open."""
@@ -249,11 +249,22 @@ def collect_stage1(trials: Sequence[Trial], device: str, max_worlds: int | None)
 
 
 def train_stage1(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -> None:
-    """Every trial's Stage-1 policy from scratch on its anchor demonstrations, as one ensemble."""
+    """Every trial's Stage-1 policy on its anchor demonstrations, as one ensemble: from scratch,
+    or, when the spec has a pretrained base (workers.pretrain), every weight fine-tuned from it,
+    its normalisers kept. pretrain is part of the cohort key: all of a cohort's trials or none
+    have a base, though trials of other noise or difficulty have other bases."""
+    # Here, not at the top: workers.pretrain builds the base from this module's parts.
+    from workers.pretrain import load_or_train_base
+
     data = [_dataset([t.anchor_demos], cfg.horizon) for t in trials]
     tcs = [_stage_config(t.spec, 1, len(ds)) for t, ds in zip(trials, data, strict=True)]
     seeds = [_seed(t.spec.trial_id, "stage1") for t in trials]
-    res = train_ensemble(cfg, tcs, data, seeds, device=device)
+    init = None
+    if needs_base(trials[0].spec):
+        specs = {base_key(t.spec): t.spec for t in trials}
+        bases = {key: load_or_train_base(s, device)[0] for key, s in specs.items()}
+        init = Ensemble.stack([bases[base_key(t.spec)] for t in trials])
+    res = train_ensemble(cfg, tcs, data, seeds, init=init, trainable="all", device=device)
     for m, t in enumerate(trials):
         t.policy = res.ensemble.member(m)
         t.curves["stage1_loss"] = _thin(res.losses[m])

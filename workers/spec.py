@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -279,13 +280,18 @@ class TrialSpec(_Frozen):
 
     def flat_params(self) -> dict[str, Any]:
         """Every field as one flat mapping, nested settings as 'train.stage1_epochs' etc."""
-        out: dict[str, Any] = {}
-        for key, value in self.model_dump(mode="json").items():
-            if isinstance(value, dict):
-                out.update({f"{key}.{k}": v for k, v in value.items()})
-            else:
-                out[key] = value
-        return out
+        return flatten(self.model_dump(mode="json"))
+
+
+def flatten(nested: Mapping[str, Any]) -> dict[str, Any]:
+    """Fields as one flat mapping, nested settings as 'train.stage1_epochs' etc."""
+    out: dict[str, Any] = {}
+    for key, value in nested.items():
+        if isinstance(value, Mapping):
+            out.update({f"{key}.{k}": v for k, v in value.items()})
+        else:
+            out[key] = value
+    return out
 
 
 PER_MEMBER_TRAIN = frozenset(
@@ -315,6 +321,54 @@ def cohort_key(spec: TrialSpec) -> tuple:
         exclude={"train": set(PER_MEMBER_TRAIN)},
     )
     return spec.kind, spec.task, spec.d, json.dumps(shared, sort_keys=True)
+
+
+BASE_TRAIN = frozenset(
+    {
+        "horizon",
+        "hidden",
+        "depth",
+        "batch_size",
+        "weight_decay",
+        "ema_decay",
+        "stage1_lr",
+        "warmup_steps",
+        "min_steps",
+        "matmul",
+    }
+)
+"""Training settings that shape a pretrained base's weights (it trains on Stage 1's recipe)."""
+
+
+def needs_base(spec: TrialSpec) -> bool:
+    """Whether the trial's Stage 1 fine-tunes a pretrained base (workers.pretrain)."""
+    return spec.kind == "sim" and spec.pretrain.demos > 0
+
+
+def base_fields(spec: TrialSpec) -> dict[str, Any]:
+    """Exactly what determines a trial's pretrained base, as JSON fields: task, condition
+    dimension, expert noise, difficulty, the pretrain settings and the training and network
+    settings in BASE_TRAIN. Budgets, K, layout, method, seed, decoding and evaluation do not
+    enter, so every trial of a sweep that differs only in those shares one base."""
+    return spec.model_dump(
+        mode="json",
+        include={
+            **dict.fromkeys(("task", "d", "sigma", "difficulty", "pretrain"), True),
+            "train": set(BASE_TRAIN),
+        },
+    )
+
+
+def base_params(spec: TrialSpec) -> dict[str, Any]:
+    """base_fields as one flat mapping (the base run's MLflow params)."""
+    return flatten(base_fields(spec))
+
+
+def base_key(spec: TrialSpec) -> str:
+    """Stable 12-hex content hash of base_fields: the base's cache entry and MLflow run name.
+    Here, beside cohort_key, because the torch-free driver groups trials by it."""
+    blob = json.dumps(base_fields(spec), sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
 
 @dataclass(frozen=True)
