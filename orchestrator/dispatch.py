@@ -1,4 +1,5 @@
-"""Cohorts as Ray tasks: a bounded number in flight, outcomes yielded in completion order.
+"""Cohorts as Ray tasks: a bounded number in flight, outcomes yielded in completion order; and
+the pretrained bases a sweep's cohorts fine-tune, one task each, before them.
 
 This is the one path from specs to results that grid sweeps and the Optuna search share; it
 writes nothing anywhere (the caller logs what it yields).
@@ -9,10 +10,10 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Iterable, Iterator, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 from orchestrator.cluster import Cluster
-from workers.cohort import run_cohort
+from workers.cohort import run_base, run_cohort
 from workers.spec import TrialResult, TrialSpec
 
 MAX_RETRIES = 3
@@ -37,6 +38,19 @@ class TrialFailure:
 Outcome = TrialResult | TrialFailure
 
 
+@dataclass(frozen=True)
+class BaseOutcome:
+    """What one base task gave: the base's info and checkpoint file, or the error it raised."""
+
+    spec: TrialSpec
+    """A trial of the base (any other with its base key has the same base)."""
+    info: dict[str, float] = field(default_factory=dict)
+    checkpoint: bytes = b""
+    error: str = ""
+    """One line, empty when the base was trained or found; the detail has the traceback."""
+    detail: str = ""
+
+
 def anchorsweep_cohort(specs: list[TrialSpec]) -> list[TrialResult]:
     """The Ray task body; Ray titles the worker process `ray::anchorsweep_cohort` while it runs.
     Each result records where and when its cohort ran, for the multi-GPU accounting."""
@@ -51,17 +65,59 @@ def anchorsweep_cohort(specs: list[TrialSpec]) -> list[TrialResult]:
     return [replace(r, placement=placement) for r in results]
 
 
+def anchorsweep_base(spec: TrialSpec) -> tuple[dict[str, float], bytes]:
+    """The Ray task body of one pretrained base (`ray::anchorsweep_base` while it runs)."""
+    return run_base(spec)
+
+
+def _error(e: Exception) -> tuple[str, str]:
+    """(one line, the full text) of a task's error."""
+    detail = str(e).strip() or type(e).__name__
+    return detail.splitlines()[-1][:300], detail
+
+
 def _outcomes(ray, ref, cohort: list[TrialSpec]) -> list[Outcome]:
     try:
         results = ray.get(ref)
     except Exception as e:  # noqa: BLE001 - any task error fails its trials, never the sweep
-        detail = str(e).strip() or type(e).__name__
-        error = detail.splitlines()[-1][:300]
+        error, detail = _error(e)
         return [TrialFailure(s, error, detail) for s in cohort]
     if [r.trial_id for r in results] != [s.trial_id for s in cohort]:
         error = "the worker's results do not match its cohort's trials"
         return [TrialFailure(s, error, error) for s in cohort]
     return results
+
+
+def _remote(ray, body, cluster: Cluster):
+    # Ray's retries cover worker death only: an exception from the trial code is its outcome,
+    # and rerunning seeded, deterministic code would raise it again.
+    remote = ray.remote(max_retries=MAX_RETRIES, retry_exceptions=False)(body)
+    return remote.options(**cluster.task_options())
+
+
+def run_bases(specs: Sequence[TrialSpec], cluster: Cluster) -> Iterator[BaseOutcome]:
+    """Trains (or finds in the workers' cache) the base of each spec, one Ray task each, all
+    submitted at once, and yields each as it finishes; a base whose task raised comes back with
+    its error, never fails the sweep (its trials' cohorts meet the error themselves). Tasks
+    still in flight when the consumer stops are cancelled."""
+    import ray
+
+    task = _remote(ray, anchorsweep_base, cluster)
+    pending = {task.remote(s): s for s in specs}
+    try:
+        while pending:
+            (ref,), _ = ray.wait(list(pending), num_returns=1)
+            spec = pending.pop(ref)
+            try:
+                info, checkpoint = ray.get(ref)
+            except Exception as e:  # noqa: BLE001 - as in _outcomes
+                error, detail = _error(e)
+                yield BaseOutcome(spec, error=error, detail=detail)
+            else:
+                yield BaseOutcome(spec, info, checkpoint)
+    finally:
+        for ref in pending:
+            ray.cancel(ref, force=True)
 
 
 def run_cohorts(
@@ -76,10 +132,7 @@ def run_cohorts(
     """
     import ray
 
-    # Ray's retries cover worker death only: an exception from the trial code is its outcome,
-    # and rerunning seeded, deterministic code would raise it again.
-    remote = ray.remote(max_retries=MAX_RETRIES, retry_exceptions=False)(anchorsweep_cohort)
-    task = remote.options(**cluster.task_options())
+    task = _remote(ray, anchorsweep_cohort, cluster)
     limit = max_in_flight or cluster.slots + 1
     source = iter(cohorts)
     pending: dict = {}

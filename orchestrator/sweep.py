@@ -1,5 +1,6 @@
-"""One invocation of a sweep: skip finished trials, claim, run on Ray, log as results arrive,
-report. Rerunning the same command resumes; see orchestrator.ledger for exactly-once."""
+"""One invocation of a sweep: skip finished trials, train the pretrained bases they need, claim,
+run on Ray, log as results arrive, report. Rerunning the same command resumes; see
+orchestrator.ledger for exactly-once."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from pathlib import Path
 
 from orchestrator.cluster import COHORTS_PER_GPU, Cluster, ray_cluster
 from orchestrator.cohorts import plan_cohorts
-from orchestrator.dispatch import Outcome, TrialFailure, run_cohorts
+from orchestrator.dispatch import Outcome, TrialFailure, run_bases, run_cohorts
 from orchestrator.driver import POLL_S, log_specs, stamp
 from orchestrator.ledger import Invocation, claim, clean, read_ledger
 from orchestrator.progress import SweepProgress
@@ -19,10 +20,14 @@ from orchestrator.sweepfile import Sweep
 from orchestrator.tracking import (
     DEFAULT_URI,
     Store,
+    create_base_run,
     fail_trial_run,
+    finish_base_run,
     finish_trial_run,
+    finished_bases,
     open_store,
 )
+from workers.spec import base_key, needs_base
 
 
 @dataclass(frozen=True)
@@ -65,6 +70,29 @@ def _log(inv: Invocation, outcome: Outcome) -> None:
         fail_trial_run(inv.store, run_id, outcome.error, outcome.detail)
     else:
         finish_trial_run(inv.store, run_id, outcome)
+
+
+def _prepare_bases(inv: Invocation, sweep: Sweep, cluster: Cluster, bar) -> None:
+    """Trains the pretrained bases that unfinished trials fine-tune, one Ray task each, before
+    any cohort runs, and logs each as its own run. A base with a FINISHED run is left to the
+    workers' cache (where it is gone, the first cohort that needs it trains it again, the same
+    bit for bit); one whose task failed gets a FAILED run and is tried again next time."""
+    wanted = [s for s in sweep.specs if needs_base(s)]
+    if not wanted:
+        return  # spares the store two searches
+    finished, logged = read_ledger(inv.store, inv.run_id).finished, finished_bases(inv.store)
+    bases = {base_key(s): s for s in wanted if s.trial_id not in finished}
+    todo = [s for key, s in bases.items() if key not in logged]
+    if not todo:
+        return
+    done = len(finished.keys() & {s.trial_id for s in sweep.specs})
+    bar.set(done, 0, f"pretraining {len(todo)} base(s)")
+    for outcome in run_bases(todo, cluster):
+        run_id = create_base_run(inv.store, outcome.spec, inv.run_id)
+        if outcome.error:
+            fail_trial_run(inv.store, run_id, outcome.error, outcome.detail)
+        else:
+            finish_base_run(inv.store, run_id, outcome.info, outcome.checkpoint)
 
 
 def _round(inv, todo, cluster: Cluster, opts: SweepOptions, bar, outcomes: dict) -> None:
@@ -128,6 +156,7 @@ def run_sweep(sweep: Sweep, opts: SweepOptions) -> SweepSummary:
         _log_inputs(inv, sweep)
         with ray_cluster(opts.num_cpus, opts.cohorts_per_gpu) as cluster:
             with SweepProgress(sweep.name, len(sweep.trials)) as bar:
+                _prepare_bases(inv, sweep, cluster, bar)
                 outcomes = _run_rounds(inv, sweep, cluster, opts, bar)
         report = _report(store, inv, sweep, outcomes, opts)
         failures = tuple(o for o in outcomes.values() if isinstance(o, TrialFailure))

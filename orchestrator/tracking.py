@@ -3,7 +3,9 @@
 MLflow is an output: results reach the driver through Ray, and the driver is the only process
 that writes here. Run layout: a parent run per invocation, a child run per trial named by its
 trial id, carrying every spec field as a param, the metrics, curves as step metrics, tags and the
-spec JSON, arrays and map PNGs as artifacts.
+spec JSON, arrays and map PNGs as artifacts. A pretrained base (workers.pretrain) has a run of
+its own, `base-<key>`, tagged kind=base and role base, so that nothing which reads trial runs
+(the ledger, reports, resume) ever sees it.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from pathlib import Path
 from orchestrator.artifacts import write_trial_artifacts
 from orchestrator.driver import log_metrics, log_params, with_installed_driver
 from orchestrator.errors import BadInput
-from workers.spec import TrialResult, TrialSpec
+from workers.spec import TrialResult, TrialSpec, base_key, base_params
 
 # MLflow prints a "View run" line to stdout whenever a run ends, which would shred the bar.
 os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
@@ -34,6 +36,7 @@ _SCHEMES = ("sqlite", "postgresql", "mysql", "mssql", "http", "https", "file")
 TAG_ROLE = "anchorsweep.role"
 TAG_OWNER = "anchorsweep.owner"
 TAG_ERROR = "anchorsweep.error"
+TAG_BASE = "base_key"
 
 
 @dataclass(frozen=True)
@@ -221,6 +224,51 @@ def finish_trial_run(store: Store, run_id: str, result: TrialResult) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         write_trial_artifacts(result, Path(tmp))
         store.client.log_artifacts(run_id, tmp)
+    store.client.set_terminated(run_id, "FINISHED")
+
+
+def finished_bases(store: Store) -> set[str]:
+    """Base keys with a FINISHED, active base run in the experiment (a sweep has few bases)."""
+    from mlflow.entities import ViewType
+
+    runs = store.client.search_runs(
+        [store.experiment_id],
+        filter_string=f"tags.`{TAG_ROLE}` = 'base' and attributes.status = 'FINISHED'",
+        run_view_type=ViewType.ACTIVE_ONLY,
+        max_results=1000,
+    )
+    return {run.data.tags.get(TAG_BASE, "") for run in runs}
+
+
+def create_base_run(store: Store, spec: TrialSpec, parent_id: str) -> str:
+    """A RUNNING child run for the pretrained base of `spec`, with every field that determines
+    the base as a param."""
+    key = base_key(spec)
+    tags = {
+        TAG_ROLE: "base",
+        "mlflow.parentRunId": parent_id,
+        TAG_BASE: key,
+        "kind": "base",
+        "task": spec.task,
+        "git_commit": git_commit(),
+    }
+    run = store.client.create_run(store.experiment_id, run_name=f"base-{key}", tags=tags)
+    log_params(store.client, run.info.run_id, base_params(spec))
+    return run.info.run_id
+
+
+def finish_base_run(
+    store: Store, run_id: str, info: Mapping[str, float], checkpoint: bytes
+) -> None:
+    """Logs the base's info as metrics and its checkpoint as an artifact, then FINISHED."""
+    from mlflow.entities import Metric
+
+    now = int(time.time() * 1000)
+    log_metrics(store.client, run_id, [Metric(k, float(v), now, 0) for k, v in info.items()])
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "base.safetensors"
+        path.write_bytes(checkpoint)
+        store.client.log_artifact(run_id, str(path))
     store.client.set_terminated(run_id, "FINISHED")
 
 

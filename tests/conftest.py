@@ -51,12 +51,17 @@ def _wait_healthy(url: str, proc: subprocess.Popen, timeout_s: float) -> None:
 
 
 @pytest.fixture(scope="session")
-def ray_cluster():
-    """A 2-CPU local Ray cluster; drivers in subprocesses join it through RAY_ADDRESS."""
+def ray_cluster(tmp_path_factory):
+    """A 2-CPU local Ray cluster; drivers in subprocesses join it through RAY_ADDRESS. Its
+    workers (and this process) cache pretrained bases in a session folder, not the checkout."""
     from orchestrator.cluster import ray_cluster as start
 
-    with start(num_cpus=2) as cluster:
-        yield cluster
+    with pytest.MonkeyPatch.context() as mp:
+        # workers.pretrain.CACHE_ENV, named here so that surrogate-only sessions load no torch;
+        # set before the cluster starts, whose workers inherit this environment.
+        mp.setenv("ANCHORSWEEP_BASE_CACHE", str(tmp_path_factory.mktemp("bases")))
+        with start(num_cpus=2) as cluster:
+            yield cluster
 
 
 @pytest.fixture(scope="session")
