@@ -108,13 +108,14 @@ def rollout_expert(
     difficulty=PLAIN,
     obs_noise=0.0,
     obs_jitter=0.0,
+    perceives: bool = False,
 ):
     """One batched expert episode per world; returns (obs (W,T,D), actions (W,T,7), lengths, success).
     graph: capture the control step on CUDA (ControlStep; None: core.graphs.CONTROL_GRAPH);
     difficulty (one or (W,)) and the perception noise (one or (W,) each): see sim.expert and
     TabletopEnv.reset, every draw from the world's seed."""
     env.reset(placed, obs_noise=obs_noise, obs_jitter=obs_jitter, seeds=seeds)
-    expert = ScriptedExpert(env, sigma, seeds, difficulty)
+    expert = ScriptedExpert(env, sigma, seeds, difficulty, perceives)
     w, steps, dev = env.nworld, env.max_steps, env.device
     # Recorded on the env's device and copied once at the end: a copy per step would make the
     # host wait for the GPU every control step.
@@ -155,6 +156,7 @@ def collect(
     obs_noise=0.0,
     obs_jitter=0.0,
     embodiment: dict | None = None,
+    perceives: bool = False,
 ) -> Demos:
     """Runs all M expert episodes in one batched simulation (or batches of `max_worlds`).
 
@@ -162,7 +164,8 @@ def collect(
     or one per episode (M,); episode j's noise, reset jitter, strategy, operator and perception
     noise depend on (seed[j], j-th occurrence of that seed) only. Failed demonstrations are
     recollected, each attempt with a fresh placement and expert noise, up to `max_attempts` in
-    all. embodiment: TabletopEnv's tcp_offset and action_gain (default: the target robot)."""
+    all. embodiment: TabletopEnv's tcp_offset and action_gain (default: the target robot);
+    perceives: the expert reads the object position as observed (sim.expert)."""
     nominal = check_conditions(conditions)
     m = len(nominal)
     sigma = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (m,))
@@ -194,7 +197,7 @@ def collect(
             rows = np.concatenate([ids, np.repeat(ids[-1:], size - k)])
             o, a, n, ok = rollout_expert(
                 env, placed[rows], sigma[rows], streams[rows], difficulty=[difficulty[i] for i in rows],
-                obs_noise=noise[rows, 0], obs_jitter=noise[rows, 1],
+                obs_noise=noise[rows, 0], obs_jitter=noise[rows, 1], perceives=perceives,
             )  # fmt: skip
             obs[ids, : o.shape[1]], acts[ids, : a.shape[1]] = o[:k], a[:k]
             lengths[ids], success[ids] = n[:k], ok[:k]

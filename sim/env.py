@@ -187,6 +187,11 @@ class TabletopEnv:
         return self.physics.qpos[:, self._obj_q : self._obj_q + 3].float()
 
     @property
+    def perceived_object_pos(self) -> torch.Tensor:
+        """(W, 3) the object position as the observation reports it (with perception noise)."""
+        return self.object_pos + self._obs_offset + self._perceived_jitter()
+
+    @property
     def object_mat(self) -> torch.Tensor:
         return quat_to_mat(self.physics.qpos[:, self._obj_q + 3 : self._obj_q + 7].float())
 
@@ -277,7 +282,7 @@ class TabletopEnv:
                 self.finger_opening[:, None],
                 self.tcp_pos + self._tcp_shift,
                 mat_to_rot6d(self.tcp_mat),
-                self.object_pos + self._obs_offset + self._perceived_jitter(),
+                self.perceived_object_pos,
                 mat_to_rot6d(self.object_mat),
                 self.target_pos.expand(w, 3),
                 self.tcp_pos_des + self._tcp_shift,

@@ -8,7 +8,9 @@ Noise model, every term scaled by the one knob sigma (sigma = 0: the noise-free 
   std 2 mm sigma on the position deltas and 0.01 rad sigma on the rotation deltas;
 - reset jitter (applied by sim.collect, not here): a repeated nominal condition is re-placed with
   xy ~ N(0, (5 mm sigma)^2) and, for d = 3, yaw ~ N(0, (0.05 rad sigma)^2).
-The expert reads the true state (privileged), not the possibly noisy observation.
+The expert reads the true state (privileged), not the possibly noisy observation; one built with
+perceives=True reads the object position as observed, the reference a policy that sees the same
+perception noise can be held to.
 
 Beyond sigma, a Difficulty (all off by default) makes the demonstrations more like a team of
 human teleoperators', each draw per demonstration and independent of its condition:
@@ -213,7 +215,7 @@ def _wrap_quarter(yaw: torch.Tensor) -> torch.Tensor:
 class ScriptedExpert:
     """Batched state machine for every world of `env`; `act()` returns (W, 7) actions."""
 
-    def __init__(self, env: TabletopEnv, sigma, seeds, difficulty=PLAIN):
+    def __init__(self, env: TabletopEnv, sigma, seeds, difficulty=PLAIN, perceives=False):
         """sigma and seeds: one for every world, or (W,) each; difficulty: one Difficulty or one
         per world. Each world's noise comes from its own seed alone, so a demonstration does not
         depend on which others share the batch."""
@@ -223,6 +225,7 @@ class ScriptedExpert:
             raise ValueError(f"sigma: {sigma.tolist()} must be finite numbers >= 0")
         seeds = np.broadcast_to(np.asarray(seeds, dtype=np.int64), (w,))
         self.env = env
+        self.perceives = perceives
         # The step counter lives on the device, so a captured graph of act() advances it.
         self.t = torch.zeros(1, dtype=torch.long, device=dev)
         # Per world: 2 grasp xy, 1 grasp z, 1 approach z, 2 place xy, 1 log speed, then AR noise.
@@ -264,6 +267,9 @@ class ScriptedExpert:
     def _object_yaw(self) -> torch.Tensor:
         r = self.env.object_mat
         return torch.atan2(r[:, 1, 0], r[:, 0, 0])
+
+    def _object_pos(self) -> torch.Tensor:
+        return self.env.perceived_object_pos if self.perceives else self.env.object_pos
 
     def _noise(self) -> torch.Tensor:
         """(W, 6) AR(1) step noise with the stated stationary std (already scaled by sigma)."""
@@ -316,7 +322,7 @@ class ScriptedExpert:
     def _pick_place_waypoint(self):
         """Phases: 0 above object, 1 descend, 2 close, 3 lift, 4 above target, 5 lower, 6 open, 7 up."""
         env, ph = self.env, self.phase
-        obj, tcp = env.object_pos, env.tcp_pos
+        obj, tcp = self._object_pos(), env.tcp_pos
         grasp = obj + self.grasp_off
         target = env.target_pos.expand_as(obj).clone()
         target[:, :2] += self.place_off
@@ -356,7 +362,7 @@ class ScriptedExpert:
         """Phases: 0 above the stand-off point, 1 descend, 2 push along object->goal, 3 retreat;
         a push that ends short of the goal backs off and lifts (4), then starts over from 0."""
         env, ph = self.env, self.phase
-        obj, tcp = env.object_pos, env.tcp_pos
+        obj, tcp = self._object_pos(), env.tcp_pos
         task = env.task
         goal_xy = env.target_pos[:2] + self.place_off
         to_goal = goal_xy - obj[:, :2]

@@ -154,3 +154,24 @@ def test_perception_noise_reaches_the_evaluated_policy(monkeypatch):
     sim_cohort._evaluate([spec], _Ensemble(), [np.full((1, 2), 0.5)], 2, "cpu", None)
     (kw,) = calls
     assert (kw["obs_noise"] == 0.015).all() and len(set(kw["seeds"].tolist())) == 8
+
+
+def test_the_gates_expert_sees_what_the_policy_sees():
+    """Under perception noise the credibility gate's reference is an expert that reads the
+    object as observed: it grasps where the noise says, so it fails where the privileged one
+    does not, and without noise both are the same expert."""
+    p = to_world(np.random.default_rng(3).random((12, 2)))
+    kw = {"max_attempts": 1, "obs_noise": 0.02}
+    privileged = collect("stack", p, 0.0, 9, **kw)
+    perceiving = collect("stack", p, 0.0, 9, perceives=True, **kw)
+    assert privileged.success.all() and perceiving.success.mean() < 0.9
+    quiet = collect("stack", p[:2], 0.0, 9, max_attempts=1, perceives=True)
+    np.testing.assert_array_equal(quiet.actions, privileged.actions[:2, : quiet.actions.shape[1]])
+
+    spec = TrialSpec(task="stack", method="anchor", N=4, K=2, difficulty={"obs_noise": 0.02})
+    plain = spec.model_copy(update={"difficulty": type(spec.difficulty)()})
+    trials = sim_cohort.start_trials([spec, plain])
+    sim_cohort.collect_stage1(trials, "cpu", None)
+    ref = sim_cohort.expert_reference(trials, 8, "cpu", None)
+    assert ref[1] == sim_cohort._success_rate(trials[1].anchor_demos.attempts)
+    assert ref[0] < 0.9

@@ -167,8 +167,9 @@ def _perception(specs: Sequence[TrialSpec], counts: Sequence[int]) -> dict[str, 
     }
 
 
-def _collect(specs, conditions_unit, tag, device, max_worlds) -> list[Demos | None]:
-    """One batched collection of every trial's conditions; returns one Demos per trial."""
+def _collect(specs, conditions_unit, tag, device, max_worlds, **options) -> list[Demos | None]:
+    """One batched collection of every trial's conditions; returns one Demos per trial.
+    options: more of sim.dataset.collect's (max_attempts, perceives)."""
     counts = [len(c) for c in conditions_unit]
     if not sum(counts):
         return [None] * len(specs)
@@ -180,7 +181,7 @@ def _collect(specs, conditions_unit, tag, device, max_worlds) -> list[Demos | No
     ]
     demos = collect(
         specs[0].task, conds, sigma, seeds, device=device, max_worlds=max_worlds,
-        difficulty=difficulty, **_perception(specs, counts),
+        difficulty=difficulty, **_perception(specs, counts), **options,
     )  # fmt: skip
     bounds = np.cumsum([0, *counts])
     return [
@@ -358,6 +359,7 @@ def evaluate_trials(
     whose members share a LoRA spec are evaluated as one ensemble. `policies` (one ensemble per
     LoRA spec, in first-appearance order) replaces the trials' own, e.g. decoded otherwise."""
     out: list[dict[str, float]] = [{} for _ in trials]
+    experts = expert_reference(trials, n, device, max_worlds)
     by_lora: dict = {}
     for i, t in enumerate(trials):
         by_lora.setdefault(t.policy.lora, []).append(i)
@@ -369,8 +371,32 @@ def evaluate_trials(
             max_worlds,
         )  # fmt: skip
         for i, t, metrics in zip(idx, group, found, strict=True):
-            expert = _success_rate(t.anchor_demos.attempts)
-            out[i] = {**metrics, **_gate(metrics, expert, t.spec.eval.gate_tolerance)}
+            out[i] = {**metrics, **_gate(metrics, experts[i], t.spec.eval.gate_tolerance)}
+    return out
+
+
+def _perceived(spec: TrialSpec) -> bool:
+    return bool(spec.difficulty.obs_noise or spec.difficulty.obs_jitter)
+
+
+def expert_reference(
+    trials: Sequence[Trial], n: int, device: str, max_worlds: int | None
+) -> list[float]:
+    """The expert's success per attempt on each trial's training conditions, the credibility
+    gate's reference. Without perception noise, that of the anchor demonstrations. With it, the
+    privileged expert would set a bar no policy that sees the noise can reach, so it is the
+    first-attempt success of an expert that reads the object as observed, over the n episodes
+    that S_train cycles through, each with its own perception noise."""
+    out = [_success_rate(t.anchor_demos.attempts) for t in trials]
+    seen = [i for i, t in enumerate(trials) if _perceived(t.spec)]
+    if seen:
+        conds = [trials[i].training_conditions for i in seen]
+        found = _collect(
+            [trials[i].spec for i in seen], [c[np.arange(n) % len(c)] for c in conds],
+            "expert-reference", device, max_worlds, max_attempts=1, perceives=True,
+        )  # fmt: skip
+        for i, demos in zip(seen, found, strict=True):
+            out[i] = float(demos.success.mean())
     return out
 
 
