@@ -330,14 +330,22 @@ def collect_boundary(trials: Sequence[Trial], device: str, max_worlds: int | Non
         t.boundary_demos = demos
 
 
+def _stage2_demos(t: Trial) -> list[Demos | None]:
+    """The mined probes and their expansion demos, and with replay the anchor demonstrations:
+    a residual fitted to the boundary alone moves the whole policy (a low-rank update of every
+    layer is global), and without the anchors in its data nothing holds it there."""
+    boundary = [t.probes.subset(t.picked), t.boundary_demos]
+    return [t.anchor_demos, *boundary] if t.spec.train.stage2_replay else boundary
+
+
 def train_stage2(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -> None:
-    """Stage 2 on the mined probes and their expansion demos: LoRA residuals on the frozen
-    Stage-1 policies, or full fine-tunes, one ensemble per kind."""
+    """Stage 2 on the mined probes and their expansion demos (and the anchors', `_stage2_demos`):
+    LoRA residuals on the frozen Stage-1 policies, or full fine-tunes, one ensemble per kind."""
     for stage2, trainable in (("lora", "lora"), ("full", "all")):
         group = [t for t in trials if t.spec.method_record.stage2 == stage2]
         if not group:
             continue
-        data = [_dataset([t.probes.subset(t.picked), t.boundary_demos], cfg.horizon) for t in group]
+        data = [_dataset(_stage2_demos(t), cfg.horizon) for t in group]
         tcs = [_stage_config(t.spec, 2, len(ds)) for t, ds in zip(group, data, strict=True)]
         first = group[0].spec.lora
         res = train_ensemble(

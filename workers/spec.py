@@ -49,6 +49,10 @@ class TrainSettings(_Frozen):
     )
     stage2_epochs: float = Field(100, gt=0, description="Stage-2 length, in epochs of its data")
     stage2_lr: float = Field(STAGE2.lr, gt=0, description="Stage-2 peak learning rate")
+    stage2_replay: bool = Field(
+        True,
+        description="Stage 2 also trains on the anchor demonstrations (else on the boundary's alone)",
+    )
     min_steps: int = Field(500, ge=1, description="fewest optimizer steps of a stage")
     batch_size: int = Field(STAGE1.batch_size, ge=1)
     weight_decay: float = Field(
@@ -300,6 +304,7 @@ PER_MEMBER_TRAIN = frozenset(
         "stage2_epochs",
         "stage1_lr",
         "stage2_lr",
+        "stage2_replay",
         "warmup_steps",
         "min_steps",
         "ema_decay",
