@@ -23,10 +23,9 @@ def _columns(name: str) -> slice:
 
 
 def test_difficulty_fields_are_spec_fields_hashed_only_when_set():
+    """A plain spec's id is pinned: the difficulty and pretraining groups enter it only when set."""
     plain = TrialSpec(task="stack", method="anchor", N=20, K=4)
-    assert (
-        "difficulty" not in plain.model_dump_json() or plain.difficulty == type(plain.difficulty)()
-    )
+    assert plain.trial_id == "37d8e6f8a849"
     noisy = plain.model_copy(
         update={"difficulty": plain.difficulty.model_copy(update={"obs_noise": 0.02})}
     )

@@ -48,10 +48,13 @@ def _fixed(n: int):
 
 def test_trial_ids_survive_options_added_later_at_their_default():
     """The id of this spec is pinned: it changes only when a default of the recipe changes (the
-    epoch-sized training did), or resumed sweeps would rerun every finished trial; train.matmul,
-    an option of LATER_FIELDS, enters the hash only when set away from its default."""
+    epoch-sized training did, and Stage 2's replay of the anchors), or resumed sweeps would
+    rerun every finished trial; train.matmul and the difficulty and pretraining groups, options
+    of LATER_FIELDS, enter the hash only when set away from their defaults."""
     old = TrialSpec(kind="surrogate", task="surrogate", method="anchor", N=100, K=10)
-    assert old.trial_id == "e462916d1cab"
+    assert old.trial_id == "c7efc8c374ee"
+    noisy = old.model_copy(update={"difficulty": old.difficulty.model_copy(update={"obs_noise": 0.01})})
+    assert noisy.trial_id != old.trial_id
     same = old.model_copy(update={"train": old.train.model_copy(update={"matmul": "fp32"})})
     assert same.trial_id == old.trial_id
     tf32 = TrialSpec(**{**old.model_dump(), "train": {**old.train.model_dump(), "matmul": "tf32"}})
