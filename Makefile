@@ -31,7 +31,7 @@ smoke: $(STAMP)
 	$(BIN)/python -m orchestrator sweep sweeps/smoke.yaml
 
 ui: $(STAMP)
-	$(BIN)/python -m orchestrator ui
+	$(BIN)/python -m orchestrator ui $(if $(EXPERIMENT),--experiment '$(EXPERIMENT)',)
 
 # On a CPU machine pass BASE=franka_stack_cpu (the default base is sized for a GPU).
 search: $(STAMP)

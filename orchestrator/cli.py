@@ -19,7 +19,15 @@ from orchestrator.search import add_search_commands
 from orchestrator.search.storage import redact
 from orchestrator.sweep import SweepOptions, run_sweep
 from orchestrator.sweepfile import load_sweep
-from orchestrator.tracking import ARTIFACT_DIR, DEFAULT_URI, check_uri, resolve_uri
+from orchestrator.tracking import (
+    DEFAULT_URI,
+    artifact_root,
+    check_uri,
+    is_server,
+    resolve_uri,
+    view_url,
+    viewed_experiment,
+)
 
 DEFAULT_PORT = 5000
 
@@ -68,9 +76,14 @@ def _parser() -> argparse.ArgumentParser:
     e = sub.add_parser("expand", help="validate a sweep file and list its trials (writes nothing)")
     e.add_argument("sweep", type=Path)
 
-    u = sub.add_parser("ui", help="serve the MLflow dashboard on 127.0.0.1")
+    u = sub.add_parser(
+        "ui", help="serve the MLflow dashboard on 127.0.0.1 and print the address of a sweep's runs"
+    )
     u.add_argument("--tracking-uri", help=uri_help)
     u.add_argument("--port", type=positive_int, default=DEFAULT_PORT)
+    u.add_argument(
+        "--experiment", help="the sweep or study to open (default: the one that ran last)"
+    )
 
     pl = sub.add_parser("plan", help="recommend an allocation for a real budget")
     pl.add_argument("--N", type=positive_int, required=True, help="the real demonstration budget")
@@ -107,13 +120,16 @@ def _print_summary(summary, uri: str) -> None:
     for f in summary.failures[:5]:
         print(f"  failed {f.trial_id}: {f.error}")
     print(f"Report: {summary.report.folder / 'summary.md'}")
-    if uri.startswith("http"):
-        where = uri
-    elif uri == DEFAULT_URI:
-        where = f"make ui (http://127.0.0.1:{DEFAULT_PORT})"
+    if is_server(uri):
+        print(f"Dashboard: {view_url(uri, summary.experiment_id)}")
+        return
+    if uri == DEFAULT_URI:
+        command = f"make ui EXPERIMENT={summary.name}"
     else:
-        where = f"python -m orchestrator ui --tracking-uri '{redact(uri)}' (http://127.0.0.1:{DEFAULT_PORT})"
-    print(f"Dashboard: {where}, experiment '{summary.name}'")
+        ui = f"python -m orchestrator ui --tracking-uri '{redact(uri)}'"
+        command = f"{ui} --experiment {summary.name}"
+    url = view_url(f"http://127.0.0.1:{DEFAULT_PORT}", summary.experiment_id)
+    print(f"Dashboard: {command}, then {url}")
 
 
 def _cmd_sweep(args) -> int:
@@ -132,18 +148,22 @@ def _cmd_sweep(args) -> int:
 
 
 def _cmd_ui(args) -> int:
+    """Prints the address of the experiment in its view (its runs with the study's columns),
+    then serves the store (replaces this process); a server's store is served already."""
     uri = resolve_uri(args.tracking_uri)
     check_uri(uri)
-    if uri.startswith(("http://", "https://")):
-        print(f"MLflow dashboard: {uri} (already served)")
+    base = uri.rstrip("/") if is_server(uri) else f"http://127.0.0.1:{args.port}"
+    found = viewed_experiment(uri, args.experiment)
+    where = base if found is None else view_url(base, found.experiment_id)
+    named = "" if found is None else f"experiment '{found.name}', "
+    if is_server(uri):
+        print(f"MLflow dashboard: {where}  ({named}already served)")
         return 0
-    print(
-        f"MLflow dashboard: http://127.0.0.1:{args.port}  (store {uri}; Ctrl-C stops it)",
-        flush=True,
-    )
+    print(f"MLflow dashboard: {where}  ({named}store {redact(uri)}; Ctrl-C stops it)", flush=True)
     mlflow = str(Path(sys.executable).with_name("mlflow"))
-    artifacts = Path(ARTIFACT_DIR).resolve().as_uri()
-    cmd = [mlflow, "ui", "--backend-store-uri", uri, "--default-artifact-root", artifacts]
+    root = artifact_root(uri)
+    cmd = [mlflow, "ui", "--backend-store-uri", uri, "--default-artifact-root", root.as_uri()]
+    cmd += ["--artifacts-destination", str(root)]
     os.execv(mlflow, [*cmd, "--host", "127.0.0.1", "--port", str(args.port)])
 
 

@@ -1,7 +1,8 @@
 """What every driver, sweep or search, does the same way: who it is and whether another driver
 still lives, the heartbeat that says it does, how often it looks again at work others hold,
 MLflow writes batched to the store's per-call limits, the resolved-spec record, the end of a
-lost driver's parent run, and SIGTERM taken as Ctrl-C.
+lost driver's parent run, SIGTERM taken as Ctrl-C, and opening a store whose fresh database
+another driver is creating the schema of.
 
 A driver on this host is alive while its process is (checked by pid and, where recorded, by
 the process start time, so a recycled pid does not pass); one on another host is alive while
@@ -15,10 +16,12 @@ import os
 import signal
 import socket
 import threading
+import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from datetime import datetime
 from pathlib import Path
+from typing import TypeVar
 
 from workers.spec import TrialSpec
 
@@ -34,6 +37,10 @@ ENTRIES_PER_CALL = 1000
 """MLflow's log_batch limit on entries per call."""
 TAG_ENDED = "anchorsweep.ended"
 """Why a parent run was ended by a driver other than its own."""
+SCHEMA_TRIES = 4
+"""Attempts at opening a store while another driver creates its schema (waits 0.5, 1.5, 2.5 s)."""
+
+T = TypeVar("T")
 
 
 def proc_stat(pid: int) -> tuple[str, str] | None:
@@ -164,3 +171,26 @@ def with_installed_driver(url: str) -> str:
         if url.startswith("postgresql://")
         else url
     )
+
+
+def _lost_schema_race(e: BaseException) -> bool:
+    """A CREATE of a schema object that another connection created meanwhile: SQLAlchemy's
+    IntegrityError (PostgreSQL's unique pg_type name) or ProgrammingError (table exists), raw
+    or wrapped in an MlflowException."""
+    from sqlalchemy.exc import IntegrityError, ProgrammingError
+
+    return any(isinstance(x, (IntegrityError, ProgrammingError)) for x in (e, e.__cause__))
+
+
+def open_once_created(open_: Callable[[], T]) -> T:
+    """open_(), tried again when it lost the race to create a fresh database's schema: two
+    drivers starting together both find no tables, one wins the CREATE and the other fails
+    (its transaction rolled back); a moment later the schema is simply there."""
+    for attempt in range(SCHEMA_TRIES - 1):
+        try:
+            return open_()
+        except Exception as e:
+            if not _lost_schema_race(e):
+                raise
+            time.sleep(0.5 + attempt)
+    return open_()

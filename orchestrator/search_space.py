@@ -168,6 +168,15 @@ class Objective:
         total = sum(w * float(metrics[key]) for w, key in zip(self.weights, REGION_KEYS))
         return float(total / sum(self.weights))
 
+    @property
+    def label(self) -> str:
+        """The value's name where a dashboard shows it (MLflow metric names spell S@i S_i)."""
+        if self.name == "mean":
+            return "S_mean (the mean of S@1..S@3)"
+        if self.name == "s3":
+            return "S_3 (S@3)"
+        return "S@1..S@3 weighted " + ", ".join(f"{w:g}" for w in self.weights)
+
 
 def merge(base: Mapping[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
     """base with extra laid over it, nested mappings merged key by key."""

@@ -15,17 +15,20 @@ from orchestrator.dispatch import Outcome, TrialFailure, run_bases, run_cohorts
 from orchestrator.driver import POLL_S, log_specs, stamp
 from orchestrator.ledger import Invocation, claim, clean, read_ledger
 from orchestrator.progress import SweepProgress
-from orchestrator.report import Report, record, write_report
+from orchestrator.report import METRICS, Report, record, write_report
 from orchestrator.sweepfile import Sweep
 from orchestrator.tracking import (
+    COMPUTE_S,
     DEFAULT_URI,
     Store,
+    View,
     create_base_run,
     fail_trial_run,
     finish_base_run,
     finish_trial_run,
     finished_bases,
     open_store,
+    trial_metrics,
 )
 from workers.spec import base_key, needs_base
 
@@ -54,6 +57,7 @@ class SweepSummary:
     report: Report
     parent_run_id: str
     wall_s: float
+    experiment_id: str
 
 
 def _log_inputs(inv: Invocation, sweep: Sweep) -> None:
@@ -136,10 +140,7 @@ def _report(store: Store, inv: Invocation, sweep: Sweep, outcomes, opts) -> Repo
     for spec in sweep.specs:
         outcome = outcomes.get(spec.trial_id)
         if outcome is not None and not isinstance(outcome, TrialFailure):
-            # As the store has it (tracking logs it beside the metrics): the regime map pools
-            # episodes for its Wilson intervals.
-            episodes = {"episodes_per_region": outcome.episodes_per_region}
-            records.append(record(spec, {**outcome.metrics, **episodes}))
+            records.append(record(spec, trial_metrics(outcome)))
         elif spec.trial_id in finished:
             records.append(record(spec, finished[spec.trial_id].metrics))
     missing = len(sweep.specs) - len(records)
@@ -148,10 +149,29 @@ def _report(store: Store, inv: Invocation, sweep: Sweep, outcomes, opts) -> Repo
     return report
 
 
+def sweep_view(sweep: Sweep) -> View:
+    """The sweep's trials in the dashboard: the budget, K, the method and every swept key, and
+    S@1..S@3 with their mean, best first; the description says how to read them."""
+    params = tuple(dict.fromkeys(("N", "K", "method", *sweep.swept_keys, "seed")))
+    note = f"""**Sweep `{sweep.name}`** ({len(sweep.trials)} trials, base `{sweep.base}`, file \
+`{sweep.path}`){": " + sweep.description if sweep.description else "."}
+
+- One run per trial, named by its trial id; its description says how it spends the budget N.
+- `S_1`, `S_2`, `S_3` are S@1, S@2, S@3 (MLflow forbids `@`): success over conditions in the \
+nested centred boxes covering 25 %, 50 % and 90 % of the workspace; `S_mean` is their mean; \
+`_lo` / `_hi` columns are Wilson 95 % bounds.
+- `{COMPUTE_S}`: seconds of the Ray task that computed the trial's cohort (its trials are \
+computed together). The Duration column runs from the claim to the last logged value, so it \
+also counts queueing and logging.
+- Runs named `{sweep.name} <date>` are invocations of the sweep (this view lists trials only: \
+clear the filter to see them); the report is under their artifacts, `report/summary.md`."""
+    return View(note, "trial", params, (*METRICS, COMPUTE_S))
+
+
 def run_sweep(sweep: Sweep, opts: SweepOptions) -> SweepSummary:
     """Runs every trial of the sweep not yet finished in the store, then writes the report."""
     start = time.time()
-    store = open_store(opts.tracking_uri, sweep.name)
+    store = open_store(opts.tracking_uri, sweep.name, sweep_view(sweep).tags())
     tags = {"sweep_file": str(sweep.path), "sweep_base": sweep.base}
     inv = Invocation.start(store, f"{sweep.name} {stamp()}", tags)
     status = "KILLED"  # stays so on KeyboardInterrupt / SIGTERM
@@ -168,7 +188,10 @@ def run_sweep(sweep: Sweep, opts: SweepOptions) -> SweepSummary:
         for key, value in {"ran": ran, "failed": len(failures), "wall_s": wall}.items():
             store.client.log_metric(inv.run_id, key, value)
         status = "FAILED" if failures else "FINISHED"
-        return SweepSummary(sweep.name, len(sweep.trials), ran, failures, report, inv.run_id, wall)
+        return SweepSummary(
+            sweep.name, len(sweep.trials), ran, failures, report, inv.run_id, wall,
+            store.experiment_id,
+        )  # fmt: skip
     except Exception:
         status = "FAILED"
         raise

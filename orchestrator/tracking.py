@@ -6,10 +6,15 @@ trial id, carrying every spec field as a param, the metrics, curves as step metr
 spec JSON, arrays and map PNGs as artifacts. A pretrained base (workers.pretrain) has a run of
 its own, `base-<key>`, tagged kind=base and role base, so that nothing which reads trial runs
 (the ledger, reports, resume) ever sees it.
+
+The dashboard is told how to show an experiment through MLflow's own tags: the experiment's
+description, its kind (the runs table, not the GenAI pages), and a shared view state (the runs
+listed, their order and columns) that view_url names; every run carries a description too.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import tempfile
@@ -21,7 +26,7 @@ from functools import lru_cache
 from pathlib import Path
 
 from orchestrator.artifacts import write_trial_artifacts
-from orchestrator.driver import log_metrics, log_params, with_installed_driver
+from orchestrator.driver import log_metrics, log_params, open_once_created, with_installed_driver
 from orchestrator.errors import BadInput
 from workers.spec import TrialResult, TrialSpec, base_key, base_params
 
@@ -30,13 +35,25 @@ os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
 
 DEFAULT_URI = "sqlite:///mlflow.db"
 ARTIFACT_DIR = "mlartifacts"
-"""Where artifacts of experiments in a database store go (a server stores its own)."""
+"""The folder of a database store's artifacts: beside a SQLite file, else in the working
+directory (a server stores its own)."""
 _SCHEMES = ("sqlite", "postgresql", "mysql", "mssql", "http", "https", "file")
 
 TAG_ROLE = "anchorsweep.role"
 TAG_OWNER = "anchorsweep.owner"
 TAG_ERROR = "anchorsweep.error"
 TAG_BASE = "base_key"
+TAG_NOTE = "mlflow.note.content"
+"""MLflow's description of an experiment or a run (Markdown)."""
+TAG_KIND = "mlflow.experimentKind"
+VIEW_KEY = "anchorsweep"
+"""The share key of the view an experiment opens in: its tag mlflow.sharedViewState.<key>."""
+TAG_VIEW = f"mlflow.sharedViewState.{VIEW_KEY}"
+VIEW_NAME = "anchorsweep: trials"
+COMPUTE_S = "time.compute_s"
+"""Seconds the Ray task that computed a trial's cohort ran on its worker. A run's start is its
+claim and its end comes once everything is logged, so its Duration also counts queueing and
+logging, and MLflow lets no run's start move."""
 
 
 @dataclass(frozen=True)
@@ -46,6 +63,42 @@ class Store:
     client: object
     uri: str
     experiment_id: str
+
+
+@dataclass(frozen=True)
+class View:
+    """How the dashboard opens an experiment: its description, the runs of one role, best
+    first by one metric, with these params and metrics as columns."""
+
+    note: str
+    role: str
+    params: tuple[str, ...]
+    metrics: tuple[str, ...]
+    order_by: str = "S_mean"
+
+    def tags(self) -> dict[str, str]:
+        """The experiment tags that say it. The view is one of the UI's saved views: an envelope
+        with its name and its state as a JSON string (timestamps only order the Views list,
+        and fixed ones leave the tag unchanged from one invocation to the next)."""
+        columns = [f"params.`{p}`" for p in self.params]
+        columns += [f"metrics.`{m}`" for m in self.metrics]
+        state = {
+            "searchFilter": f"tags.`{TAG_ROLE}` = '{self.role}'",
+            "orderByKey": f"metrics.`{self.order_by}`",
+            "orderByAsc": False,
+            "selectedColumns": columns,
+            "columnOrder": columns,
+        }
+        view = {"name": VIEW_NAME, "createdAt": 0, "updatedAt": 0, "state": json.dumps(state)}
+        kind = "custom_model_development"
+        return {TAG_NOTE: self.note, TAG_KIND: kind, TAG_VIEW: json.dumps(view)}
+
+
+def view_url(base: str, experiment_id: str) -> str:
+    """The dashboard's address of an experiment's runs in its view (MLflow's UI otherwise
+    opens on its GenAI pages)."""
+    query = f"viewStateShareKey={VIEW_KEY}&workflowType=machine_learning"
+    return f"{base.rstrip('/')}/#/experiments/{experiment_id}/runs?{query}"
 
 
 @dataclass(frozen=True)
@@ -117,22 +170,34 @@ def _check_database(uri: str) -> None:
         raise BadInput("--tracking-uri", "", f"cannot connect to {uri} ({first})", fix) from None
 
 
-def _is_server(uri: str) -> bool:
+def is_server(uri: str) -> bool:
     return uri.startswith(("http://", "https://"))
 
 
-def open_store(uri: str, experiment: str) -> Store:
-    """Opens the store and gets or creates the sweep's experiment."""
+def artifact_root(uri: str) -> Path | None:
+    """Where a database store's artifacts go: beside its SQLite file, else under the working
+    directory; None for a server, which stores its own. An experiment records the absolute
+    folder, so the dashboard finds its artifacts wherever it is started."""
+    if is_server(uri):
+        return None
+    if uri.startswith("sqlite:///"):
+        return Path(uri.removeprefix("sqlite:///")).resolve().parent / ARTIFACT_DIR
+    return Path(ARTIFACT_DIR).resolve()
+
+
+def open_store(uri: str, experiment: str, tags: Mapping[str, str] | None = None) -> Store:
+    """Opens the store and gets or creates the sweep's experiment, with `tags` set on it."""
     from mlflow import MlflowClient
     from mlflow.exceptions import MlflowException
 
-    client = MlflowClient(uri)
+    tags = dict(tags or {})
+    client = open_once_created(lambda: MlflowClient(uri))
     found = client.get_experiment_by_name(experiment)
     if found is None:
-        # A database store keeps artifacts in ./mlartifacts; a server decides for itself.
-        location = None if _is_server(uri) else (Path(ARTIFACT_DIR).resolve() / experiment).as_uri()
+        root = artifact_root(uri)
+        location = None if root is None else (root / experiment).as_uri()
         try:
-            client.create_experiment(experiment, artifact_location=location)
+            client.create_experiment(experiment, artifact_location=location, tags=tags)
         except MlflowException:  # another driver created it first
             pass
         found = client.get_experiment_by_name(experiment)
@@ -143,7 +208,38 @@ def open_store(uri: str, experiment: str) -> Store:
             f"experiment {experiment!r} is deleted in {uri}",
             "restore it in the MLflow UI, or rename the sweep ('name:')",
         )
+    for key, value in tags.items():
+        if found.tags.get(key) != value:
+            try:
+                client.set_experiment_tag(found.experiment_id, key, value)
+            except MlflowException:  # another driver wrote it at the same moment
+                pass
     return Store(client, uri, found.experiment_id)
+
+
+def viewed_experiment(uri: str, name: str | None):
+    """The experiment the dashboard opens: `name`, else the sweep's or study's that started a
+    run last; None for a store that holds none."""
+    from mlflow import MlflowClient
+
+    client = open_once_created(lambda: MlflowClient(uri))
+    if name is None:
+        ours = {
+            e.experiment_id: e
+            for e in client.search_experiments(filter_string=f"tags.`{TAG_VIEW}` LIKE '%'")
+        }
+        if not ours:
+            return None
+        order = ["attributes.start_time DESC"]
+        last = client.search_runs(list(ours), order_by=order, max_results=1)
+        return ours[last[0].info.experiment_id] if last else None
+    found = client.get_experiment_by_name(name)
+    if found is None:
+        names = [e.name for e in client.search_experiments(max_results=20)]
+        raise BadInput(
+            "--experiment", "", f"no experiment {name!r} in {uri}", f"use one of {', '.join(names)}"
+        )
+    return found
 
 
 @lru_cache(maxsize=1)
@@ -187,9 +283,17 @@ def trial_runs(store: Store) -> Iterator[TrialRun]:
             return
 
 
+def describe_split(spec: TrialSpec) -> str:
+    """What a trial spends its budget on, in one line (runs' descriptions start with it)."""
+    split = f"N = {spec.N}: N_A {spec.N_A}, N_probe {spec.N_probe}, N_bd {spec.N_bd}"
+    anchors = f"K = {spec.K} ({spec.layout})" if spec.K else "K = 0 (diverse)"
+    return f"{spec.method} on {spec.task}, {split}; {anchors}, k = {spec.k}"
+
+
 def create_trial_run(store: Store, spec: TrialSpec, parent_id: str) -> str:
     """A RUNNING child run for one trial, with its tags and every spec field as a param."""
     tags = {
+        TAG_NOTE: f"{describe_split(spec)}, seed {spec.seed}",
         TAG_ROLE: "trial",
         TAG_OWNER: parent_id,
         "mlflow.parentRunId": parent_id,
@@ -204,13 +308,28 @@ def create_trial_run(store: Store, spec: TrialSpec, parent_id: str) -> str:
     return run.info.run_id
 
 
+def _scalars(result: TrialResult) -> dict[str, float]:
+    """The values logged once (step 0): the worker's metrics, its timings as time.<name>, the
+    compute interval where the result came through Ray, and episodes_per_region."""
+    out = {**result.metrics, **{f"time.{k}": v for k, v in result.timings.items()}}
+    if {"start", "end"} <= result.placement.keys():
+        out[COMPUTE_S] = result.placement["end"] - result.placement["start"]
+    out["episodes_per_region"] = result.episodes_per_region
+    return {k: float(v) for k, v in out.items()}
+
+
+def trial_metrics(result: TrialResult) -> dict[str, float]:
+    """Every metric of the trial's run as the store gives it back (a step metric by its last
+    value): a record built from a fresh result has the keys and values of one read back."""
+    last = {name: float(values[-1]) for name, values in result.curves.items() if values}
+    return {**_scalars(result), **last}
+
+
 def _metrics(result: TrialResult) -> list:
     from mlflow.entities import Metric
 
     now = int(time.time() * 1000)
-    scalars = {**result.metrics, **{f"time.{k}": v for k, v in result.timings.items()}}
-    scalars["episodes_per_region"] = result.episodes_per_region
-    out = [Metric(k, float(v), now, 0) for k, v in scalars.items()]
+    out = [Metric(k, v, now, 0) for k, v in _scalars(result).items()]
     for name, values in result.curves.items():
         out += [Metric(name, float(v), now, step) for step, v in enumerate(values)]
     return out
@@ -245,6 +364,8 @@ def create_base_run(store: Store, spec: TrialSpec, parent_id: str) -> str:
     the base as a param."""
     key = base_key(spec)
     tags = {
+        TAG_NOTE: f"Pretrained base {key} of task {spec.task}: not a trial; the trials with "
+        "this base_key fine-tune it",
         TAG_ROLE: "base",
         "mlflow.parentRunId": parent_id,
         TAG_BASE: key,

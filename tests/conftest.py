@@ -92,6 +92,17 @@ def postgres_mlflow(tmp_path_factory):
         _admin(f"DROP DATABASE IF EXISTS {db} WITH (FORCE)")
 
 
+@pytest.fixture
+def fresh_postgres():
+    """URI of a PostgreSQL database without any schema yet, dropped after the test."""
+    db = f"anchorsweep_fresh_{secrets.token_hex(4)}"
+    _admin(f"CREATE DATABASE {db}")
+    try:
+        yield f"postgresql+psycopg2://postgres@127.0.0.1:5432/{db}"
+    finally:
+        _admin(f"DROP DATABASE IF EXISTS {db} WITH (FORCE)")
+
+
 @pytest.fixture(scope="session")
 def sqlite_template(tmp_path_factory) -> Path:
     """An MLflow SQLite file with its schema migrated once (seconds each time) and copied per test."""

@@ -5,8 +5,10 @@ Ray cluster serves the session, and drivers in subprocesses join it through RAY_
 
 from __future__ import annotations
 
+import json
 import os
 import secrets
+import shutil
 import signal
 import socket
 import subprocess
@@ -290,6 +292,51 @@ def test_two_concurrent_invocations_never_duplicate_a_trial(tmp_path, tracking_u
     assert "12 finished trials (0 missing" in here.report.markdown
     assert_each_trial_exactly_once(tracking_uri, sweep)
     assert sum(_parent_metric(tracking_uri, sweep, "ran")) == 12
+
+
+@pytest.mark.slow
+def test_two_drivers_starting_together_on_a_fresh_postgresql_database_share_the_work(
+    tmp_path, fresh_postgres, ray_cluster
+):
+    """Both find no MLflow schema and create it at once: the one whose CREATE loses waits for
+    the other's and opens the store; then they share the trials as on any store."""
+    sweep = _sweep(tmp_path, 8, n_eval=5_000)
+    flags = ("--cohort-size", "2")
+    a = _driver(tmp_path, sweep, fresh_postgres, ray_cluster, *flags, log="a.log")
+    b = _driver(tmp_path, sweep, fresh_postgres, ray_cluster, *flags, log="b.log")
+    _finish(a, tmp_path, "a.log")
+    _finish(b, tmp_path, "b.log")
+    assert_each_trial_exactly_once(fresh_postgres, sweep)
+    assert sum(_parent_metric(fresh_postgres, sweep, "ran")) == 8
+
+
+def _results(reports: Path, sweep: Path) -> dict[str, dict]:
+    path = reports / load_sweep(sweep).name / "results.jsonl"
+    return {r["trial_id"]: r for r in map(json.loads, path.read_text().splitlines())}
+
+
+def test_results_have_one_schema_whether_a_trial_ran_now_or_was_read_back(
+    tmp_path, sqlite_uri, sqlite_template, ray_cluster
+):
+    """A sweep rerun with one more seed reports its first trials from the store and the new
+    ones from their results: every record has the keys of an uninterrupted run's, and a trial
+    read back is the record it was when it ran."""
+    sweep = _sweep(tmp_path, 2, K_axis=False)
+    run_sweep(load_sweep(sweep), SweepOptions(sqlite_uri, reports_dir=tmp_path / "first"))
+    sweep.write_text(sweep.read_text().replace("seeds: 2", "seeds: 3"))
+    run_sweep(load_sweep(sweep), SweepOptions(sqlite_uri, reports_dir=tmp_path / "rerun"))
+    (tmp_path / "other").mkdir()
+    other = tmp_path / "other" / "mlflow.db"
+    shutil.copy(sqlite_template, other)
+    run_sweep(load_sweep(sweep), SweepOptions(f"sqlite:///{other}", reports_dir=tmp_path / "one"))
+
+    first, rerun, one = (_results(tmp_path / d, sweep) for d in ("first", "rerun", "one"))
+    assert len(first) == 2 and len(rerun) == len(one) == 3
+    keys = {frozenset(r) for r in [*rerun.values(), *one.values()]}
+    assert len(keys) == 1, [sorted(k ^ next(iter(keys))) for k in keys]
+    assert {"time.total_s", "time.compute_s", "episodes_per_region"} <= next(iter(keys))
+    for trial_id, record in first.items():
+        assert rerun[trial_id] == record
 
 
 def test_a_bad_sweep_file_writes_nothing_and_exits_2(tmp_path, tracking_uri):

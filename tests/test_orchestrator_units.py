@@ -4,11 +4,13 @@ report tables, and the CLI's bad-input contract."""
 from __future__ import annotations
 
 import io
+import json
 import os
 import socket
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -22,17 +24,24 @@ from orchestrator.cohorts import plan_cohorts
 from orchestrator.driver import with_installed_driver
 from orchestrator.ledger import TAG_BEAT, TAG_HOST, TAG_PID, Invocation, claim, clean, read_ledger
 from orchestrator.report import record, write_report
+from orchestrator.sweep import sweep_view
 from orchestrator.sweepfile import load_sweep
 from orchestrator.tracking import (
+    COMPUTE_S,
     TAG_ERROR,
+    TAG_KIND,
+    TAG_NOTE,
     TAG_ROLE,
+    TAG_VIEW,
     check_uri,
     create_trial_run,
     fail_trial_run,
     finish_trial_run,
     open_store,
     resolve_uri,
+    trial_metrics,
     trial_runs,
+    view_url,
 )
 from workers.spec import TrialResult, TrialSpec
 
@@ -122,6 +131,9 @@ def test_a_trial_run_holds_params_metrics_curves_tags_and_artifacts(tracking_uri
     history = store.client.get_metric_history(run_id, "stage1_loss")
     assert [(m.step, m.value) for m in history] == [(0, 3.0), (1, 2.0), (2, 1.0)]
     tags = run.data.tags
+    assert tags[TAG_NOTE] == "aca on surrogate, N = 40: N_A 28, N_probe 8, N_bd 4; K = 4 " + (
+        "(center_rect), k = 2, seed 0"
+    )
     assert tags["trial_id"] == spec.trial_id and tags["method"] == "aca"
     assert tags["task"] == "surrogate" and tags["mlflow.parentRunId"] == inv.run_id
     assert len(tags["git_commit"]) >= 7
@@ -134,6 +146,85 @@ def test_a_trial_run_holds_params_metrics_curves_tags_and_artifacts(tracking_uri
     assert run.info.status == "FAILED" and run.data.tags[TAG_ERROR] == "ValueError: boom"
     assert "error.txt" in {a.path for a in store.client.list_artifacts(failed)}
     inv.end("FINISHED")
+
+
+def test_a_record_from_a_fresh_result_is_the_one_read_back_and_artifacts_sit_by_the_store(
+    sqlite_template, tmp_path, monkeypatch
+):
+    """Whichever path a trial took into the report (its result now, or its run read back on a
+    resume), its record has the same keys and values; its artifacts go beside the SQLite file,
+    not into the working directory."""
+    (tmp_path / "db").mkdir()
+    (tmp_path / "cwd").mkdir()
+    db = tmp_path / "db" / "mlflow.db"
+    db.write_bytes(sqlite_template.read_bytes())
+    monkeypatch.chdir(tmp_path / "cwd")
+    store = open_store(f"sqlite:///{db}", "schema")
+    inv = Invocation.start(store, "parent", {})
+    spec = _spec(method="aca", N=40, K=4)
+    result = _result(spec, {"stage1_loss": [3.0, 2.0, 1.5], "stage2_loss": [0.5, 0.25]})
+    result = replace(result, placement={"start": 100.0, "end": 102.5})
+    run_id = create_trial_run(store, spec, inv.run_id)
+    finish_trial_run(store, run_id, result)
+    fresh = trial_metrics(result)
+    assert fresh[COMPUTE_S] == 2.5 and fresh["time.total_s"] == 0.1
+    assert fresh["stage1_loss"] == 1.5 and fresh["episodes_per_region"] == 16.0
+    (back,) = trial_runs(store)
+    assert back.metrics == fresh
+    assert json.dumps(record(spec, back.metrics)) == json.dumps(record(spec, fresh))
+    assert (tmp_path / "db" / "mlartifacts" / "schema").is_dir()
+    assert list((tmp_path / "cwd").iterdir()) == []
+    inv.end("FINISHED")
+
+
+def test_the_experiment_carries_its_description_and_opens_in_its_view(
+    sqlite_uri, tmp_path, monkeypatch, capsys
+):
+    """MLflow's own means: the experiment's description, its kind (the runs table rather than
+    the GenAI pages), a saved view of the trials with the study's columns, best first, and the
+    address that opens it, which `ui` prints before it serves the store."""
+    path = tmp_path / "view_demo.yaml"
+    path.write_text(
+        "description: K against N.\nbase: surrogate\naxes:\n  N: [40, 80]\n  K: [2, 4]\n"
+    )
+    sweep = load_sweep(path)
+    store = open_store(sqlite_uri, sweep.name, sweep_view(sweep).tags())
+    tags = store.client.get_experiment(store.experiment_id).tags
+    note = tags[TAG_NOTE]
+    assert note.startswith("**Sweep `view_demo`** (4 trials, base `surrogate`")
+    assert "K against N." in note
+    assert "S@1" in note and COMPUTE_S in note and "Duration" in note
+    assert tags[TAG_KIND] == "custom_model_development"
+    view = json.loads(tags[TAG_VIEW])
+    state = json.loads(view["state"])
+    assert state["searchFilter"] == "tags.`anchorsweep.role` = 'trial'"
+    assert state["orderByKey"] == "metrics.`S_mean`" and state["orderByAsc"] is False
+    params = ["params.`N`", "params.`K`", "params.`method`", "params.`seed`"]
+    metrics = [f"metrics.`{m}`" for m in ("S_1", "S_2", "S_3", "S_mean", COMPUTE_S)]
+    assert state["selectedColumns"] == params + metrics
+
+    # A sweep file edited since: the next invocation says so.
+    path.write_text(path.read_text().replace("K against N.", "K against N, again."))
+    open_store(sqlite_uri, sweep.name, sweep_view(load_sweep(path)).tags())
+    assert "K against N, again." in store.client.get_experiment(store.experiment_id).tags[TAG_NOTE]
+
+    Invocation.start(store, "parent", {}).end("FINISHED")  # the experiment that ran last
+    served = []
+    monkeypatch.setattr(os, "execv", lambda exe, argv: served.append(argv))
+    monkeypatch.chdir(tmp_path)
+    main(["ui", "--tracking-uri", sqlite_uri, "--port", "5123"])
+    url = view_url("http://127.0.0.1:5123", store.experiment_id)
+    assert url.endswith(
+        f"/#/experiments/{store.experiment_id}/runs?viewStateShareKey=anchorsweep"
+        "&workflowType=machine_learning"
+    )
+    assert capsys.readouterr().out.startswith(f"MLflow dashboard: {url}  (experiment 'view_demo'")
+    (argv,) = served
+    root = Path(sqlite_uri.removeprefix("sqlite:///")).parent / "mlartifacts"
+    assert argv[argv.index("--default-artifact-root") + 1] == root.as_uri()
+    assert argv[argv.index("--port") + 1] == "5123"
+    assert main(["ui", "--tracking-uri", sqlite_uri, "--experiment", "nope"]) == 2
+    assert "error: --experiment: no experiment 'nope'" in capsys.readouterr().err
 
 
 def _parent(store, host: str, pid: int, beat: float) -> str:
@@ -349,15 +440,18 @@ def test_the_last_line_opens_the_store_the_sweep_used(capsys, tmp_path):
     from orchestrator.cli import _print_summary
 
     report = SimpleNamespace(markdown="", folder=tmp_path)
-    summary = SimpleNamespace(name="s", ran=1, failures=[], total=1, wall_s=1.0, report=report)
+    summary = SimpleNamespace(
+        name="s", ran=1, failures=[], total=1, wall_s=1.0, report=report, experiment_id="7"
+    )
+    local = view_url("http://127.0.0.1:5000", "7")
     for uri, shown in (
-        ("sqlite:///mlflow.db", "make ui"),
+        ("sqlite:///mlflow.db", f"make ui EXPERIMENT=s, then {local}"),
         ("sqlite:///other/m.db", "python -m orchestrator ui --tracking-uri 'sqlite:///other/m.db'"),
         (
             "postgresql+psycopg2://u:secret@h/db",
-            "--tracking-uri 'postgresql+psycopg2://u:***@h/db'",
+            "--tracking-uri 'postgresql+psycopg2://u:***@h/db' --experiment s",
         ),
-        ("http://127.0.0.1:5001", "Dashboard: http://127.0.0.1:5001"),
+        ("http://127.0.0.1:5001", f"Dashboard: {view_url('http://127.0.0.1:5001', '7')}"),
     ):
         _print_summary(summary, uri)
         last = capsys.readouterr().out.strip().splitlines()[-1]

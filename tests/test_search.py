@@ -148,11 +148,20 @@ def test_search_recovers_the_known_optimal_K(ray_cluster, sqlite_uri, tmp_path, 
     assert len(assert_mlflow_mirrors_study(sqlite_uri, study)) == 3
 
 
+def _sigint_as_at_a_terminal() -> None:
+    # A test run started in the background inherits SIGINT ignored (POSIX shells ignore it for
+    # background jobs); the driver under test must get Ctrl-C as a user at a terminal does.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _driver(tmp_path: Path, argv: list[str], cluster, log: str) -> subprocess.Popen:
     env = {**os.environ, "RAY_ADDRESS": cluster.address}
     cmd = [sys.executable, "-m", "orchestrator", *argv]
     out = open(tmp_path / log, "w")  # noqa: SIM115 - closed with the process
-    return subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=out, stderr=subprocess.STDOUT)
+    return subprocess.Popen(
+        cmd, cwd=tmp_path, env=env, stdout=out, stderr=subprocess.STDOUT,
+        preexec_fn=_sigint_as_at_a_terminal,
+    )  # fmt: skip
 
 
 def _finish(proc: subprocess.Popen, tmp_path: Path, log: str, timeout: float = 200) -> str:
@@ -191,17 +200,28 @@ def _count(trials, state) -> int:
     return sum(t.state == state for t in trials)
 
 
+def _driver_mid_search(tmp_path: Path, uri: str, cluster, log: str, complete: int):
+    """A driver of the slow ACA study (12 trials, sqlite storage in tmp_path) in a subprocess,
+    returned with its argv and storage once the study holds `complete` finished trials and
+    one running."""
+    storage = f"sqlite:///{tmp_path}/optuna.db"
+    argv = _slow_aca_argv(storage, uri, tmp_path, 12)
+    proc = _driver(tmp_path, argv, cluster, log)
+    _wait_for_study(
+        storage,
+        "surrogate-surrogate-N60",
+        lambda ts: (
+            _count(ts, TrialState.COMPLETE) >= complete and _count(ts, TrialState.RUNNING) >= 1
+        ),
+    )
+    return proc, argv, storage
+
+
 def test_sigkill_of_the_driver_then_restart_loses_and_duplicates_nothing(
     ray_cluster, sqlite_uri, tmp_path, monkeypatch, capsys
 ):
-    storage, name, target = f"sqlite:///{tmp_path}/optuna.db", "surrogate-surrogate-N60", 12
-    argv = _slow_aca_argv(storage, sqlite_uri, tmp_path, target)
-    first = _driver(tmp_path, argv, ray_cluster, "first.log")
-    _wait_for_study(
-        storage,
-        name,
-        lambda ts: _count(ts, TrialState.COMPLETE) >= 2 and _count(ts, TrialState.RUNNING) >= 1,
-    )
+    name, target = "surrogate-surrogate-N60", 12
+    first, argv, storage = _driver_mid_search(tmp_path, sqlite_uri, ray_cluster, "first.log", 2)
     first.send_signal(signal.SIGKILL)
     assert first.wait(timeout=30) == -signal.SIGKILL
     at_kill = optuna.load_study(study_name=name, storage=storage).get_trials()  # as it was left
@@ -244,6 +264,37 @@ def test_sigkill_of_the_driver_then_restart_loses_and_duplicates_nothing(
         if r.data.tags.get("optuna.trial_number") in {str(n) for n in running}
     ]
     assert {r.info.status for r in lost_runs} <= {"FAILED"}
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_sigterm_and_sigint_stop_the_search_in_order(
+    ray_cluster, sqlite_uri, tmp_path, monkeypatch, sig
+):
+    """What a scheduler or `docker stop` (SIGTERM) and Ctrl-C (SIGINT) do mid-search: exit
+    130, no trial left RUNNING in the study (failed, their parameters re-enqueued) nor in
+    MLflow, the parent run KILLED; the study names its objective; a rerun finishes it."""
+    name, target = "surrogate-surrogate-N60", 12
+    proc, argv, storage = _driver_mid_search(tmp_path, sqlite_uri, ray_cluster, "d.log", 1)
+    proc.send_signal(sig)
+    rc = proc.wait(timeout=120)
+    log = (tmp_path / "d.log").read_text()
+    assert rc == 130, log[-3000:]
+    assert "rerun the same command to resume" in log
+    study = optuna.load_study(study_name=name, storage=storage)
+    trials = study.get_trials()
+    assert [t.number for t in trials if t.state == TrialState.RUNNING] == []
+    failed = {t.number for t in trials if t.state == TrialState.FAIL}
+    retries = {t.user_attrs.get(ATTR_RETRY_OF) for t in trials if t.state == TrialState.WAITING}
+    assert failed and retries == failed
+    assert study.metric_names == ["S_mean (the mean of S@1..S@3)"]
+    parents = assert_mlflow_mirrors_study(sqlite_uri, study)
+    assert [p.info.status for p in parents] == ["KILLED"]
+
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 0
+    study = optuna.load_study(study_name=name, storage=storage)
+    assert len(study.get_trials(states=COMPLETE)) == target
+    assert len(assert_mlflow_mirrors_study(sqlite_uri, study)) == 2
 
 
 def _admin(sql: str) -> None:

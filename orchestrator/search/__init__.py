@@ -19,7 +19,9 @@ run with a different one is refused.
 Tracking: one MLflow experiment per study, a parent run per invocation and a child run per
 Optuna trial (params, value, tags optuna.study and optuna.trial_number); the trial's user attr
 `mlflow_run_id` points back. MLflow is an output: results travel through Ray, values live in
-the study, and runs a lost driver left RUNNING are ended from what the study holds.
+the study, and runs a lost driver left RUNNING are ended from what the study holds, as are a
+driver's own at its end (an interrupt). The experiment opens in the dashboard on its trials
+(orchestrator.tracking.View), and the study names its objective for optuna-dashboard.
 
 Exit codes as `orchestrator.cli`: 0 the study holds TRIALS finished trials; 1 it does not (a
 round failed every trial it ran); 2 bad input (one line naming the flag, nothing started);

@@ -111,7 +111,9 @@ def add_search_commands(subparsers) -> None:
     s.add_argument(
         "--task",
         default="stack",
-        help="stack (default), place, push, or surrogate (the analytic surrogate base)",
+        help="stack (default), place, push, or surrogate (the analytic surrogate base, whose "
+        "method is anchor: Stage 1 only, so the search is over K and the layout with N_A = N; "
+        "--set method=aca searches the whole split)",
     )
     s.add_argument(
         "--base", help="named base (default: surrogate for --task surrogate, else franka_stack)"

@@ -29,6 +29,7 @@ from orchestrator.search.runs import (
     end_trial_run,
     finish_trial_run,
     reconcile_runs,
+    search_view,
     start_parent,
 )
 from orchestrator.search.storage import (
@@ -226,13 +227,20 @@ class _Search:
                 return False
 
     def close(self) -> None:
-        """Stops the heartbeat; trials still running (an interrupt) are failed and requeued."""
+        """Stops the heartbeat; trials still running (an interrupt) are failed and requeued,
+        also one asked but not yet pending, and no run of this driver's is left RUNNING."""
+        from optuna.trial import TrialState
+
         self._heartbeat.stop()
         for p in list(self.pending.values()):
             del self.pending[p.trial.number]
             if tell_failed(self.study, p.trial.number):
                 requeue(self.study, p.trial)
             end_trial_run(self.store, p.run_id, "KILLED", "interrupted; parameters re-enqueued")
+        for t in self.study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+            if t.user_attrs.get(ATTR_DRIVER) == self.me and tell_failed(self.study, t.number):
+                requeue(self.study, t)
+        reconcile_runs(self.store, self.study, self.me, ending=True)
 
 
 @dataclass(frozen=True)
@@ -260,7 +268,7 @@ def run_search(opts: SearchOptions) -> SearchSummary:
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     storage = open_storage(opts.storage)
     study = open_study(opts, storage)  # a refused study stops here, before MLflow and Ray
-    store = open_store(opts.tracking_uri, opts.study)
+    store = open_store(opts.tracking_uri, opts.study, search_view(opts).tags())
     me = driver_id()
     done = count_trials(study, "COMPLETE")
     print(

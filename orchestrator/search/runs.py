@@ -18,10 +18,35 @@ from orchestrator.driver import (
 )
 from orchestrator.search.options import SearchOptions
 from orchestrator.search.storage import ATTR_DRIVER, ATTR_ERROR, ATTR_FP, METRIC_KEYS, redact
-from orchestrator.tracking import TAG_ERROR, TAG_ROLE, git_commit
+from orchestrator.tracking import (
+    TAG_ERROR,
+    TAG_NOTE,
+    TAG_ROLE,
+    View,
+    describe_split,
+    git_commit,
+)
 
 TAG_STUDY, TAG_NUMBER = "optuna.study", "optuna.trial_number"
 ROLE_PARENT, ROLE_TRIAL = "search", "search_trial"
+
+
+def search_view(opts: SearchOptions) -> View:
+    """The study's trials in the dashboard: the split each tried and its value, best first."""
+    plan = opts.plan
+    seeds = ", ".join(map(str, plan.seeds))
+    note = f"""**Optuna study `{opts.study}`** (base `{opts.base}`, task `{opts.task}`, \
+N = {plan.space.N}, storage `{redact(opts.storage)}`)
+
+- One run per Optuna trial, named `<study> #<number>`; its description gives the split tried.
+- `value` is the objective, {plan.objective.label}, averaged over seeds {seeds}; `S_1`, \
+`S_2`, `S_3` are S@1, S@2, S@3 (MLflow forbids `@`), success over the nested centred boxes \
+covering 25 %, 50 % and 90 % of the workspace, each the mean over the seeds; `S_mean` is \
+their mean.
+- Runs named `search <date>` are invocations (this view lists trials only: clear the filter \
+to see them); the report with K* per budget is under their artifacts, `report/`."""
+    params = ("K", "N_A", "N_probe", "N_bd", "k", "layout", "seeds")
+    return View(note, ROLE_TRIAL, params, ("value", *METRIC_KEYS), order_by="value")
 
 
 def start_parent(store, opts: SearchOptions, me: str) -> str:
@@ -38,14 +63,17 @@ def start_parent(store, opts: SearchOptions, me: str) -> str:
 
 
 def create_trial_run(store, parent: str, opts: SearchOptions, trial, specs, me: str) -> str:
-    tags = {TAG_ROLE: ROLE_TRIAL, "mlflow.parentRunId": parent, TAG_STUDY: opts.study}
+    seeds = ", ".join(str(s.seed) for s in specs)
+    note = f"Optuna trial #{trial.number}: {describe_split(specs[0])}; seeds {seeds}"
+    tags = {TAG_NOTE: note, TAG_ROLE: ROLE_TRIAL, "mlflow.parentRunId": parent}
+    tags[TAG_STUDY] = opts.study
     tags |= {TAG_NUMBER: str(trial.number), ATTR_DRIVER: me}
     tags["trial_ids"] = ",".join(s.trial_id for s in specs)
     run = store.client.create_run(
         store.experiment_id, run_name=f"{opts.study} #{trial.number}", tags=tags
     )
     params = {k: v for k, v in specs[0].flat_params().items() if k != "seed"}
-    params |= {"seeds": ",".join(str(s.seed) for s in specs), "objective": opts.plan.objective.name}
+    params |= {"seeds": seeds.replace(" ", ""), "objective": opts.plan.objective.name}
     params |= {f"optuna.{k}": v for k, v in trial.params.items()}
     log_params(store.client, run.info.run_id, params)
     log_specs(store.client, run.info.run_id, specs, "specs.jsonl")
@@ -66,9 +94,11 @@ def end_trial_run(store, run_id: str, status: str, error: str) -> None:
     store.client.set_terminated(run_id, status)
 
 
-def reconcile_runs(store, study, me: str) -> None:
+def reconcile_runs(store, study, me: str, ending: bool = False) -> None:
     """Ends the runs that lost drivers left RUNNING, from what the study holds: a COMPLETE
-    trial's run gets its values and FINISHED, any other finished trial's run FAILED."""
+    trial's run gets its values and FINISHED, any other finished trial's run FAILED. Ending,
+    this driver's own trial runs too: an interrupt between a tell and its run's end, or
+    between a run's creation and the trial's entry among those pending, leaves one RUNNING."""
     from optuna.trial import TrialState
 
     runs = store.client.search_runs(
@@ -78,9 +108,12 @@ def reconcile_runs(store, study, me: str) -> None:
     for run in runs:
         tags, run_id = run.data.tags, run.info.run_id
         owner = tags.get(ATTR_DRIVER, "")
-        if owner == me or (owner and driver_alive(owner)):
+        if owner == me:
+            if not ending or tags.get(TAG_ROLE) == ROLE_PARENT:
+                continue
+        elif owner and driver_alive(owner):
             continue
-        if tags.get(TAG_ROLE) == ROLE_PARENT:
+        elif tags.get(TAG_ROLE) == ROLE_PARENT:
             # Another host's parent run may be alive: only a dead process here is known lost.
             if owner and driver_alive(owner) is False:
                 end_lost_run(store.client, run_id)

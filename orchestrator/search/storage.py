@@ -6,13 +6,12 @@ any other."""
 from __future__ import annotations
 
 import importlib.util
-import time
 import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from orchestrator.driver import HEARTBEAT_S, STALE_S
+from orchestrator.driver import HEARTBEAT_S, STALE_S, open_once_created
 from orchestrator.errors import BadInput
 from orchestrator.search.options import SearchOptions
 from orchestrator.search_space import differences
@@ -93,27 +92,22 @@ def no_experimental_warnings() -> Iterator[None]:
 def open_storage(url: str):
     """Optuna's RDB storage with heartbeats on: a lost driver's trials go stale, then requeue."""
     from optuna.storages import RDBStorage
-    from sqlalchemy.exc import IntegrityError, ProgrammingError
 
     engine = {}
     if not url.startswith("sqlite"):
         engine = {"pool_pre_ping": True, "connect_args": {"connect_timeout": 5}}
-    for attempt in range(3):
-        try:
-            with no_experimental_warnings():
-                return RDBStorage(
-                    url,
-                    engine_kwargs=engine,
-                    heartbeat_interval=HEARTBEAT_S,
-                    grace_period=STALE_S,
-                    heartbeat_stale_trial_callback=requeue,
-                )
-        except (IntegrityError, ProgrammingError):
-            # Two drivers creating the schema of a fresh database at once: one wins the
-            # CREATE and the other fails; a moment later the schema is simply there.
-            if attempt == 2:
-                raise
-            time.sleep(0.5 + attempt)
+
+    def storage():
+        with no_experimental_warnings():
+            return RDBStorage(
+                url,
+                engine_kwargs=engine,
+                heartbeat_interval=HEARTBEAT_S,
+                grace_period=STALE_S,
+                heartbeat_stale_trial_callback=requeue,
+            )
+
+    return open_once_created(storage)
 
 
 def check_sampler(name: str) -> None:
@@ -180,6 +174,9 @@ def open_study(opts: SearchOptions, storage):
             f"{where} was created with a different search space ({diff})",
             "rerun with the flags it was created with, or start a new study with --study NAME",
         )
+    if study.metric_names != [plan.objective.label]:
+        with no_experimental_warnings():
+            study.set_metric_names([plan.objective.label])
     study.sampler = make_sampler(opts.sampler, opts.seed + len(study.get_trials(deepcopy=False)))
     return study
 
