@@ -62,7 +62,9 @@ def test_trial_ids_survive_options_added_later_at_their_default():
     of LATER_FIELDS, enter the hash only when set away from their defaults."""
     old = TrialSpec(kind="surrogate", task="surrogate", method="anchor", N=100, K=10)
     assert old.trial_id == "c7efc8c374ee"
-    noisy = old.model_copy(update={"difficulty": old.difficulty.model_copy(update={"obs_noise": 0.01})})
+    noisy = old.model_copy(
+        update={"difficulty": old.difficulty.model_copy(update={"obs_noise": 0.01})}
+    )
     assert noisy.trial_id != old.trial_id
     same = old.model_copy(update={"train": old.train.model_copy(update={"matmul": "fp32"})})
     assert same.trial_id == old.trial_id
