@@ -233,10 +233,12 @@ def plot_regime_map(
     path: str | Path,
     title: str,
     diverging: bool = False,
+    notes: np.ndarray | None = None,
 ) -> Path:
     """A heatmap over (regimes, budgets): value (r, c) as colour, each cell annotated with its value
-    and its interval (lo, hi), each (r, c); NaN cells grey and '-'. diverging: a red-blue scale
-    centred on 0 (a gap, blue where anchors win), else viridis from 0 (a fraction)."""
+    and its interval (lo, hi), each (r, c), and a line of `notes` (r, c) where it is not empty; NaN
+    cells grey and '-'. diverging: a red-blue scale centred on 0 (a gap, blue where anchors win),
+    else viridis from 0 (a fraction)."""
     value = np.asarray(value, dtype=float)
     lo, hi = (np.asarray(x, dtype=float) for x in interval)
     finite = value[np.isfinite(value)]
@@ -258,6 +260,8 @@ def plot_regime_map(
         text = NO_VALUE_TEXT
         if np.isfinite(value[i, j]):
             text = f"{value[i, j]:{spec}}\n[{lo[i, j]:{spec}}, {hi[i, j]:{spec}}]"
+        if notes is not None and notes[i, j]:
+            text += f"\n{notes[i, j]}"
         # A pale box keeps the text readable on the dark ends of either scale.
         ax.text(j, i, text, ha="center", va="center", fontsize=7,
                 bbox={"facecolor": "white", "alpha": 0.6, "lw": 0, "pad": 1})  # fmt: skip

@@ -285,13 +285,16 @@ def _regime_heatmaps(cells: Sequence[RegimeCell], folder: Path) -> None:
     budgets = sorted({c.N for c in cells})
     frac = np.full((3, len(names), len(budgets)), np.nan)
     gap = frac.copy()
+    # K*/N is the best of K >= 1; where diverse sampling beats them all, the cell says so.
+    beaten = np.full((len(names), len(budgets)), "", dtype=object)
     for c in cells:
         at = (slice(None), names.index(_regime_name(c, methods)), budgets.index(c.N))
         f, (f_lo, f_hi) = c.k_star_fraction
         frac[at], gap[at] = (f, f_lo, f_hi), (c.gap, *c.gap_ci)
+        beaten[at[1:]] = "diverse wins" if c.verdict == "diverse wins" else ""
     plot_regime_map(
         frac[0], (frac[1], frac[2]), names, budgets, folder / "regime_map_kstar.png",
-        "K*/N: the best anchor count over the budget [95 % bootstrap CI]",
+        "K*/N: the best anchor count (K >= 1) over the budget [95 % bootstrap CI]", notes=beaten,
     )  # fmt: skip
     plot_regime_map(
         gap[0], (gap[1], gap[2]), names, budgets, folder / "regime_map_gap.png",
