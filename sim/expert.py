@@ -117,8 +117,7 @@ OPERATOR_LOG_SPEED = 0.2
 """Spread of the operators' log speed factors."""
 PAUSE_STEPS = (5, 20)
 LINE_UP = 0.025
-"""A descent starts only within this (m) sideways of its goal; the nominal expert's hovers end
-within 2 cm (their tolerance), so only operator noise makes the expert line up first."""
+"""With operator noise, a descent starts only within this (m) sideways of its goal."""
 TRANSIT_BOW_RANGE = 0.15
 """The strategies' bow is full this far (m) from where the transit is heading, then shrinks."""
 
@@ -244,6 +243,9 @@ class ScriptedExpert:
         self.place_hover = torch.as_tensor(demo.place_hover, **f64)
         self.cruise_dz = torch.as_tensor(demo.cruise, **f64)
         self.pause = torch.as_tensor(demo.pause, device=dev, dtype=torch.long)
+        self._corrects = torch.as_tensor(
+            (demo.hover != 0).any(axis=1) | (demo.place_hover != 0).any(axis=1), device=dev
+        )
         scale = torch.tensor([NOISE.step_pos] * 3 + [NOISE.step_rot] * 3, device=dev)
         self._eps = z[:, 7:].reshape(w, env.max_steps, 6) * scale
         self.ar = torch.zeros(w, 6, device=dev)
@@ -290,13 +292,16 @@ class ScriptedExpert:
         return torch.where(holding[:, None], self.env.tcp_pos_des, bowed)
 
     def _lining_up(self, goal: torch.Tensor) -> torch.Tensor:
-        """(W,) bool: the TCP is more than LINE_UP (m) sideways of the descent's goal."""
-        return (goal[:, :2] - self.env.tcp_pos[:, :2]).norm(dim=-1) > LINE_UP
+        """(W,) bool: an operator whose hovers are off (operator noise) is more than LINE_UP (m)
+        sideways of the descent's goal. The nominal expert never lines up, whatever the state,
+        so its demonstrations stay as they were."""
+        off = (goal[:, :2] - self.env.tcp_pos[:, :2]).norm(dim=-1) > LINE_UP
+        return off & self._corrects
 
     def _line_up(self, goal: torch.Tensor) -> torch.Tensor:
         """(W, 3) a descent's goal, held at the TCP's height until the TCP is above it: a hover
         left off to the side (operator noise) is corrected sideways before going down, so the
-        open jaw never sweeps into the object. The nominal expert always starts within LINE_UP."""
+        open jaw never sweeps into the object."""
         held = torch.cat([goal[:, :2], self.env.tcp_pos[:, 2:]], dim=1)
         return torch.where(self._lining_up(goal)[:, None], held, goal)
 
