@@ -67,6 +67,8 @@ class Plan:
     anchors_m: np.ndarray
     repeats: np.ndarray
     source: str
+    measured: str = ""
+    """What the sweep measured against the recommendation (diverse sampling ahead), if anything."""
 
     def to_markdown(self) -> str:
         axes = ["x (m)", "y (m)", "yaw (rad)"][: self.d]
@@ -78,6 +80,7 @@ class Plan:
             f"- split: N_A = {self.N_A}, N_probe = {self.N_probe}, N_bd = {self.N_bd}, "
             f"k = {self.k}",
             f"- source: {self.source}",
+            *([f"- measured: {self.measured}"] if self.measured else []),
             "",
             "| anchor | " + " | ".join(axes) + " | repeats |",
             "| --- | " + " | ".join("---" for _ in axes) + " | --- |",
@@ -185,6 +188,28 @@ def _choose_k(
     return K, ks, f"{prefix}{why}: stated defaults {DEFAULT_BOUND} at N_A"
 
 
+def _diverse_ahead(N: int, records: list[Mapping]) -> str:
+    """At the sweep's budget nearest N, the diverse baseline (K = 0) against the best anchor
+    count by mean S_mean: a sentence when diverse sampling did at least as well, which no
+    model of the bound can show, else empty."""
+    budgets = sorted({int(r["N"]) for r in records if int(r["K"]) == 0})
+    if not budgets or not any(int(r["K"]) > 0 for r in records):
+        return ""
+    n = min(budgets, key=lambda b: abs(np.log(b / N)))
+    at = [r for r in records if int(r["N"]) == n and "S_mean" in r]
+    diverse = float(np.mean([r["S_mean"] for r in at if int(r["K"]) == 0]))
+    anchored = [dict(r, arm=(r.get("method", ""), int(r["K"]))) for r in at if int(r["K"]) > 0]
+    arm, _ = _best_by(anchored, "arm")
+    best = float(np.mean([r["S_mean"] for r in anchored if r["arm"] == arm]))
+    if diverse < best:
+        return ""
+    return (
+        f"at N = {n} the sweep's diverse baseline (K = 0) scored {diverse:.3f} against "
+        f"{best:.3f} for its best anchor count ({arm[0]}, K = {arm[1]}): there, one "
+        "demonstration per condition was the better allocation"
+    )
+
+
 def _of_regime(records: list[Mapping], regime: str) -> list[Mapping]:
     """The records of one regime (analysis.regimes.regime_label); an error naming those there are."""
     labels = [regime_label(r, REGIME_DEFAULTS) for r in records]
@@ -224,6 +249,7 @@ def make_plan(N: int, records: list[Mapping] | None = None, regime: str | None =
         anchors_m=to_world(anchor_points(layout, K, d)),
         repeats=uniform_allocation(N_A, K),
         source=f"{source}; {split_note}",
+        measured=_diverse_ahead(N, records),
     )
 
 

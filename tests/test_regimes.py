@@ -242,3 +242,21 @@ def test_the_plan_needs_one_regime_of_locality_trials(tmp_path, capsys):
     path.write_text(json.dumps(recs))
     assert cli_main(["plan", "--N", "100", "--from", str(path), "--regime", PLAIN]) == 0
     assert "pilot locality fit" in capsys.readouterr().out
+
+
+def test_the_plan_says_when_the_sweep_measured_diverse_sampling_ahead():
+    """A pilot fit can name an interior K* while the sweep itself found one demonstration per
+    condition better: the plan reports that measurement beside its recommendation."""
+
+    def rec(N, K, s, method="anchor"):
+        return {"N": N, "K": K, "N_A": N, "method": method, "d": 2, "layout": "center_rect",
+                "S_mean": s, "seed": 0}  # fmt: skip
+
+    ahead = [rec(25, 0, 0.99), rec(25, 6, 0.88), rec(25, 2, 0.3), rec(100, 0, 0.5),
+             rec(100, 6, 0.9), rec(25, 6, 0.95, "aca")]  # fmt: skip
+    plan = make_plan(30, ahead)
+    assert plan.measured.startswith("at N = 25 the sweep's diverse baseline (K = 0) scored 0.990")
+    assert "0.950 for its best anchor count (aca, K = 6)" in plan.measured
+    assert "- measured: at N = 25" in plan.to_markdown()
+    assert make_plan(90, ahead).measured == ""  # at N = 100 the anchors were ahead
+    assert make_plan(30, [r for r in ahead if r["K"] > 0]).measured == ""
