@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from analysis.fit import loglog_slope
 from core.stats import bootstrap_indices
 
 
@@ -192,3 +193,37 @@ def k_star_per_budget(
     records = list(records)
     budgets = sorted({int(r["N"]) for r in records if int(r["K"]) > 0})
     return [k_star_for_budget(records, N, metric, higher_is_better, **kw) for N in budgets]
+
+
+def slope_interval(
+    records: Iterable[Mapping],
+    metric: str = "S_mean",
+    higher_is_better: bool = True,
+    n_boot: int = 1000,
+    window: float = 2.0,
+    seed: int = 0,
+) -> tuple[float, tuple[float, float]]:
+    """The log-log slope of the smoothed K* over the budgets (analysis.fit.loglog_slope), and
+    a 95 % percentile interval from resampling seeds: one draw of seeds serves every budget, so
+    a seed's trials move together across budgets as within one."""
+    records = list(records)
+    budgets = sorted({int(r["N"]) for r in records if int(r["K"]) > 0 and metric in r})
+    seeds = sorted({int(r["seed"]) for r in records})
+    sign = 1.0 if higher_is_better else -1.0
+    grids = []
+    for N in budgets:
+        K_values, own, values = seed_matrix(records, N, metric)
+        full = np.full((len(K_values), len(seeds)), np.nan)
+        full[:, [seeds.index(s) for s in own]] = values
+        grids.append((K_values, sign * full))
+    rng = np.random.default_rng(seed)
+    draws = bootstrap_indices(len(seeds), n_boot, rng)
+    weights = np.stack([np.bincount(b, minlength=len(seeds)) for b in draws]).astype(np.float64)
+    means = [(K, _weighted_means(v, weights)) for K, v in grids]
+    point = [smooth_peak(K, np.nanmean(v, axis=1), window) for K, v in grids]
+    boot = np.array(
+        [[smooth_peak(K, m[i], window) for K, m in means] for i in range(n_boot)]
+    ).reshape(n_boot, len(budgets))
+    slopes = np.array([loglog_slope(budgets, ks)[0] for ks in boot])
+    lo, hi = np.nanpercentile(slopes, [2.5, 97.5]) if np.isfinite(slopes).any() else (np.nan,) * 2
+    return loglog_slope(budgets, point)[0], (float(lo), float(hi))

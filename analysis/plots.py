@@ -267,3 +267,28 @@ def plot_regime_map(
     ax.set_title(title, fontsize=9)
     fig.colorbar(image, ax=ax, shrink=0.8)
     return _save(fig, path)
+
+
+def plot_beside_paper(
+    labels: Sequence[str],
+    sim: tuple[np.ndarray, np.ndarray, np.ndarray],
+    paper: np.ndarray,
+    path: str | Path,
+    title: str,
+) -> Path:
+    """Bars of the sim's success in % (value, lo, hi: its 95 % interval as error bars) beside
+    the paper's for each label; a NaN draws no bar (no paper number, or no sim trials)."""
+    value, lo, hi = (np.asarray(x, dtype=float) for x in sim)
+    paper = np.asarray(paper, dtype=float)
+    x = np.arange(len(labels))
+    fig = Figure(figsize=(1.5 + 0.9 * len(labels), 4.0))
+    ax = fig.add_subplot()
+    err = np.nan_to_num([np.clip(value - lo, 0, None), np.clip(hi - value, 0, None)])
+    ax.bar(x - 0.2, value, 0.4, yerr=err, capsize=3, color="C0", label="sim [95 % CI]")
+    ax.bar(x + 0.2, paper, 0.4, color="0.7", hatch="//", label="paper (real robot)")
+    ax.set_xticks(x, list(labels), fontsize=7, rotation=30, ha="right")
+    ax.set_ylim(0, 100)
+    ax.set_ylabel("success (%)")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7)
+    return _save(fig, path)

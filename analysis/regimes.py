@@ -170,17 +170,23 @@ def _episodes(r: Mapping) -> int | None:
     return None if n is None else int(n)
 
 
-def pooled_wilson(rs: Sequence[Mapping], metric: str) -> Interval | None:
-    """Wilson interval of the trials' episodes pooled; a lone trial's own bounds where the
-    episode counts are unknown; None otherwise."""
+def pooled(rs: Sequence[Mapping], metric: str) -> tuple[float, Interval] | None:
+    """(rate, Wilson interval) of the trials' episodes pooled; a lone trial's value and its own
+    bounds where the episode counts are unknown; None otherwise."""
     per, counts = EPISODES_PER_TRIAL.get(metric), [_episodes(r) for r in rs]
     if per and rs and None not in counts:
         n = [per * c for c in counts]
         hits = sum(float(r[metric]) * k for r, k in zip(rs, n, strict=True))
-        return wilson_interval(hits, sum(n))
+        return hits / sum(n), wilson_interval(hits, sum(n))
     if len(rs) == 1 and f"{metric}_lo" in rs[0]:
-        return float(rs[0][f"{metric}_lo"]), float(rs[0][f"{metric}_hi"])
+        return float(rs[0][metric]), (float(rs[0][f"{metric}_lo"]), float(rs[0][f"{metric}_hi"]))
     return None
+
+
+def pooled_wilson(rs: Sequence[Mapping], metric: str) -> Interval | None:
+    """The Wilson interval of `pooled`."""
+    found = pooled(rs, metric)
+    return None if found is None else found[1]
 
 
 def _gap_interval(values: np.ndarray, n_boot: int, seed: int) -> Interval:

@@ -26,6 +26,15 @@ def wilson_interval(successes: float, n: int, z: float = Z_95) -> tuple[float, f
     return lo, hi
 
 
+def newcombe_interval(
+    p1: float, ci1: tuple[float, float], p2: float, ci2: tuple[float, float]
+) -> tuple[float, float]:
+    """Newcombe's hybrid score interval of p1 - p2 from each rate's own interval (with Wilson's,
+    his method 10): it inherits their staying sensible at rates near 0 or 1."""
+    (l1, u1), (l2, u2), d = ci1, ci2, p1 - p2
+    return d - float(np.hypot(p1 - l1, u2 - p2)), d + float(np.hypot(u1 - p1, p2 - l2))
+
+
 def bootstrap_indices(n: int, n_boot: int, rng: np.random.Generator) -> np.ndarray:
     """(n_boot, n) resampling indices with replacement (seeds are resampled, not trials)."""
     return rng.integers(0, n, size=(n_boot, n))
