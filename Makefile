@@ -4,11 +4,12 @@ VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 SWEEP   ?= sweeps/default.yaml
+STUDY   ?= paper_cpu
 N       ?= 100
 TRIALS  ?= 40
 TASK    ?= stack
 
-.PHONY: sweep test test-fast smoke ui search optuna-ui plan bench bench-sim bench-train bench-sweep bench-profile bench-learn bench-gpu lint format clean
+.PHONY: sweep study test test-fast smoke ui search optuna-ui plan bench bench-sim bench-train bench-sweep bench-profile bench-learn bench-gpu lint format clean
 
 # torch==2.13.0 first: on the CPU machines it is a local CPU build, which spares a multi-GB CUDA download.
 $(STAMP): pyproject.toml
@@ -20,6 +21,11 @@ $(STAMP): pyproject.toml
 
 sweep: $(STAMP)
 	$(BIN)/python -m orchestrator sweep $(SWEEP)
+
+# Every experiment of the paper beside its numbers. The CPU-sized study is the default on every
+# machine: the GPU-sized one (STUDY=paper) is hours of GPU time, so it is asked for by name.
+study: $(STAMP)
+	$(BIN)/python -m orchestrator study studies/$(STUDY).yaml
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -1,4 +1,4 @@
-"""`python -m orchestrator <command>`: sweep, expand, ui, plan, search, optuna-ui.
+"""`python -m orchestrator <command>`: sweep, study, expand, ui, plan, search, optuna-ui.
 
 Exit codes: 0 done; 1 some trials failed (rerun to retry them); 2 bad input (one line on stderr:
 where, key, fix; nothing written, nothing started); 130 interrupted.
@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from collections import Counter
 from pathlib import Path
 
 from orchestrator import plan
@@ -17,6 +18,8 @@ from orchestrator.driver import sigterm_as_interrupt
 from orchestrator.errors import BadInput
 from orchestrator.search import add_search_commands
 from orchestrator.search.storage import redact
+from orchestrator.study import run_study
+from orchestrator.studyfile import load_study
 from orchestrator.sweep import SweepOptions, run_sweep
 from orchestrator.sweepfile import load_sweep
 from orchestrator.tracking import ARTIFACT_DIR, DEFAULT_URI, check_uri, resolve_uri
@@ -42,6 +45,25 @@ def positive_int(text: str) -> int:
     return value
 
 
+def _run_flags(p: argparse.ArgumentParser, uri_help: str) -> None:
+    """The flags of a command that runs sweeps."""
+    p.add_argument("--tracking-uri", help=uri_help)
+    p.add_argument(
+        "--cohort-size", type=positive_int, help="trials per cohort task (default: device capacity)"
+    )
+    p.add_argument("--max-in-flight", type=positive_int, help="cohort tasks submitted at once")
+    p.add_argument(
+        "--num-cpus", type=positive_int, help="CPUs of a local Ray cluster (default: all)"
+    )
+    p.add_argument("--reports-dir", type=Path, default=Path("reports"), help="default: reports/")
+    p.add_argument(
+        "--cohorts-per-gpu",
+        type=positive_int,
+        default=COHORTS_PER_GPU,
+        help=f"cohort tasks sharing each GPU (default: {COHORTS_PER_GPU})",
+    )
+
+
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="python -m orchestrator", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -49,21 +71,16 @@ def _parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("sweep", help="run a sweep file (resumes: finished trials are skipped)")
     s.add_argument("sweep", type=Path, help="a YAML file under sweeps/")
-    s.add_argument("--tracking-uri", help=uri_help)
-    s.add_argument(
-        "--cohort-size", type=positive_int, help="trials per cohort task (default: device capacity)"
+    _run_flags(s, uri_help)
+
+    st = sub.add_parser(
+        "study", help="run a study file's sweeps, then its index beside the paper (resumes)"
     )
-    s.add_argument("--max-in-flight", type=positive_int, help="cohort tasks submitted at once")
-    s.add_argument(
-        "--num-cpus", type=positive_int, help="CPUs of a local Ray cluster (default: all)"
+    st.add_argument("study", type=Path, help="a YAML file under studies/")
+    st.add_argument(
+        "--dry-run", action="store_true", help="list the study's trials, each once; write nothing"
     )
-    s.add_argument("--reports-dir", type=Path, default=Path("reports"), help="default: reports/")
-    s.add_argument(
-        "--cohorts-per-gpu",
-        type=positive_int,
-        default=COHORTS_PER_GPU,
-        help=f"cohort tasks sharing each GPU (default: {COHORTS_PER_GPU})",
-    )
+    _run_flags(st, uri_help)
 
     e = sub.add_parser("expand", help="validate a sweep file and list its trials (writes nothing)")
     e.add_argument("sweep", type=Path)
@@ -90,13 +107,27 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _cell_text(cell) -> str:
+    return ", ".join(f"{k}={v}" for k, v in cell.items())
+
+
 def _cmd_expand(args) -> int:
     sweep = load_sweep(args.sweep)
     for t in sweep.trials:
-        cell = ", ".join(f"{k}={v}" for k, v in t.cell.items())
-        print(f"{t.spec.trial_id}  seed={t.spec.seed}  {cell}")
+        print(f"{t.spec.trial_id}  seed={t.spec.seed}  {_cell_text(t.cell)}")
     print(f"{sweep.name}: {len(sweep.trials)} trials, base {sweep.base}", file=sys.stderr)
     return 0
+
+
+def _dashboard(uri: str, experiment: str) -> str:
+    """The last line of a run: how to open the store it used."""
+    if uri.startswith("http"):
+        where = uri
+    elif uri == DEFAULT_URI:
+        where = f"make ui (http://127.0.0.1:{DEFAULT_PORT})"
+    else:
+        where = f"python -m orchestrator ui --tracking-uri '{redact(uri)}' (http://127.0.0.1:{DEFAULT_PORT})"
+    return f"Dashboard: {where}, experiment '{experiment}'"
 
 
 def _print_summary(summary, uri: str) -> None:
@@ -107,27 +138,82 @@ def _print_summary(summary, uri: str) -> None:
     for f in summary.failures[:5]:
         print(f"  failed {f.trial_id}: {f.error}")
     print(f"Report: {summary.report.folder / 'summary.md'}")
-    if uri.startswith("http"):
-        where = uri
-    elif uri == DEFAULT_URI:
-        where = f"make ui (http://127.0.0.1:{DEFAULT_PORT})"
-    else:
-        where = f"python -m orchestrator ui --tracking-uri '{redact(uri)}' (http://127.0.0.1:{DEFAULT_PORT})"
-    print(f"Dashboard: {where}, experiment '{summary.name}'")
+    print(_dashboard(uri, summary.name))
+
+
+def _options(args) -> SweepOptions:
+    uri = resolve_uri(args.tracking_uri)
+    check_uri(uri)
+    return SweepOptions(
+        uri, args.cohort_size, args.max_in_flight, args.num_cpus, args.reports_dir,
+        args.cohorts_per_gpu,
+    )  # fmt: skip
 
 
 def _cmd_sweep(args) -> int:
     """An interrupt, Ctrl-C or SIGTERM, releases the claims and ends the run KILLED."""
     sweep = load_sweep(args.sweep)  # first: a bad file stops here, before any store or Ray
-    uri = resolve_uri(args.tracking_uri)
-    check_uri(uri)
-    opts = SweepOptions(
-        uri, args.cohort_size, args.max_in_flight, args.num_cpus, args.reports_dir,
-        args.cohorts_per_gpu,
-    )  # fmt: skip
+    opts = _options(args)
     with sigterm_as_interrupt():
         summary = run_sweep(sweep, opts)
-    _print_summary(summary, uri)
+    _print_summary(summary, opts.tracking_uri)
+    return 1 if summary.failures else 0
+
+
+def _print_study_trials(study) -> None:
+    """Every distinct trial on stdout, with the sweep that runs it and those that reuse it; the
+    counts per sweep and in all on stderr."""
+    trials = study.trials()
+    for tid, t in trials.items():
+        first, *later = t.sweeps
+        reused = f"  reused by {', '.join(later)}" if later else ""
+        print(f"{tid}  {first}  seed={t.trial.spec.seed}  {_cell_text(t.trial.cell)}{reused}")
+    for experiment, sweep in study.sweeps:
+        here = sum(trials[s.trial_id].sweeps[0] == sweep.name for s in sweep.specs)
+        kinds = "/".join(sorted({s.kind for s in sweep.specs}))
+        print(
+            f"  {experiment}: {sweep.name} ({sweep.path}), {len(sweep.trials)} {kinds} trials, "
+            f"{here} run here, {len(sweep.trials) - here} reused from an earlier sweep",
+            file=sys.stderr,
+        )
+    listed = sum(len(s.trials) for _, s in study.sweeps)
+    kinds = Counter(t.trial.spec.kind for t in trials.values())
+    by_kind = ", ".join(f"{n} {kind}" for kind, n in sorted(kinds.items()))
+    print(
+        f"{study.name}: {len(study.sweeps)} sweeps, {listed} trials listed, {len(trials)} "
+        f"distinct to run ({by_kind})",
+        file=sys.stderr,
+    )
+
+
+def _print_study(summary, uri: str, experiment: str) -> None:
+    """Each sweep's counts, the verdicts, then where to look."""
+    for s in summary.sweeps:
+        print(
+            f"{s.name}: {s.total} trials, {s.ran} run now, {s.reused} reused, "
+            f"{len(s.failures)} failed, {s.wall_s:.0f} s"
+        )
+    print(f"\n{summary.index.overview}\n")
+    print(
+        f"study {summary.name}: {summary.total} distinct trials, {summary.ran} run now, {len(summary.failures)} failed, {summary.wall_s:.0f} s"
+    )
+    for f in summary.failures[:5]:
+        print(f"  failed {f.trial_id}: {f.error}")
+    print(f"Index: {summary.index.path}")
+    print(_dashboard(uri, experiment))
+
+
+def _cmd_study(args) -> int:
+    """Like sweep: an interrupt ends the study's run and the running sweep's KILLED; rerun to
+    resume."""
+    study = load_study(args.study)  # first: a bad file stops here, before any store or Ray
+    if args.dry_run:
+        _print_study_trials(study)
+        return 0
+    opts = _options(args)
+    with sigterm_as_interrupt():
+        summary = run_study(study, opts)
+    _print_study(summary, opts.tracking_uri, study.experiment)
     return 1 if summary.failures else 0
 
 
@@ -156,7 +242,10 @@ def _cmd_plan(args) -> int:
     return 0
 
 
-COMMANDS = {"sweep": _cmd_sweep, "expand": _cmd_expand, "ui": _cmd_ui, "plan": _cmd_plan}
+COMMANDS = {
+    "sweep": _cmd_sweep, "study": _cmd_study, "expand": _cmd_expand, "ui": _cmd_ui,
+    "plan": _cmd_plan,
+}  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -15,6 +15,7 @@ import os
 import signal
 import socket
 import threading
+import traceback
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from datetime import datetime
@@ -139,6 +140,14 @@ def end_lost_run(client, run_id: str) -> None:
 
 def _interrupt(signum, frame) -> None:
     raise KeyboardInterrupt
+
+
+def release_unwound(e: BaseException) -> None:
+    """Drops the locals of the frames an interrupt unwound, before the driver ends its runs.
+    An interrupt inside a read of a SQLite store leaves that read's statement open, and with it
+    a lock that fails every write for as long as the traceback keeps the cursor alive: the
+    orderly end (claims released, runs ended KILLED) would wait on it and fail."""
+    traceback.clear_frames(e.__traceback__)
 
 
 @contextmanager

@@ -15,10 +15,11 @@ from __future__ import annotations
 import os
 import socket
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
-from orchestrator.driver import STALE_S, Heartbeat, end_lost_run, process_alive
+from orchestrator.driver import STALE_S, Heartbeat, end_lost_run, process_alive, release_unwound
 from orchestrator.tracking import (
     TAG_ROLE,
     Store,
@@ -56,14 +57,18 @@ class Invocation:
     run_id: str
     claims: dict[str, str] = field(default_factory=dict)
     """trial id -> this invocation's RUNNING child run."""
+    outcome: str = "FINISHED"
+    """How the run ends when the body of `invocation` returns (FAILED where trials failed)."""
     _heartbeat: Heartbeat = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         self._heartbeat = Heartbeat("anchorsweep-heartbeat", self._beat, lambda: (self.run_id,))
 
     @classmethod
-    def start(cls, store: Store, run_name: str, tags: dict[str, str]) -> Invocation:
-        own = {TAG_ROLE: "sweep", TAG_HOST: socket.gethostname(), TAG_PID: str(os.getpid())}
+    def start(
+        cls, store: Store, run_name: str, tags: dict[str, str], role: str = "sweep"
+    ) -> Invocation:
+        own = {TAG_ROLE: role, TAG_HOST: socket.gethostname(), TAG_PID: str(os.getpid())}
         own |= {TAG_BEAT: str(time.time()), "git_commit": git_commit()}
         run = store.client.create_run(store.experiment_id, run_name=run_name, tags=tags | own)
         return cls(store, run.info.run_id)
@@ -85,6 +90,27 @@ class Invocation:
             discard_run(self.store, run_id, "KILLED")
         self.claims.clear()
         self.store.client.set_terminated(self.run_id, status)
+
+
+@contextmanager
+def invocation(
+    store: Store, run_name: str, tags: dict[str, str], role: str = "sweep"
+) -> Iterator[Invocation]:
+    """Starts an invocation and ends its run however the body ends: with the body's `outcome`,
+    FAILED on an error, KILLED on an interrupt (Ctrl-C, or SIGTERM as the driver takes it)."""
+    inv = Invocation.start(store, run_name, tags, role)
+    status = "KILLED"
+    try:
+        yield inv
+        status = inv.outcome
+    except KeyboardInterrupt as e:
+        release_unwound(e)
+        raise
+    except Exception:
+        status = "FAILED"
+        raise
+    finally:
+        inv.end(status)
 
 
 @dataclass(frozen=True)

@@ -59,13 +59,16 @@ class Report:
     markdown: str
     kstar_rows: tuple[dict, ...]
     regime_rows: tuple[dict, ...]
+    records: tuple[Record, ...]
+    """Every finished trial the report was written from (results.jsonl's records)."""
 
 
 def record(spec: TrialSpec, metrics: Mapping[str, float]) -> dict[str, object]:
     return {"trial_id": spec.trial_id, **spec.flat_params(), **metrics}
 
 
-def _table(headers: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
+def md_table(headers: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
+    """A Markdown table (the study's index uses it too)."""
     lines = ["| " + " | ".join(map(str, headers)) + " |", "|" + "---|" * len(headers)]
     lines += ["| " + " | ".join(map(str, r)) + " |" for r in rows]
     return "\n".join(lines)
@@ -83,8 +86,9 @@ def _summary(rs: Sequence[Record], metric: str) -> str:
     return f"{vals.mean():.3f} ± {half:.3f}"
 
 
-def _group(rs: Sequence[Record], keys: Sequence[str]) -> dict[tuple, list[Record]]:
-    """Records by their values of `keys`, in first-appearance (expansion) order."""
+def group_by(rs: Sequence[Record], keys: Sequence[str]) -> dict[tuple, list[Record]]:
+    """Records by their values of `keys`, in first-appearance (expansion) order (the study's
+    index groups so too)."""
     out: dict[tuple, list[Record]] = {}
     for r in rs:
         out.setdefault(tuple(r[k] for k in keys), []).append(r)
@@ -95,15 +99,15 @@ def success_table(sweep: Sweep, rs: Sequence[Record]) -> str:
     keys = list(sweep.swept_keys)
     rows = [
         [*cell, len(group), *(_summary(group, m) for m in METRICS)]
-        for cell, group in _group(rs, keys).items()
+        for cell, group in group_by(rs, keys).items()
     ]
-    return _table([*keys, "seeds", *(LABELS[m] for m in METRICS)], rows)
+    return md_table([*keys, "seeds", *(LABELS[m] for m in METRICS)], rows)
 
 
 def _row_keys(sweep: Sweep, rs: Sequence[Record]) -> list[str]:
     """Swept keys that make a row when methods sit side by side: all but the method and what
     the method alone decides (K = 0 for 'diverse' zipped with K = 6 for 'aca')."""
-    per_method = _group(rs, ["method"])
+    per_method = group_by(rs, ["method"])
 
     def decided(key: str) -> bool:
         return all(len({r[key] for r in group}) == 1 for group in per_method.values())
@@ -119,10 +123,10 @@ def methods_table(sweep: Sweep, rs: Sequence[Record]) -> str | None:
         return None
     keys = _row_keys(sweep, rs)
     rows = []
-    for cell, cell_rs in _group(rs, keys).items():
-        by_method = _group(cell_rs, ["method"])
+    for cell, cell_rs in group_by(rs, keys).items():
+        by_method = group_by(cell_rs, ["method"])
         rows.append([*cell, *(_summary(by_method.get((m,), []), "S_mean") for m in methods)])
-    return _table([*keys, *methods], rows)
+    return md_table([*keys, *methods], rows)
 
 
 def ablation_table(sweep: Sweep, rs: Sequence[Record]) -> str | None:
@@ -132,12 +136,12 @@ def ablation_table(sweep: Sweep, rs: Sequence[Record]) -> str | None:
         return None
     keys = _row_keys(sweep, rs)
     rows = []
-    for cell, cell_rs in _group(rs, keys).items():
-        for (name,), group in _group(cell_rs, ["method"]).items():
+    for cell, cell_rs in group_by(rs, keys).items():
+        for (name,), group in group_by(cell_rs, ["method"]).items():
             m = method(str(name))
             mining, stage2 = MINING_LABELS[m.mining], STAGE2_LABELS[m.stage2]
             rows.append([*cell, name, mining, stage2, *(_summary(group, k) for k in METRICS)])
-    return _table([*keys, "method", "boundary", "Stage 2", *(LABELS[m] for m in METRICS)], rows)
+    return md_table([*keys, "method", "boundary", "Stage 2", *(LABELS[m] for m in METRICS)], rows)
 
 
 def _flagged(rs: Sequence[Record]) -> int:
@@ -151,14 +155,14 @@ def gate_table(sweep: Sweep, rs: Sequence[Record]) -> str | None:
         return None
     keys = list(sweep.swept_keys)
     rows = []
-    for cell, group in _group(rs, keys).items():
+    for cell, group in group_by(rs, keys).items():
         flagged = _flagged(group)
         verdict = f"under-trained: {flagged} of {len(group)}" if flagged else "ok"
         rows.append(
             [*cell, _summary(group, "S_mean"), _summary(group, "S_train"),
              _summary(group, "expert_train"), verdict]
         )  # fmt: skip
-    return _table(
+    return md_table(
         [*keys, "held-out S mean", "S_train", "expert on S_train's conditions", "gate"], rows
     )
 
@@ -192,7 +196,7 @@ def kstar_section(sweep: Sweep, rs: Sequence[Record], folder: Path) -> tuple[lis
         return [], ""
     keys = [k for k in sweep.swept_keys if k not in ("N", "K")]
     rows, text = [], []
-    for cell_values, group in _group(rs, keys).items():
+    for cell_values, group in group_by(rs, keys).items():
         cell = dict(zip(keys, cell_values, strict=True))
         d = int(group[0]["d"])
         for metric, higher in _kstar_metrics(group):
@@ -244,7 +248,7 @@ def _kstar_table(rows: Sequence[dict], keys: Sequence[str]) -> str:
         line += [_shown(r["theory_scale"])] if "theory_scale" in r else []
         flagged = r["under_trained"]
         body.append(line + [f"built on {flagged} under-trained trials" if flagged else "ok"])
-    return _table(headers, body)
+    return md_table(headers, body)
 
 
 def _shown(x: float, spec: str = "g") -> str:
@@ -334,7 +338,9 @@ def regime_section(sweep: Sweep, rs: Sequence[Record], folder: Path) -> tuple[li
     headers = ["regime", *by, "N", "method", "diverse S", "best K", "best S", "gap [95% CI]"]
     headers += ["K*/N [CI]", "predicted K*", "verdict", "gate"]
     notes = _fit_notes(cells)
-    text = "\n\n".join([REGIME_NOTE, _table(headers, body), *(["\n".join(notes)] if notes else [])])
+    text = "\n\n".join(
+        [REGIME_NOTE, md_table(headers, body), *(["\n".join(notes)] if notes else [])]
+    )
     return [c.row() for c in cells], text
 
 
@@ -385,4 +391,4 @@ def write_report(sweep: Sweep, rs: Sequence[Record], folder: Path, missing: int 
         _write_csv(folder / "regimes.csv", regime_rows)
     markdown = "\n\n".join([head, *parts]) + "\n"
     (folder / "summary.md").write_text(markdown)
-    return Report(folder, markdown, tuple(rows), tuple(regime_rows))
+    return Report(folder, markdown, tuple(rows), tuple(regime_rows), tuple(rs))

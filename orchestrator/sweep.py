@@ -1,9 +1,11 @@
-"""One invocation of a sweep: skip finished trials, train the pretrained bases they need, claim,
-run on Ray, log as results arrive, report. Rerunning the same command resumes; see
-orchestrator.ledger for exactly-once."""
+"""One invocation of a sweep: skip finished trials (in a study, those finished in its other
+sweeps' experiments too), train the pretrained bases they need, claim, run on Ray, log as
+results arrive, report. Rerunning the same command resumes; see orchestrator.ledger for
+exactly-once and orchestrator.study for the sweeps of a study."""
 
 from __future__ import annotations
 
+import json
 import random
 import time
 from dataclasses import dataclass
@@ -13,13 +15,14 @@ from orchestrator.cluster import COHORTS_PER_GPU, Cluster, ray_cluster
 from orchestrator.cohorts import plan_cohorts
 from orchestrator.dispatch import Outcome, TrialFailure, run_bases, run_cohorts
 from orchestrator.driver import POLL_S, log_specs, stamp
-from orchestrator.ledger import Invocation, claim, clean, read_ledger
-from orchestrator.progress import SweepProgress
+from orchestrator.ledger import Invocation, claim, clean, invocation, read_ledger
+from orchestrator.progress import StudyProgress, SweepProgress
 from orchestrator.report import Report, record, write_report
 from orchestrator.sweepfile import Sweep
 from orchestrator.tracking import (
     DEFAULT_URI,
     Store,
+    TrialRun,
     create_base_run,
     fail_trial_run,
     finish_base_run,
@@ -42,6 +45,9 @@ class SweepOptions:
     reports_dir: Path = Path("reports")
     cohorts_per_gpu: int = COHORTS_PER_GPU
     """Cohort tasks run at once on each GPU (Ray gives each 1 / cohorts_per_gpu of it)."""
+    shared_experiments: tuple[str, ...] = ()
+    """The other sweeps of a study, by name: a trial FINISHED in one of their experiments is
+    reused here rather than run again, and one they hold is waited for."""
 
 
 @dataclass(frozen=True)
@@ -54,6 +60,9 @@ class SweepSummary:
     report: Report
     parent_run_id: str
     wall_s: float
+    experiment_id: str
+    reused: int
+    """Finished trials of the sweep whose runs live in a shared experiment."""
 
 
 def _log_inputs(inv: Invocation, sweep: Sweep) -> None:
@@ -128,10 +137,30 @@ def _run_rounds(inv: Invocation, sweep: Sweep, cluster, opts, bar) -> dict[str, 
             return outcomes
 
 
-def _report(store: Store, inv: Invocation, sweep: Sweep, outcomes, opts) -> Report:
+def _log_reused(inv: Invocation, sweep: Sweep, finished: dict[str, TrialRun]) -> int:
+    """Links, on the parent run, the trials of the sweep that finished in a shared experiment
+    (reused.jsonl: trial id, run id, experiment id); returns how many."""
+    ids = dict.fromkeys(s.trial_id for s in sweep.specs)
+    runs = [finished[t] for t in ids if t in finished]
+    reused = [r for r in runs if r.experiment_id != inv.store.experiment_id]
+    if reused:
+        links = (
+            json.dumps(
+                {"trial_id": r.trial_id, "run_id": r.run_id, "experiment_id": r.experiment_id}
+            )
+            for r in reused
+        )
+        inv.store.client.log_text(
+            inv.run_id, "".join(line + "\n" for line in links), "reused.jsonl"
+        )
+    return len(reused)
+
+
+def _report(store: Store, inv: Invocation, sweep: Sweep, outcomes, opts) -> tuple[Report, int]:
     """Every finished trial of the sweep: this run's from its results, earlier or other drivers'
-    from the store (the sweep's record of what finished where)."""
+    (or another sweep's of the study) from the store; and how many were reused."""
     finished = read_ledger(store, inv.run_id).finished
+    reused = _log_reused(inv, sweep, finished)
     records = []
     for spec in sweep.specs:
         outcome = outcomes.get(spec.trial_id)
@@ -145,32 +174,30 @@ def _report(store: Store, inv: Invocation, sweep: Sweep, outcomes, opts) -> Repo
     missing = len(sweep.specs) - len(records)
     report = write_report(sweep, records, opts.reports_dir / sweep.name, missing)
     store.client.log_artifacts(inv.run_id, str(report.folder), "report")
-    return report
+    return report, reused
 
 
-def run_sweep(sweep: Sweep, opts: SweepOptions) -> SweepSummary:
-    """Runs every trial of the sweep not yet finished in the store, then writes the report."""
+def run_sweep(sweep: Sweep, opts: SweepOptions, study: StudyProgress | None = None) -> SweepSummary:
+    """Runs every trial of the sweep not yet finished in the store (or in a shared experiment),
+    then writes the report; `study` is the view of the study this sweep is part of."""
     start = time.time()
-    store = open_store(opts.tracking_uri, sweep.name)
+    store = open_store(opts.tracking_uri, sweep.name, opts.shared_experiments)
     tags = {"sweep_file": str(sweep.path), "sweep_base": sweep.base}
-    inv = Invocation.start(store, f"{sweep.name} {stamp()}", tags)
-    status = "KILLED"  # stays so on KeyboardInterrupt / SIGTERM
-    try:
+    with invocation(store, f"{sweep.name} {stamp()}", tags) as inv:
         _log_inputs(inv, sweep)
         with ray_cluster(opts.num_cpus, opts.cohorts_per_gpu) as cluster:
-            with SweepProgress(sweep.name, len(sweep.trials)) as bar:
+            with SweepProgress(sweep.name, len(sweep.trials), study=study) as bar:
                 _prepare_bases(inv, sweep, cluster, bar)
                 outcomes = _run_rounds(inv, sweep, cluster, opts, bar)
-        report = _report(store, inv, sweep, outcomes, opts)
+        report, reused = _report(store, inv, sweep, outcomes, opts)
         failures = tuple(o for o in outcomes.values() if isinstance(o, TrialFailure))
         ran = len(outcomes) - len(failures)
         wall = time.time() - start
-        for key, value in {"ran": ran, "failed": len(failures), "wall_s": wall}.items():
+        metrics = {"ran": ran, "failed": len(failures), "reused": reused, "wall_s": wall}
+        for key, value in metrics.items():
             store.client.log_metric(inv.run_id, key, value)
-        status = "FAILED" if failures else "FINISHED"
-        return SweepSummary(sweep.name, len(sweep.trials), ran, failures, report, inv.run_id, wall)
-    except Exception:
-        status = "FAILED"
-        raise
-    finally:
-        inv.end(status)
+        inv.outcome = "FAILED" if failures else "FINISHED"
+        return SweepSummary(
+            sweep.name, len(sweep.trials), ran, failures, report, inv.run_id, wall,
+            store.experiment_id, reused,
+        )  # fmt: skip

@@ -61,7 +61,8 @@ class _UniqueKeyLoader(yaml.SafeLoader):
         return super().construct_mapping(node, deep=deep)
 
 
-_NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
+NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
+"""A sweep's or a study's name: it names an MLflow experiment and a reports folder."""
 
 
 @dataclass(frozen=True)
@@ -213,33 +214,55 @@ class _Reader:
         return value
 
 
-def _read_yaml(path: Path, r: _Reader) -> tuple[str, dict[str, Any]]:
+@dataclass(frozen=True)
+class YamlFile:
+    """A kind of YAML input file, as its errors name it."""
+
+    noun: str
+    home: str
+    """Where files of the kind live, for the fix of a wrong path."""
+    example: str
+    keys: tuple[str, ...]
+    """The top-level keys it may have."""
+
+
+SWEEP_FILE = YamlFile("sweep file", "sweeps/", "sweeps/smoke.yaml", TOP_KEYS)
+
+
+def read_yaml(path: Path, kind: YamlFile = SWEEP_FILE) -> tuple[str, dict[str, Any]]:
+    """(text, mapping) of a YAML input file; every problem a BadInput naming the file."""
+    where = str(path)
     if not path.is_file():
-        raise r.fail("", "no such sweep file", "check the path (sweeps live in sweeps/)")
+        raise BadInput(
+            where, "", f"no such {kind.noun}", f"check the path ({kind.noun}s live in {kind.home})"
+        )
     raw = path.read_bytes()
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as e:
-        raise r.fail(
-            "", f"not UTF-8 text (byte 0x{raw[e.start]:02x} at offset {e.start})",
+        raise BadInput(
+            where, "", f"not UTF-8 text (byte 0x{raw[e.start]:02x} at offset {e.start})",
             "save the file as UTF-8",
         ) from None  # fmt: skip
     try:
         data = yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
     except _DuplicateKey as e:
-        raise r.fail(
-            str(e.key), f"given twice in one mapping (lines {e.first} and {e.again})", "keep one"
-        ) from None
+        raise BadInput(
+            where, str(e.key), f"given twice in one mapping (lines {e.first} and {e.again})",
+            "keep one",
+        ) from None  # fmt: skip
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         line = f" at line {mark.line + 1}" if mark else ""
         problem = getattr(e, "problem", None) or "unreadable"
-        raise r.fail("", f"invalid YAML{line}: {problem}", "fix the syntax") from None
+        raise BadInput(where, "", f"invalid YAML{line}: {problem}", "fix the syntax") from None
     if not isinstance(data, dict):
-        raise r.fail("", "a sweep file is a YAML mapping", "start from sweeps/smoke.yaml")
-    unknown = [k for k in data if k not in TOP_KEYS]
+        raise BadInput(where, "", f"a {kind.noun} is a YAML mapping", f"start from {kind.example}")
+    unknown = [k for k in data if k not in kind.keys]
     if unknown:
-        raise r.fail(str(unknown[0]), "unknown top-level key", f"use {', '.join(TOP_KEYS)}")
+        raise BadInput(
+            where, str(unknown[0]), "unknown top-level key", f"use {', '.join(kind.keys)}"
+        )
     return text, data
 
 
@@ -288,7 +311,7 @@ _TYPE_FIX = {
 """The fix to suggest for pydantic's type errors, by error type."""
 
 
-def _validation_error(e: ValidationError) -> tuple[str, str]:
+def validation_problem(e: ValidationError) -> tuple[str, str]:
     """(key, problem) from pydantic's first error; TrialSpec's own checks start with 'key: '."""
     err = e.errors()[0]
     msg = str(err["msg"]).removeprefix("Value error, ")
@@ -334,7 +357,7 @@ def _expand(r: _Reader, fixed: dict[str, Any], groups, seeds: list[int]) -> list
             try:
                 spec = TrialSpec.model_validate(_unflatten(fixed | cell | {"seed": seed}))
             except ValidationError as e:
-                key, problem = _validation_error(e)
+                key, problem = validation_problem(e)
                 raise r.fail(key, f"{problem} (in the trial {where})") from None
             if spec.trial_id in seen:
                 raise r.fail(
@@ -351,9 +374,9 @@ def load_sweep(path: str | Path) -> Sweep:
     """Reads, validates and expands one sweep file (see the module docstring)."""
     path = Path(path)
     r = _Reader(path)
-    text, data = _read_yaml(path, r)
+    text, data = read_yaml(path)
     name = data.get("name", path.stem)
-    if not isinstance(name, str) or not _NAME.match(name):
+    if not isinstance(name, str) or not NAME.match(name):
         raise r.fail("name", f"{name!r} is not a plain name", "use letters, digits, '_', '-', '.'")
     base, base_fields, overrides = _resolve(data, r)
     groups = _groups(data, r)

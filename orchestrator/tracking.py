@@ -15,7 +15,7 @@ import subprocess
 import tempfile
 import time
 import urllib.request
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -46,6 +46,14 @@ class Store:
     client: object
     uri: str
     experiment_id: str
+    shared_ids: tuple[str, ...] = ()
+    """The experiments of the other sweeps of a study (orchestrator.study): their trial runs
+    count here as well, so that a trial finished, or held, in one is so in every one."""
+
+    @property
+    def ledger_ids(self) -> list[str]:
+        """The experiments whose trial runs make this sweep's ledger."""
+        return [self.experiment_id, *self.shared_ids]
 
 
 @dataclass(frozen=True)
@@ -58,6 +66,7 @@ class TrialRun:
     owner: str
     """The parent run id of the invocation that created it."""
     metrics: Mapping[str, float]
+    experiment_id: str
 
 
 def resolve_uri(flag: str | None) -> str:
@@ -121,12 +130,21 @@ def _is_server(uri: str) -> bool:
     return uri.startswith(("http://", "https://"))
 
 
-def open_store(uri: str, experiment: str) -> Store:
-    """Opens the store and gets or creates the sweep's experiment."""
+def open_store(uri: str, experiment: str, shared: Sequence[str] = ()) -> Store:
+    """Opens the store and gets or creates the sweep's experiment and the `shared` ones (the
+    study's other sweeps, by name)."""
     from mlflow import MlflowClient
-    from mlflow.exceptions import MlflowException
 
     client = MlflowClient(uri)
+    own = _experiment_id(client, uri, experiment)
+    others = (_experiment_id(client, uri, name) for name in shared if name != experiment)
+    return Store(client, uri, own, tuple(others))
+
+
+def _experiment_id(client, uri: str, experiment: str) -> str:
+    """The id of the experiment named `experiment`, created if missing; a deleted one is refused."""
+    from mlflow.exceptions import MlflowException
+
     found = client.get_experiment_by_name(experiment)
     if found is None:
         # A database store keeps artifacts in ./mlartifacts; a server decides for itself.
@@ -143,7 +161,7 @@ def open_store(uri: str, experiment: str) -> Store:
             f"experiment {experiment!r} is deleted in {uri}",
             "restore it in the MLflow UI, or rename the sweep ('name:')",
         )
-    return Store(client, uri, found.experiment_id)
+    return found.experiment_id
 
 
 @lru_cache(maxsize=1)
@@ -161,13 +179,13 @@ def git_commit() -> str:
 
 
 def trial_runs(store: Store) -> Iterator[TrialRun]:
-    """Every active trial run of the experiment, paged."""
+    """Every active trial run of the ledger's experiments, paged."""
     from mlflow.entities import ViewType
 
     token = None
     while True:
         page = store.client.search_runs(
-            [store.experiment_id],
+            store.ledger_ids,
             filter_string=f"tags.`{TAG_ROLE}` = 'trial'",
             run_view_type=ViewType.ACTIVE_ONLY,
             max_results=1000,
@@ -181,6 +199,7 @@ def trial_runs(store: Store) -> Iterator[TrialRun]:
                 run.info.status,
                 tags.get(TAG_OWNER, ""),
                 dict(run.data.metrics),
+                run.info.experiment_id,
             )
         token = page.token
         if not token:
@@ -228,11 +247,12 @@ def finish_trial_run(store: Store, run_id: str, result: TrialResult) -> None:
 
 
 def finished_bases(store: Store) -> set[str]:
-    """Base keys with a FINISHED, active base run in the experiment (a sweep has few bases)."""
+    """Base keys with a FINISHED, active base run in the ledger's experiments (a sweep has few
+    bases)."""
     from mlflow.entities import ViewType
 
     runs = store.client.search_runs(
-        [store.experiment_id],
+        store.ledger_ids,
         filter_string=f"tags.`{TAG_ROLE}` = 'base' and attributes.status = 'FINISHED'",
         run_view_type=ViewType.ACTIVE_ONLY,
         max_results=1000,
