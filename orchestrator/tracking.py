@@ -20,7 +20,7 @@ import subprocess
 import tempfile
 import time
 import urllib.request
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -63,6 +63,14 @@ class Store:
     client: object
     uri: str
     experiment_id: str
+    shared_ids: tuple[str, ...] = ()
+    """The experiments of the other sweeps of a study (orchestrator.study): their trial runs
+    count here as well, so that a trial finished, or held, in one is so in every one."""
+
+    @property
+    def ledger_ids(self) -> list[str]:
+        """The experiments whose trial runs make this sweep's ledger."""
+        return [self.experiment_id, *self.shared_ids]
 
 
 @dataclass(frozen=True)
@@ -111,6 +119,7 @@ class TrialRun:
     owner: str
     """The parent run id of the invocation that created it."""
     metrics: Mapping[str, float]
+    experiment_id: str
 
 
 def resolve_uri(flag: str | None) -> str:
@@ -185,13 +194,24 @@ def artifact_root(uri: str) -> Path | None:
     return Path(ARTIFACT_DIR).resolve()
 
 
-def open_store(uri: str, experiment: str, tags: Mapping[str, str] | None = None) -> Store:
-    """Opens the store and gets or creates the sweep's experiment, with `tags` set on it."""
+def open_store(
+    uri: str, experiment: str, tags: Mapping[str, str] | None = None, shared: Sequence[str] = ()
+) -> Store:
+    """Opens the store and gets or creates the sweep's experiment, with `tags` set on it, and
+    the `shared` ones (the study's other sweeps, by name)."""
     from mlflow import MlflowClient
+
+    client = open_once_created(lambda: MlflowClient(uri))
+    own = _experiment_id(client, uri, experiment, dict(tags or {}))
+    others = (_experiment_id(client, uri, name, {}) for name in shared if name != experiment)
+    return Store(client, uri, own, tuple(others))
+
+
+def _experiment_id(client, uri: str, experiment: str, tags: Mapping[str, str]) -> str:
+    """The id of the experiment named `experiment`, created if missing and given `tags`; a
+    deleted one is refused."""
     from mlflow.exceptions import MlflowException
 
-    tags = dict(tags or {})
-    client = open_once_created(lambda: MlflowClient(uri))
     found = client.get_experiment_by_name(experiment)
     if found is None:
         root = artifact_root(uri)
@@ -214,7 +234,7 @@ def open_store(uri: str, experiment: str, tags: Mapping[str, str] | None = None)
                 client.set_experiment_tag(found.experiment_id, key, value)
             except MlflowException:  # another driver wrote it at the same moment
                 pass
-    return Store(client, uri, found.experiment_id)
+    return found.experiment_id
 
 
 def viewed_experiment(uri: str, name: str | None):
@@ -257,13 +277,13 @@ def git_commit() -> str:
 
 
 def trial_runs(store: Store) -> Iterator[TrialRun]:
-    """Every active trial run of the experiment, paged."""
+    """Every active trial run of the ledger's experiments, paged."""
     from mlflow.entities import ViewType
 
     token = None
     while True:
         page = store.client.search_runs(
-            [store.experiment_id],
+            store.ledger_ids,
             filter_string=f"tags.`{TAG_ROLE}` = 'trial'",
             run_view_type=ViewType.ACTIVE_ONLY,
             max_results=1000,
@@ -277,6 +297,7 @@ def trial_runs(store: Store) -> Iterator[TrialRun]:
                 run.info.status,
                 tags.get(TAG_OWNER, ""),
                 dict(run.data.metrics),
+                run.info.experiment_id,
             )
         token = page.token
         if not token:
@@ -347,11 +368,12 @@ def finish_trial_run(store: Store, run_id: str, result: TrialResult) -> None:
 
 
 def finished_bases(store: Store) -> set[str]:
-    """Base keys with a FINISHED, active base run in the experiment (a sweep has few bases)."""
+    """Base keys with a FINISHED, active base run in the ledger's experiments (a sweep has few
+    bases)."""
     from mlflow.entities import ViewType
 
     runs = store.client.search_runs(
-        [store.experiment_id],
+        store.ledger_ids,
         filter_string=f"tags.`{TAG_ROLE}` = 'base' and attributes.status = 'FINISHED'",
         run_view_type=ViewType.ACTIVE_ONLY,
         max_results=1000,
