@@ -73,7 +73,7 @@ def run_study(study: Study, opts: SweepOptions) -> StudySummary:
     store = open_store(opts.tracking_uri, study.experiment)
     _end_lost_studies(store)
     names = study.sweep_names
-    ledger = open_store(opts.tracking_uri, names[0], names)  # every sweep's trial runs
+    ledger = open_store(opts.tracking_uri, names[0], shared=names)  # every sweep's trial runs
     by_name = dict(zip(names, ledger.ledger_ids, strict=True))
     tags = {"study_file": str(study.path)}
     tags |= {TAG_EXPERIMENT.format(n): eid for n, eid in by_name.items()}
