@@ -159,11 +159,15 @@ def demonstrators(difficulty, seeds: np.ndarray) -> Demonstrator:
     if len(diffs) != w:
         raise ValueError(f"difficulty: {len(diffs)} given for {w} world(s)")
     out = {k: [] for k in ("route", "hover", "place_hover", "cruise", "speed", "pause")}
+    # One team per distinct difficulty, not one per world: a batch shares a handful.
+    teams = {
+        key: _operator_styles(*key) for key in {(d.operators, d.operator_noise) for d in diffs}
+    }
     for diff, seed in zip(diffs, seeds, strict=True):
         rng = np.random.default_rng([int(seed), 11])
         mode = rng.choice(diff.modes, p=diff.mode_probs())
         t = np.clip(rng.standard_t(STUDENT_DOF, 6), -4, 4) * diff.operator_noise
-        bias, speeds = _operator_styles(diff.operators, diff.operator_noise)
+        bias, speeds = teams[diff.operators, diff.operator_noise]
         who = rng.integers(diff.operators)
         pause = rng.random() < diff.pause_prob
         steps = rng.integers(PAUSE_STEPS[0], PAUSE_STEPS[1] + 1)
