@@ -14,7 +14,7 @@ from pathlib import Path
 
 from orchestrator import plan
 from orchestrator.cluster import COHORTS_PER_GPU
-from orchestrator.driver import sigterm_as_interrupt
+from orchestrator.driver import orderly_stop
 from orchestrator.errors import BadInput
 from orchestrator.search import add_search_commands
 from orchestrator.search.storage import redact
@@ -170,7 +170,7 @@ def _cmd_sweep(args) -> int:
     """An interrupt, Ctrl-C or SIGTERM, releases the claims and ends the run KILLED."""
     sweep = load_sweep(args.sweep)  # first: a bad file stops here, before any store or Ray
     opts = _options(args)
-    with sigterm_as_interrupt():
+    with orderly_stop():
         summary = run_sweep(sweep, opts)
     _print_summary(summary, opts.tracking_uri)
     return 1 if summary.failures else 0
@@ -227,7 +227,7 @@ def _cmd_study(args) -> int:
         _print_study_trials(study)
         return 0
     opts = _options(args)
-    with sigterm_as_interrupt():
+    with orderly_stop():
         summary = run_study(study, opts)
     _print_study(summary, opts.tracking_uri, study.experiment)
     return 1 if summary.failures else 0

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import logging
 import os
-import signal
-import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+
+from orchestrator.driver import keep_stop_handlers
 
 COHORTS_PER_GPU = 2
 """Cohort tasks sharing each GPU in a sweep unless --cohorts-per-gpu says otherwise. Two, so that
@@ -84,15 +84,12 @@ def ray_cluster(num_cpus: int | None = None, cohorts_per_gpu: int = 1) -> Iterat
         yield describe(ray, cohorts_per_gpu)
         return
     quiet = {"logging_level": logging.WARNING, "log_to_driver": False}
-    # ray.init installs its own SIGTERM handler, which exits at once; the driver's handler (an
-    # orderly stop: claims released, the parent run KILLED) is put back over it.
-    handler = signal.getsignal(signal.SIGTERM)
+    restore = keep_stop_handlers()
     if address:
         ray.init(address=address, **quiet)
     else:
         ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, **quiet)
-    if handler is not None and threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, handler)
+    restore()
     try:
         yield describe(ray, cohorts_per_gpu)
     finally:

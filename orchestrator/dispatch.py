@@ -13,6 +13,7 @@ from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 
 from orchestrator.cluster import Cluster
+from orchestrator.driver import wait_one
 from workers.cohort import run_base, run_cohort
 from workers.spec import TrialResult, TrialSpec
 
@@ -106,7 +107,7 @@ def run_bases(specs: Sequence[TrialSpec], cluster: Cluster) -> Iterator[BaseOutc
     pending = {task.remote(s): s for s in specs}
     try:
         while pending:
-            (ref,), _ = ray.wait(list(pending), num_returns=1)
+            ref = wait_one(ray, list(pending))
             spec = pending.pop(ref)
             try:
                 info, checkpoint = ray.get(ref)
@@ -146,7 +147,7 @@ def run_cohorts(
                     pending[task.remote(list(cohort))] = list(cohort)
             if not pending:
                 return
-            (ref,), _ = ray.wait(list(pending), num_returns=1)
+            ref = wait_one(ray, list(pending))
             yield from _outcomes(ray, ref, pending.pop(ref))
     finally:
         for ref in pending:

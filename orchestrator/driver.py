@@ -1,7 +1,7 @@
 """What every driver, sweep or search, does the same way: who it is and whether another driver
 still lives, the heartbeat that says it does, how often it looks again at work others hold,
 MLflow writes batched to the store's per-call limits, the resolved-spec record, the end of a
-lost driver's parent run, SIGTERM taken as Ctrl-C, and opening a store whose fresh database
+lost driver's parent run, an orderly stop on SIGINT or SIGTERM, and opening a store whose fresh database
 another driver is creating the schema of.
 
 A driver on this host is alive while its process is (checked by pid and, where recorded, by
@@ -145,31 +145,86 @@ def end_lost_run(client, run_id: str) -> None:
     client.set_terminated(run_id, "FAILED")
 
 
-def _interrupt(signum, frame) -> None:
-    raise KeyboardInterrupt
+WAIT_S = 0.5
+"""Longest a driver waits on Ray, or sleeps, before it looks whether a stop was asked."""
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class _Stop:
+    """The stop asked of this process by a signal, if any (set on the main thread only)."""
+
+    asked: int | None = None
+
+
+def _ask_stop(signum, frame) -> None:
+    if _Stop.asked is not None:  # asked twice: stop now, wherever the driver is
+        raise KeyboardInterrupt
+    _Stop.asked = signum
+
+
+def checkpoint() -> None:
+    """Raises KeyboardInterrupt if a stop was asked: drivers call this between steps, so an
+    interrupt never lands inside a store write or a claim."""
+    if _Stop.asked is not None:
+        raise KeyboardInterrupt
+
+
+def pause(seconds: float) -> None:
+    """time.sleep that a stop ends within WAIT_S."""
+    end = time.monotonic() + seconds
+    while (left := end - time.monotonic()) > 0:
+        checkpoint()
+        time.sleep(min(left, WAIT_S))
+    checkpoint()
+
+
+def wait_one(ray, refs: list):
+    """The first of `refs` to finish (ray.wait), looking every WAIT_S whether a stop was asked."""
+    while True:
+        ready, _ = ray.wait(refs, num_returns=1, timeout=WAIT_S)
+        checkpoint()
+        if ready:
+            return ready[0]
 
 
 def release_unwound(e: BaseException) -> None:
     """Drops the locals of the frames an interrupt unwound, before the driver ends its runs.
-    An interrupt inside a read of a SQLite store leaves that read's statement open, and with it
-    a lock that fails every write for as long as the traceback keeps the cursor alive: the
-    orderly end (claims released, runs ended KILLED) would wait on it and fail."""
+    A second signal stops the driver wherever it is, and one inside a read of a SQLite store
+    leaves that read's statement open, and with it a lock that fails every write for as long as
+    the traceback keeps the cursor alive: the orderly end would wait on it and fail."""
     traceback.clear_frames(e.__traceback__)
 
 
 @contextmanager
-def sigterm_as_interrupt() -> Iterator[None]:
-    """SIGTERM raises KeyboardInterrupt while inside, so a terminated driver stops in the same
-    orderly way as one stopped with Ctrl-C; signals reach only the main thread, so elsewhere
-    this does nothing."""
+def orderly_stop() -> Iterator[None]:
+    """While inside, SIGINT (Ctrl-C) and SIGTERM (a cluster scheduler, `docker stop`) ask the
+    driver to stop: it raises KeyboardInterrupt at its next checkpoint, between steps, and ends
+    in order (claims released, runs ended KILLED); a second signal stops it at once. Signals
+    reach only the main thread, so elsewhere this does nothing."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.signal(signal.SIGTERM, _interrupt)
+    previous = {s: signal.signal(s, _ask_stop) for s in STOP_SIGNALS}
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        _Stop.asked = None
+
+
+def keep_stop_handlers() -> Callable[[], None]:
+    """The SIGINT and SIGTERM handlers now, as a function that puts them back: ray.init
+    installs its own, which exits at once."""
+    previous = {s: signal.getsignal(s) for s in STOP_SIGNALS}
+
+    def restore() -> None:
+        if threading.current_thread() is threading.main_thread():
+            for s, handler in previous.items():
+                if handler is not None:
+                    signal.signal(s, handler)
+
+    return restore
 
 
 def with_installed_driver(url: str) -> str:

@@ -14,7 +14,7 @@ from pathlib import Path
 from orchestrator.cluster import COHORTS_PER_GPU, Cluster, ray_cluster
 from orchestrator.cohorts import plan_cohorts
 from orchestrator.dispatch import Outcome, TrialFailure, run_bases, run_cohorts
-from orchestrator.driver import POLL_S, log_specs, stamp
+from orchestrator.driver import POLL_S, checkpoint, log_specs, pause, stamp
 from orchestrator.ledger import Invocation, claim, clean, invocation, read_ledger
 from orchestrator.progress import StudyProgress, SweepProgress
 from orchestrator.report import METRICS, Report, record, write_report
@@ -123,6 +123,7 @@ def _run_rounds(inv: Invocation, sweep: Sweep, cluster, opts, bar) -> dict[str, 
     ids = {s.trial_id for s in sweep.specs}
     outcomes: dict[str, Outcome] = {}
     while True:
+        checkpoint()
         ledger = read_ledger(inv.store, inv.run_id)
         clean(inv.store, ledger)
         done, busy = ids & ledger.finished.keys(), ids & ledger.busy
@@ -133,9 +134,9 @@ def _run_rounds(inv: Invocation, sweep: Sweep, cluster, opts, bar) -> dict[str, 
             _round(inv, todo, cluster, opts, bar, outcomes)
             if any(s.trial_id not in outcomes for s in todo):
                 # Lost a claim race: pause a random while so two drivers fall out of step.
-                time.sleep(random.uniform(0.2, 1.0) * POLL_S)
+                pause(random.uniform(0.2, 1.0) * POLL_S)
         elif busy:
-            time.sleep(random.uniform(0.5, 1.5) * POLL_S)
+            pause(random.uniform(0.5, 1.5) * POLL_S)
         else:
             return outcomes
 

@@ -6,6 +6,8 @@ from __future__ import annotations
 import io
 import json
 import os
+import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -21,8 +23,17 @@ from orchestrator import progress
 from orchestrator.cli import main
 from orchestrator.cluster import Cluster
 from orchestrator.cohorts import plan_cohorts
-from orchestrator.driver import with_installed_driver
-from orchestrator.ledger import TAG_BEAT, TAG_HOST, TAG_PID, Invocation, claim, clean, read_ledger
+from orchestrator.driver import WAIT_S, checkpoint, orderly_stop, pause, with_installed_driver
+from orchestrator.ledger import (
+    TAG_BEAT,
+    TAG_HOST,
+    TAG_PID,
+    Invocation,
+    claim,
+    clean,
+    invocation,
+    read_ledger,
+)
 from orchestrator.report import record, write_report
 from orchestrator.sweep import sweep_view
 from orchestrator.sweepfile import load_sweep
@@ -461,3 +472,76 @@ def test_the_last_line_opens_the_store_the_sweep_used(capsys, tmp_path):
         _print_summary(summary, uri)
         last = capsys.readouterr().out.strip().splitlines()[-1]
         assert shown in last and "secret" not in last, last
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_a_stop_signal_waits_for_the_next_checkpoint_and_a_second_stops_at_once(sig):
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    with orderly_stop():
+        os.kill(os.getpid(), sig)
+        written = [i * i for i in range(100_000)]  # a store write, say: never cut
+        assert len(written) == 100_000
+        with pytest.raises(KeyboardInterrupt):
+            checkpoint()
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), sig)
+            time.sleep(5)
+    checkpoint()  # the stop ends with the block that asked for it
+    assert {s: signal.getsignal(s) for s in before} == before
+
+
+def test_a_pause_ends_within_a_wait_of_a_stop():
+    with orderly_stop():
+        start = time.monotonic()
+        signal.setitimer(signal.ITIMER_REAL, 0.2)
+        previous = signal.signal(signal.SIGALRM, lambda *_: os.kill(os.getpid(), signal.SIGTERM))
+        try:
+            with pytest.raises(KeyboardInterrupt):
+                pause(30)
+        finally:
+            signal.signal(signal.SIGALRM, previous)
+        assert time.monotonic() - start < 0.2 + 2 * WAIT_S
+
+
+def test_a_stop_at_any_store_statement_of_a_claim_leaves_nothing_running(
+    sqlite_template, tmp_path
+):
+    """Ctrl-C lands after the n-th SQL statement of an invocation that claims two trials, for
+    every n from its start to its end: each time the invocation ends KILLED or FINISHED with no
+    trial run left RUNNING, and nothing but the interrupt is raised."""
+    from mlflow import MlflowClient
+    from sqlalchemy import event
+    from sqlalchemy.engine import Engine
+
+    specs = [_spec(K=2), _spec(K=3)]
+    n, fired = 0, True
+    while fired:
+        n += 1
+        uri = f"sqlite:///{tmp_path}/{n}.db"
+        shutil.copy(sqlite_template, tmp_path / f"{n}.db")
+        store = open_store(uri, "stops")
+        seen = []
+
+        def stop_at_n(conn, cursor, statement, *args, seen=seen, n=n):
+            seen.append(statement)
+            if len(seen) == n:
+                os.kill(os.getpid(), signal.SIGINT)
+
+        event.listen(Engine, "after_cursor_execute", stop_at_n)
+        interrupted, claimed = False, 0
+        try:
+            with orderly_stop(), invocation(store, "claims", {}) as inv:
+                claim(inv, specs)
+                claimed = len(seen)
+                checkpoint()
+        except KeyboardInterrupt:
+            interrupted = True
+        finally:
+            event.remove(Engine, "after_cursor_execute", stop_at_n)
+        fired = len(seen) >= n
+        assert interrupted == (n <= claimed), n  # stopped at the checkpoint after the claim
+        left = [r for r in trial_runs(open_store(uri, "stops")) if r.status == "RUNNING"]
+        assert left == [], f"a stop after statement {n} ({seen[n - 1][:60]}) left {left}"
+        parent = MlflowClient(uri).get_run(inv.run_id).info.status
+        assert parent == ("KILLED" if interrupted else "FINISHED"), n
+    assert n > 10  # the claim's statements were all visited

@@ -9,7 +9,7 @@ import os
 import sys
 from pathlib import Path
 
-from orchestrator.driver import sigterm_as_interrupt, with_installed_driver
+from orchestrator.driver import orderly_stop, with_installed_driver
 from orchestrator.errors import BadInput
 from orchestrator.search.loop import SearchSummary, run_search
 from orchestrator.search.options import SearchOptions, base_name, build_plan, study_name
@@ -73,7 +73,7 @@ def cmd_search(args: argparse.Namespace) -> int:
     """Bad input and interrupts propagate to orchestrator.cli.main, which turns them into exit
     codes 2 and 130 like every other command; running trials are requeued on either."""
     opts = options_from_args(args)
-    with sigterm_as_interrupt():
+    with orderly_stop():
         summary = run_search(opts)
     print_summary(summary, opts)
     return 0 if summary.reached else 1

@@ -19,7 +19,7 @@ import numpy as np
 from orchestrator.cluster import ray_cluster
 from orchestrator.cohorts import plan_cohorts
 from orchestrator.dispatch import TrialFailure, run_cohorts
-from orchestrator.driver import POLL_S, Heartbeat, driver_id
+from orchestrator.driver import POLL_S, Heartbeat, checkpoint, driver_id, pause
 from orchestrator.progress import SweepProgress
 from orchestrator.search.drivers import recover, tell_failed
 from orchestrator.search.options import SearchOptions
@@ -209,6 +209,7 @@ class _Search:
         trial failed (rerunning would fail them again)."""
         self.bar = bar
         while True:
+            checkpoint()
             lost = recover(self.study, self.me)
             if lost:
                 self.lost += lost
@@ -218,7 +219,7 @@ class _Search:
             if complete >= self.opts.trials:
                 return True
             if held >= self.opts.trials:  # other live drivers hold the rest
-                time.sleep(POLL_S)
+                pause(POLL_S)
                 continue
             self._round = (self.ran, self.failed)
             for outcome in run_cohorts(self._cohorts(), self.cluster, self.cluster.slots):
