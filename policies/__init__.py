@@ -17,6 +17,7 @@ _HOME = {
     "LoraSpec": "config",
     "MatmulPrecision": "config",
     "PolicyConfig": "config",
+    "VisionSpec": "config",
     "TrainConfig": "config",
     "steps_for_epochs": "config",
     "ChunkDataset": "data",

@@ -9,7 +9,7 @@ from pathlib import Path
 from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
-from policies.config import LoraSpec, PolicyConfig
+from policies.config import LoraSpec, PolicyConfig, VisionSpec
 from policies.policy import Ensemble, FlowPolicy
 
 FORMAT = "anchorsweep.policies/2"
@@ -36,7 +36,9 @@ def load_checkpoint(path: str | Path, device: str = "cpu") -> FlowPolicy | Ensem
         raise ValueError(f"path: {path} is not a {FORMAT} checkpoint")
     fields = json.loads(meta["config"])
     # JSON has no tuples; the config's sequence fields are tuples.
-    cfg = PolicyConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()})
+    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()}
+    vision = fields.pop("vision", None)
+    cfg = PolicyConfig(**fields, vision=None if vision is None else VisionSpec(**vision))
     lora_fields = json.loads(meta["lora"])
     lora = (
         None

@@ -28,6 +28,44 @@ per-step displacements get their own floors because their real spreads differ a 
 
 
 @dataclass(frozen=True)
+class VisionSpec:
+    """The camera part of a policy's observation and the CNN that encodes it.
+
+    The observation a pixel policy takes is the low-dimensional state (`PolicyConfig.obs_dim`)
+    followed by `cameras` frames of `size` x `size` RGB pixels, flattened in the order (camera,
+    row, column, channel), with raw values 0..255 (what sim.evaluate hands a policy). Each frame
+    goes through one small convolutional trunk shared by the cameras (policies.vision); its
+    spatial-softmax keypoints of every camera, projected to `features`, join the normalised state
+    as the velocity field's condition. `crop`: random crops `crop` pixels smaller in training and
+    the centre crop when decoding (Diffusion Policy's augmentation); 0 turns it off.
+    """
+
+    cameras: int = 2
+    size: int = 64
+    channels: int = 32
+    """Width of the convolutional trunk."""
+    keypoints: int = 32
+    """Spatial-softmax keypoints per camera (each an expected (x, y))."""
+    features: int = 64
+    """Width of the image features the head is conditioned on."""
+    crop: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("cameras", "channels", "keypoints", "features"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}: must be >= 1, got {getattr(self, name)}")
+        if not 8 <= self.size <= 256:
+            raise ValueError(f"size: must be in 8..256 pixels, got {self.size}")
+        if not 0 <= self.crop <= self.size // 4:
+            raise ValueError(f"crop: must be in 0..size/4 = {self.size // 4}, got {self.crop}")
+
+    @property
+    def pixels(self) -> int:
+        """Width of the flattened frames in the observation."""
+        return self.cameras * self.size * self.size * 3
+
+
+@dataclass(frozen=True)
 class PolicyConfig:
     """Shapes, normalisation and decoding of one flow-matching action-chunk policy (every
     ensemble member shares them).
@@ -47,7 +85,7 @@ class PolicyConfig:
     """
 
     obs_dim: int
-    """D: width of the low-dimensional observation."""
+    """D: width of the low-dimensional observation (the state; frames come after it, `vision`)."""
     action_dim: int = 7
     """A: width of one action (Panda: 6-D end-effector delta + gripper)."""
     horizon: int = 16
@@ -72,6 +110,8 @@ class PolicyConfig:
     """Unit of every action dimension; () treats all as '1'."""
     held_actions: tuple[int, ...] = ()
     """Action dimensions that are not learned: always their training mean."""
+    vision: VisionSpec | None = None
+    """Cameras in the observation and their encoder; None: a state policy."""
 
     def __post_init__(self) -> None:
         for name in ("obs_dim", "action_dim", "horizon", "hidden", "depth", "flow_steps"):
@@ -96,6 +136,17 @@ class PolicyConfig:
             raise ValueError(f"held_actions: indices must be in 0..{self.action_dim - 1}")
         if len(set(self.held_actions)) == self.action_dim:
             raise ValueError("held_actions: at least one action dimension must be learned")
+
+    @property
+    def input_dim(self) -> int:
+        """Width of the observation the policy takes: the state, then the frames if any."""
+        return self.obs_dim + (self.vision.pixels if self.vision else 0)
+
+    @property
+    def cond_dim(self) -> int:
+        """Width of what the velocity field is conditioned on besides the flow time: the
+        normalised state, then the image features if any."""
+        return self.obs_dim + (self.vision.features if self.vision else 0)
 
     @property
     def layer_names(self) -> tuple[str, ...]:

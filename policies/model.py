@@ -20,7 +20,9 @@ from torch import Tensor, nn
 
 from policies.config import LoraSpec, MatmulPrecision
 
-Trainable = Literal["all", "lora"]
+Trainable = Literal["all", "lora", "lora+encoder"]
+"""What a training stage updates: every tensor, the LoRA adapters only, or those and the image
+encoder (a pixel policy's Stage 2 with its encoder adapted rather than frozen)."""
 
 
 @contextmanager

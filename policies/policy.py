@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import replace
+from typing import get_args
 
 import torch
 import torch.nn.functional as F
@@ -35,17 +36,19 @@ from policies.model import (
     streams,
     uniform_init_,
 )
+from policies.vision import VisionEncoder
 
 
 class Ensemble(nn.Module):
-    """M flow-matching policies with shared shapes; member m only ever touches index m."""
+    """M flow-matching policies with shared shapes; member m only ever touches index m. An
+    observation's width D is cfg.input_dim: the state, then a pixel policy's frames."""
 
     def __init__(self, cfg: PolicyConfig, members: int, lora: LoraSpec | None = None) -> None:
         super().__init__()
         if members < 1:
             raise ValueError(f"members: an ensemble needs at least one, got {members}")
         self.cfg, self.size, self.lora = cfg, members, lora
-        chunk, cond = cfg.horizon * cfg.action_dim, cfg.obs_dim + cfg.time_dim
+        chunk, cond = cfg.horizon * cfg.action_dim, cfg.cond_dim + cfg.time_dim
         dims = [cond + chunk, *[cfg.hidden] * cfg.depth, chunk]
         targeted = lora.targeted(cfg.layer_names) if lora else ()
         self.layers, self.film = nn.ModuleDict(), nn.ModuleDict()
@@ -55,6 +58,7 @@ class Ensemble(nn.Module):
                 self.layers[name].adapter = LoraAdapter(members, d_in, d_out, cfg.time_dim, lora)
             if name != "out":
                 self.film[name] = StackedLinear(members, cond, 2 * d_out)
+        self.encoder = VisionEncoder(members, cfg.vision) if cfg.vision else None
         self.obs_norm = Normalizer(members, cfg.floors("obs"))
         self.action_norm = Normalizer(members, cfg.floors("action"), cfg.held_actions)
         self.reset()
@@ -75,7 +79,9 @@ class Ensemble(nn.Module):
                 for layer in [*ens.layers.values(), *ens.film.values()]:
                     uniform_init_(layer.weight[m], layer.weight.shape[2], gen)
                     uniform_init_(layer.bias[m], layer.weight.shape[2], gen)
-                ens.obs_norm.fit(m, ds.obs)
+                if ens.encoder is not None:
+                    ens.encoder.init_member(m, gen)
+                ens.obs_norm.fit(m, ds.obs[:, : cfg.obs_dim])
                 # Windows start at every step once, so actions[:, 0] are exactly the raw actions.
                 ens.action_norm.fit(m, ds.actions[:, 0])
         return ens
@@ -106,17 +112,39 @@ class Ensemble(nn.Module):
         return out.requires_grad_(False)
 
     def set_trainable(self, trainable: Trainable) -> list[Tensor]:
-        """Applies the freeze filter ('lora': adapter tensors only) and returns what trains."""
-        if trainable not in ("all", "lora"):
-            raise ValueError(f"trainable: use 'all' or 'lora', got {trainable!r}")
-        if trainable == "lora" and self.lora is None:
-            raise ValueError("trainable: 'lora' needs adapters; build them with with_lora")
+        """Applies the freeze filter ('lora': adapter tensors only; 'lora+encoder': those and
+        the image encoder) and returns what trains."""
+        if trainable not in get_args(Trainable):
+            raise ValueError(f"trainable: use one of {get_args(Trainable)}, got {trainable!r}")
+        if trainable != "all" and self.lora is None:
+            raise ValueError(f"trainable: {trainable!r} needs adapters; build them with with_lora")
+        if trainable == "lora+encoder" and self.encoder is None:
+            raise ValueError("trainable: 'lora+encoder' needs an image encoder (cfg.vision)")
         for name, p in self.named_parameters():
-            p.requires_grad_(trainable == "all" or ".adapter." in name)
+            adapted = ".adapter." in name or (
+                trainable == "lora+encoder" and name.startswith("encoder.")
+            )
+            p.requires_grad_(trainable == "all" or adapted)
         return [p for p in self.parameters() if p.requires_grad]
 
+    def split(self, obs: Tensor) -> tuple[Tensor, Tensor | None]:
+        """Raw obs (M, B, cfg.input_dim) -> the state (M, B, obs_dim) and the frames
+        (M, B, vision.pixels), None for a state policy."""
+        d = self.cfg.obs_dim
+        return obs[..., :d], (obs[..., d:] if self.encoder is not None else None)
+
+    def condition(
+        self, obs_n: Tensor, pixels: Tensor | None = None, crop_at: Tensor | None = None
+    ) -> Tensor:
+        """What the velocity field is conditioned on (M, B, cfg.cond_dim): the normalised state
+        obs_n (M, B, obs_dim), then the encoded frames (policies.vision.VisionEncoder)."""
+        if self.encoder is None:
+            return obs_n
+        return torch.cat([obs_n, self.encoder(pixels, crop_at)], dim=-1)
+
     def velocity(self, obs_n: Tensor, x_t: Tensor, t: Tensor) -> Tensor:
-        """Normalised obs (M, B, D), chunk x_t (M, B, H, A), time t (M, B) -> (M, B, H, A).
+        """Condition obs_n (M, B, cfg.cond_dim) (`condition`), chunk x_t (M, B, H, A), time t
+        (M, B) -> (M, B, H, A).
 
         A residual MLP whose every hidden activation is FiLM-modulated by [obs, emb(t)]: the
         target (x_t - x_0) / t needs a gain on x_t that depends on t, which a product gives
@@ -131,30 +159,44 @@ class Ensemble(nn.Module):
             h = y if i == 0 else h + y
         return self.layers["out"](h, temb).view(x_t.shape)
 
-    def normalised_loss(self, obs_n: Tensor, act_n: Tensor, t: Tensor, noise: Tensor) -> Tensor:
-        """Flow-matching loss (M, B, H) per sample and chunk step, on normalised data: the mean
-        squared velocity error over the learned (not held) action dimensions."""
+    def normalised_loss(
+        self,
+        obs_n: Tensor,
+        act_n: Tensor,
+        t: Tensor,
+        noise: Tensor,
+        pixels: Tensor | None = None,
+        crop_at: Tensor | None = None,
+    ) -> Tensor:
+        """Flow-matching loss (M, B, H) per sample and chunk step, on normalised data (the state
+        obs_n (M, B, obs_dim), raw frames `pixels` for a pixel policy): the mean squared
+        velocity error over the learned (not held) action dimensions."""
         x_t = interpolate(act_n, noise, t)
-        err = self.velocity(obs_n, x_t, t) - target_velocity(act_n, noise)
+        cond = self.condition(obs_n, pixels, crop_at)
+        err = self.velocity(cond, x_t, t) - target_velocity(act_n, noise)
         keep = self.action_norm.keep_mask(err)
         return (err.pow(2) * keep).sum(dim=-1) / keep.sum(dim=-1)
 
     def compute_loss(self, obs: Tensor, actions: Tensor, t: Tensor, noise: Tensor) -> Tensor:
-        """Raw obs (M, B, D), actions (M, B, H, A), time (M, B), noise (M, B, H, A) -> (M, B, H)."""
+        """Raw obs (M, B, cfg.input_dim), actions (M, B, H, A), time (M, B), noise (M, B, H, A)
+        -> (M, B, H); frames are centre-cropped (the training loop's random crops are its own)."""
         M, H, A = self.size, self.cfg.horizon, self.cfg.action_dim
-        check_tensor(obs, "obs", (M, None, self.cfg.obs_dim))
+        check_tensor(obs, "obs", (M, None, self.cfg.input_dim))
         B = obs.shape[1]
         check_tensor(actions, "actions", (M, B, H, A))
         check_tensor(t, "t", (M, B))
         check_tensor(noise, "noise", (M, B, H, A))
-        obs_n, act_n = self.obs_norm.normalize(obs), self.action_norm.normalize(actions)
-        return self.normalised_loss(obs_n, act_n, t, noise)
+        state, pixels = self.split(obs)
+        obs_n, act_n = self.obs_norm.normalize(state), self.action_norm.normalize(actions)
+        return self.normalised_loss(obs_n, act_n, t, noise, pixels)
 
     @torch.no_grad()
     def sample(self, obs: Tensor, noise: Tensor) -> Tensor:
-        """Decodes chunks (M, B, H, A) from raw obs (M, B, D), starting at noise (M, B, H, A)
-        (already scaled: see PolicyConfig.noise_scale)."""
-        obs_n = self.obs_norm.normalize(obs)
+        """Decodes chunks (M, B, H, A) from raw obs (M, B, cfg.input_dim), starting at noise
+        (M, B, H, A) (already scaled: see PolicyConfig.noise_scale). A pixel policy encodes its
+        frames once per chunk, not once per flow step."""
+        state, pixels = self.split(obs)
+        obs_n = self.condition(self.obs_norm.normalize(state), pixels)
         t = torch.empty(obs.shape[:2], device=obs.device)
 
         def velocity(x: Tensor, s: float) -> Tensor:
@@ -192,7 +234,7 @@ class Ensemble(nn.Module):
         return lambda obs, generator=None: self._decode(obs, generator, replayed)
 
     def _decode(self, obs: Tensor, generator: torch.Generator | None, sample) -> Tensor:
-        check_tensor(obs, "obs", (self.size, None, self.cfg.obs_dim))
+        check_tensor(obs, "obs", (self.size, None, self.cfg.input_dim))
         shape = (obs.shape[1], self.cfg.horizon, self.cfg.action_dim)
         noise = torch.randn(shape, generator=generator, device=self.device) * self.cfg.noise_scale
         return sample(obs.to(self.device), noise.expand(self.size, *shape))
@@ -268,12 +310,12 @@ class FlowPolicy(nn.Module):
 
     def predict_action_chunk(self, obs: Tensor, seed: int | None = None) -> Tensor:
         """obs (B, D) -> chunk (B, H, A); `seed` fixes the noise (None: torch's global RNG)."""
-        check_tensor(obs, "obs", (None, self.cfg.obs_dim))
+        check_tensor(obs, "obs", (None, self.cfg.input_dim))
         return self.ensemble.predict_action_chunk(obs[None], seed=seed)[0]
 
     def select_action(self, obs: Tensor) -> Tensor:
         """obs (B, D) -> next action (B, A); a new chunk every `cfg.n_action_steps` calls."""
-        check_tensor(obs, "obs", (None, self.cfg.obs_dim))
+        check_tensor(obs, "obs", (None, self.cfg.input_dim))
         return self.ensemble.select_action(obs[None])[0]
 
     def reset(self, seed: int = 0) -> None:

@@ -21,7 +21,7 @@ def _rows(ens: Ensemble, demos: Sequence[Demo], m: int) -> tuple[Tensor, Tensor,
     cfg, obs, chunks, demo_id = ens.cfg, [], [], []
     for j, (o, a) in enumerate(demos):
         o, a = torch.as_tensor(o, dtype=torch.float32), torch.as_tensor(a, dtype=torch.float32)
-        check_tensor(o, f"probe_episodes[{m}][{j}] obs", (None, cfg.obs_dim))
+        check_tensor(o, f"probe_episodes[{m}][{j}] obs", (None, cfg.input_dim))
         check_tensor(a, f"probe_episodes[{m}][{j}] actions", (o.shape[0], cfg.action_dim))
         if o.shape[0] == 0:
             raise ValueError(f"probe_episodes[{m}][{j}]: a demo needs at least one step")
@@ -30,7 +30,7 @@ def _rows(ens: Ensemble, demos: Sequence[Demo], m: int) -> tuple[Tensor, Tensor,
         demo_id.append(torch.full((o.shape[0],), j))
     if not demos:
         no_id = torch.zeros(0, dtype=torch.long)
-        return torch.zeros(0, cfg.obs_dim), torch.zeros(0, cfg.horizon, cfg.action_dim), no_id
+        return torch.zeros(0, cfg.input_dim), torch.zeros(0, cfg.horizon, cfg.action_dim), no_id
     return torch.cat(obs), torch.cat(chunks), torch.cat(demo_id)
 
 
@@ -62,7 +62,7 @@ def deviation(
     r_max = max(len(r[0]) for r in rows)
     if r_max == 0:
         return [torch.zeros(0) for _ in rows]
-    obs = torch.zeros(ens.size, r_max, cfg.obs_dim, device=dev)
+    obs = torch.zeros(ens.size, r_max, cfg.input_dim, device=dev)
     noise = torch.zeros(ens.size, r_max, cfg.horizon, cfg.action_dim, device=dev)
     for m, (o, _, _) in enumerate(rows):
         gen = torch.Generator(dev).manual_seed(seed)

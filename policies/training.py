@@ -15,7 +15,7 @@ import torch
 from torch import Tensor
 
 from core.graphs import CUDA_GRAPH, Replayed
-from policies.config import LoraSpec, PolicyConfig, TrainConfig
+from policies.config import LoraSpec, PolicyConfig, TrainConfig, VisionSpec
 from policies.data import ChunkDataset
 from policies.flow_matching import sample_time
 from policies.model import Trainable, streams
@@ -93,7 +93,8 @@ class StackedAdamW:
 
 class _Step:
     """One optimizer step of every member: (idx (M, B), t (M, B), noise (M, B, H, A), lr (M,),
-    ema_w (M,)) -> per-member loss (M,), then the moving average `ema` of the trained tensors.
+    ema_w (M,), and for a pixel policy with crops crop_at (M, B, cameras, 2)) -> per-member loss
+    (M,), then the moving average `ema` of the trained tensors.
     On CUDA the step (some hundred small kernels, bound by their launch cost) is captured in a
     CUDA graph after WARMUP eager steps and replayed from then on."""
 
@@ -108,9 +109,14 @@ class _Step:
         self.rows = torch.arange(ens.size, device=ens.device)[:, None]
         self._replayed = Replayed(self._eager, ens.device, CUDA_GRAPH, warmup=self.WARMUP)
 
-    def _eager(self, idx: Tensor, t: Tensor, noise: Tensor, lr: Tensor, ema_w: Tensor) -> Tensor:
-        d = self.data
-        loss = self.ens.normalised_loss(d.obs[self.rows, idx], d.actions[self.rows, idx], t, noise)
+    def _eager(
+        self, idx: Tensor, t: Tensor, noise: Tensor, lr: Tensor, ema_w: Tensor, *crop_at: Tensor
+    ) -> Tensor:
+        d, rows = self.data, self.rows
+        pixels = None if d.pixels is None else d.pixels[rows, idx]
+        loss = self.ens.normalised_loss(
+            d.obs[rows, idx], d.actions[rows, idx], t, noise, pixels, *crop_at
+        )
         per_member = loss.mean(dim=(1, 2))  # (M,)
         grads = torch.autograd.grad(per_member.sum(), self.params)
         self.adam.step(grads, lr)
@@ -131,34 +137,58 @@ class _Step:
 
 @dataclass(frozen=True)
 class _StackedData:
-    """Every member's windows, normalised by its own normaliser and zero-padded to the longest."""
+    """Every member's windows, normalised by its own normaliser and zero-padded to the longest;
+    a pixel policy's frames kept apart, raw and in uint8 (a quarter of float32's memory)."""
 
-    obs: Tensor  # (M, N_max, D)
+    obs: Tensor  # (M, N_max, obs_dim)
     actions: Tensor  # (M, N_max, H, A)
     sizes: list[int]  # real windows per member
+    pixels: Tensor | None  # (M, N_max, vision.pixels) uint8, or None
 
 
 def _stack_data(ens: Ensemble, datasets: Sequence[ChunkDataset]) -> _StackedData:
-    n_max, dev = max(len(d) for d in datasets), ens.device
-    obs = torch.zeros(ens.size, n_max, ens.cfg.obs_dim, device=dev)
-    act = torch.zeros(ens.size, n_max, ens.cfg.horizon, ens.cfg.action_dim, device=dev)
+    cfg, n_max, dev = ens.cfg, max(len(d) for d in datasets), ens.device
+    obs = torch.zeros(ens.size, n_max, cfg.obs_dim, device=dev)
+    act = torch.zeros(ens.size, n_max, cfg.horizon, cfg.action_dim, device=dev)
+    pixels = (
+        None
+        if cfg.vision is None
+        else torch.zeros(ens.size, n_max, cfg.vision.pixels, device=dev, dtype=torch.uint8)
+    )
     for m, ds in enumerate(datasets):
-        obs[m, : len(ds)], act[m, : len(ds)] = ds.obs.to(dev), ds.actions.to(dev)
+        state, frames = ens.split(ds.obs)
+        obs[m, : len(ds)], act[m, : len(ds)] = state.to(dev), ds.actions.to(dev)
+        if pixels is not None:
+            pixels[m, : len(ds)] = frames.to(dev, torch.uint8)
     with torch.no_grad():
         obs, act = ens.obs_norm.normalize(obs), ens.action_norm.normalize(act)
-    return _StackedData(obs, act, [len(d) for d in datasets])
+    return _StackedData(obs, act, [len(d) for d in datasets], pixels)
 
 
-def _draw(gens: list[torch.Generator], sizes: list[int], steps: int, shape: tuple[int, ...]):
+def _draw(
+    gens: list[torch.Generator],
+    sizes: list[int],
+    steps: int,
+    shape: tuple[int, ...],
+    vision: VisionSpec | None = None,
+) -> list[Tensor]:
     """Per-member draws for `steps` steps, in a fixed order per generator: minibatch indices,
-    flow times, noise. Returns idx (S, M, B), t (S, M, B), noise (S, M, B, H, A)."""
+    flow times, noise, then a pixel policy's crop corners. Returns idx (S, M, B), t (S, M, B),
+    noise (S, M, B, H, A) and, with crops, crop_at (S, M, B, cameras, 2)."""
     B, dev = shape[0], gens[0].device
-    idx, t, noise = [], [], []
+    crops = vision is not None and vision.crop > 0
+    draws = []
     for gen, n in zip(gens, sizes, strict=True):
-        idx.append(torch.randint(n, (steps, B), generator=gen, device=dev))
-        t.append(sample_time((steps, B), gen, dev))
-        noise.append(torch.randn((steps, *shape), generator=gen, device=dev))
-    return torch.stack(idx, 1), torch.stack(t, 1), torch.stack(noise, 1)
+        member = [
+            torch.randint(n, (steps, B), generator=gen, device=dev),
+            sample_time((steps, B), gen, dev),
+            torch.randn((steps, *shape), generator=gen, device=dev),
+        ]
+        if crops:
+            corner = (steps, B, vision.cameras, 2)
+            member.append(torch.randint(vision.crop + 1, corner, generator=gen, device=dev))
+        draws.append(member)
+    return [torch.stack(x, 1) for x in zip(*draws, strict=True)]
 
 
 def _check_inputs(
@@ -178,12 +208,14 @@ def _check_inputs(
         raise ValueError("tc: members train in lockstep, so batch_size must agree")
     if any(t.weight_decay != tcs[0].weight_decay for t in tcs):
         raise ValueError("tc: members share one optimizer, so weight_decay must agree")
-    want = {"obs_dim": cfg.obs_dim, "horizon": cfg.horizon, "action_dim": cfg.action_dim}
+    # A dataset's obs width is the policy's whole input: the state, then any frames.
+    want = {"obs_dim": "input_dim", "horizon": "horizon", "action_dim": "action_dim"}
     for m, ds in enumerate(datasets):
-        for field, value in want.items():
-            if getattr(ds, field) != value:
+        for field, name in want.items():
+            if getattr(ds, field) != getattr(cfg, name):
                 raise ValueError(
-                    f"{field}: datasets[{m}] has {getattr(ds, field)}, cfg.{field} is {value}"
+                    f"{field}: datasets[{m}] has {getattr(ds, field)}, cfg.{name} is "
+                    f"{getattr(cfg, name)}"
                 )
     if init is not None and (init.cfg != cfg or init.size != len(datasets)):
         raise ValueError(f"init: needs cfg == the given cfg and {len(datasets)} members")
@@ -198,12 +230,12 @@ def _start(
     lora: LoraSpec | None,
 ) -> Ensemble:
     """The model at step 0: fresh (Stage 1), a LoRA copy of init, or a full copy of init."""
-    if trainable == "lora":
+    if trainable in ("lora", "lora+encoder"):
         if init is None:
-            raise ValueError("init: trainable='lora' adapts a trained ensemble; pass init")
+            raise ValueError(f"init: trainable={trainable!r} adapts a trained ensemble; pass init")
         return init.with_lora(lora or LoraSpec(), seeds)
     if trainable != "all":
-        raise ValueError(f"trainable: use 'all' or 'lora', got {trainable!r}")
+        raise ValueError(f"trainable: use 'all', 'lora' or 'lora+encoder', got {trainable!r}")
     if lora is not None:
         raise ValueError("lora: adapters train only with trainable='lora' (fullft takes None)")
     if init is None:
@@ -229,8 +261,9 @@ def train_ensemble(
     have ended alone. The returned ensemble holds each member's moving average (EMA) weights.
 
     Stage 1: init=None. Stage 2: init = the Stage-1 ensemble (kept unchanged, normalisers
-    reused) with trainable='lora' (theta_0 frozen, `lora` adapters, default LoraSpec()) or
-    trainable='all' (the fullft ablation). One optimizer step updates every member on its own
+    reused) with trainable='lora' (theta_0 frozen, `lora` adapters, default LoraSpec()),
+    'lora+encoder' (a pixel policy's image encoder adapted too) or trainable='all' (the fullft
+    ablation). One optimizer step updates every member on its own
     minibatch; each member's loss depends on its own parameters only, so the gradient of the
     summed loss is every member's own gradient.
     """
@@ -249,10 +282,11 @@ def train_ensemble(
     for step in range(steps):
         if step % DRAW_BLOCK == 0:
             # Always a whole block, so a member's draws do not depend on when its ensemble stops.
-            block = _draw(gens, data.sizes, DRAW_BLOCK, (B, cfg.horizon, cfg.action_dim))
-        idx, t, noise = (x[step % DRAW_BLOCK] for x in block)
+            shape = (B, cfg.horizon, cfg.action_dim)
+            block = _draw(gens, data.sizes, DRAW_BLOCK, shape, cfg.vision)
+        idx, t, noise, *crop_at = (x[step % DRAW_BLOCK] for x in block)
         # Kept on the device: reading it every step would be a CPU-GPU sync point.
-        losses[step] = step_fn(idx, t, noise, lrs[step], ema_w[step])
+        losses[step] = step_fn(idx, t, noise, lrs[step], ema_w[step], *crop_at)
     step_fn.finish()
     ens.requires_grad_(False)
     return EnsembleTrainResult(ens, [losses[: t.steps, m].cpu() for m, t in enumerate(tcs)])

@@ -42,6 +42,7 @@ from workers.sim_cohort import (
     expert_difficulty,
     policy_config,
 )
+from workers.observation import cameras
 from workers.spec import TrialSpec, base_key
 
 CACHE_ENV = "ANCHORSWEEP_BASE_CACHE"
@@ -78,9 +79,10 @@ def train_base(spec: TrialSpec, device: str) -> tuple[FlowPolicy, dict[str, floa
         spec.task, to_world(base_conditions(spec)), spec.sigma, _seed(key, "demos"),
         device=device, difficulty=expert_difficulty(spec), **_perception([spec], [n]),
         embodiment={"tcp_offset": p.tcp_offset, "action_gain": p.action_gain},
+        **cameras(spec.observation),
     )  # fmt: skip
     cfg = policy_config(spec)
-    data = _dataset([demos], cfg.horizon)
+    data = _dataset([demos], cfg.horizon, spec.observation)
     tc = _train_config(spec, len(data))
     with matmul_precision(spec.train.matmul):
         res = train(cfg, tc, data, _seed(key, "train"), device=device)

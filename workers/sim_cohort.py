@@ -38,11 +38,26 @@ from policies import (
     train_ensemble,
 )
 from sim.dataset import Demos, collect
-from sim.env import ACTION_UNITS, OBS_DIM, OBS_UNITS, ROTATION_ACTIONS, TabletopEnv
+from sim.env import ACTION_UNITS, OBS_DIM, ROTATION_ACTIONS, TabletopEnv
 from sim.evaluate import region_conditions, rollout_policy
 from sim.expert import Difficulty
 from workers.allocate import Allocation, allocate
-from workers.spec import TrialResult, TrialSpec, base_key, cohort_key, needs_base
+from workers.observation import (
+    cameras,
+    episode_inputs,
+    input_columns,
+    state_dims,
+    state_units,
+    vision_spec,
+)
+from workers.spec import (
+    ObservationSettings,
+    TrialResult,
+    TrialSpec,
+    base_key,
+    cohort_key,
+    needs_base,
+)
 
 CPU_EPISODES, GPU_EPISODES = 16, 200
 """Evaluation episodes per region when the spec leaves it open."""
@@ -55,12 +70,12 @@ def _seed(*parts) -> int:
 
 
 def policy_config(spec: TrialSpec) -> PolicyConfig:
-    t, dec = spec.train, spec.decode
+    t, dec, seen = spec.train, spec.decode, spec.observation
     return PolicyConfig(
-        obs_dim=OBS_DIM, horizon=t.horizon, hidden=t.hidden, depth=t.depth,
+        obs_dim=len(state_dims(seen)), horizon=t.horizon, hidden=t.hidden, depth=t.depth,
         n_action_steps=min(spec.eval.actions_per_chunk, t.horizon),
         flow_steps=dec.flow_steps, noise_scale=dec.noise_scale,
-        obs_units=OBS_UNITS, action_units=ACTION_UNITS,
+        obs_units=state_units(seen), action_units=ACTION_UNITS, vision=vision_spec(seen),
         # Without yaw among the conditions the expert never turns the hand: its rotation
         # deltas are pure noise, which a policy would only learn to replay.
         held_actions=ROTATION_ACTIONS if spec.d == 2 else (),
@@ -110,7 +125,10 @@ def _evaluate(
     seeds = np.array([_seed(s.trial_id, "eval-perception", j) for s in specs for j in range(per)])
     perception = _perception(specs, [per] * m)
     size = min(len(conds), max_worlds or len(conds))
-    env = TabletopEnv(specs[0].task, size, device=device)
+    seen = specs[0].observation
+    env = TabletopEnv(specs[0].task, size, device=device, **cameras(seen))
+    cfg = ensemble.cfg
+    columns = input_columns(seen, OBS_DIM, cfg.vision.pixels if cfg.vision else 0).to(env.device)
     success = np.zeros(len(conds), bool)
     # Worlds are grouped trial by trial: a full batch reshapes to (M, per, D), so each member
     # decodes only its own worlds; the naive path has one trial, whatever its batch size.
@@ -124,7 +142,8 @@ def _evaluate(
         rows = np.arange(start, start + size) % len(conds)
 
         def policy(obs, gen=gen):
-            chunks = decode(obs.to(ensemble.device).reshape(m, -1, OBS_DIM), generator=gen)
+            inputs = obs[:, columns].to(ensemble.device).reshape(m, -1, cfg.input_dim)
+            chunks = decode(inputs, generator=gen)
             return chunks.reshape(len(obs), *chunks.shape[2:]).to(obs.device)
 
         ok = rollout_policy(
@@ -167,9 +186,12 @@ def _perception(specs: Sequence[TrialSpec], counts: Sequence[int]) -> dict[str, 
     }
 
 
-def _collect(specs, conditions_unit, tag, device, max_worlds, **options) -> list[Demos | None]:
-    """One batched collection of every trial's conditions; returns one Demos per trial.
-    options: more of sim.dataset.collect's (max_attempts, perceives)."""
+def _collect(
+    specs, conditions_unit, tag, device, max_worlds, frames: bool = True, **options
+) -> list[Demos | None]:
+    """One batched collection of every trial's conditions; returns one Demos per trial, with
+    the camera frames a pixel policy needs unless `frames` is false. options: more of
+    sim.dataset.collect's (max_attempts, perceives)."""
     counts = [len(c) for c in conditions_unit]
     if not sum(counts):
         return [None] * len(specs)
@@ -181,7 +203,8 @@ def _collect(specs, conditions_unit, tag, device, max_worlds, **options) -> list
     ]
     demos = collect(
         specs[0].task, conds, sigma, seeds, device=device, max_worlds=max_worlds,
-        difficulty=difficulty, **_perception(specs, counts), **options,
+        difficulty=difficulty, **_perception(specs, counts),
+        **(cameras(specs[0].observation) if frames else {}), **options,
     )  # fmt: skip
     bounds = np.cumsum([0, *counts])
     return [
@@ -189,13 +212,18 @@ def _collect(specs, conditions_unit, tag, device, max_worlds, **options) -> list
     ]
 
 
-def _dataset(demos_list: Sequence[Demos | None], horizon: int) -> ChunkDataset:
-    obs, acts = [], []
-    for demos in demos_list:
-        if demos is not None:
-            for o, a in demos.episodes():
-                obs.append(torch.from_numpy(o))
-                acts.append(torch.from_numpy(a))
+def _episodes(demos: Demos, seen: ObservationSettings) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """Each episode as the policy learns from it: its inputs (observation.episode_inputs) and
+    its actions."""
+    inputs = episode_inputs(demos, seen)
+    return [(x, torch.from_numpy(a)) for x, (_, a) in zip(inputs, demos.episodes(), strict=True)]
+
+
+def _dataset(
+    demos_list: Sequence[Demos | None], horizon: int, seen: ObservationSettings
+) -> ChunkDataset:
+    pairs = [p for demos in demos_list if demos is not None for p in _episodes(demos, seen)]
+    obs, acts = zip(*pairs, strict=True)
     return ChunkDataset.from_episodes(obs, acts, horizon=horizon)
 
 
@@ -257,7 +285,7 @@ def train_stage1(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -> Non
     # Here, not at the top: workers.pretrain builds the base from this module's parts.
     from workers.pretrain import load_or_train_base
 
-    data = [_dataset([t.anchor_demos], cfg.horizon) for t in trials]
+    data = [_dataset([t.anchor_demos], cfg.horizon, t.spec.observation) for t in trials]
     tcs = [_stage_config(t.spec, 1, len(ds)) for t, ds in zip(trials, data, strict=True)]
     seeds = [_seed(t.spec.trial_id, "stage1") for t in trials]
     init = None
@@ -291,9 +319,7 @@ def mine_boundary(trials: Sequence[Trial]) -> None:
     """Teacher-forced e(p) of every probe under the trial's Stage-1 policy, then its k mined
     boundary probes and the expansion conditions drawn around them."""
     ens = Ensemble.stack([t.policy for t in trials])
-    eps = [
-        [(torch.from_numpy(o), torch.from_numpy(a)) for o, a in t.probes.episodes()] for t in trials
-    ]
+    eps = [_episodes(t.probes, t.spec.observation) for t in trials]
     for t, e in zip(trials, deviation(ens, eps, seed=0), strict=True):
         s, e = t.spec, e.cpu().numpy()
         t.picked = _mine(s, e)
@@ -341,17 +367,19 @@ def _stage2_demos(t: Trial) -> list[Demos | None]:
 def train_stage2(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -> None:
     """Stage 2 on the mined probes and their expansion demos (and the anchors', `_stage2_demos`):
     LoRA residuals on the frozen Stage-1 policies, or full fine-tunes, one ensemble per kind."""
-    for stage2, trainable in (("lora", "lora"), ("full", "all")):
+    seen = trials[0].spec.observation
+    adapted = seen.pixels and seen.stage2_encoder == "adapted"
+    for stage2, trainable in (("lora", "lora+encoder" if adapted else "lora"), ("full", "all")):
         group = [t for t in trials if t.spec.method_record.stage2 == stage2]
         if not group:
             continue
-        data = [_dataset(_stage2_demos(t), cfg.horizon) for t in group]
+        data = [_dataset(_stage2_demos(t), cfg.horizon, seen) for t in group]
         tcs = [_stage_config(t.spec, 2, len(ds)) for t, ds in zip(group, data, strict=True)]
         first = group[0].spec.lora
         res = train_ensemble(
             cfg, tcs, data, [_seed(t.spec.trial_id, "stage2") for t in group],
             init=Ensemble.stack([t.policy for t in group]), trainable=trainable,
-            lora=LoraSpec(first.rank, first.alpha) if trainable == "lora" else None,
+            lora=LoraSpec(first.rank, first.alpha) if stage2 == "lora" else None,
             device=device,
         )  # fmt: skip
         for m, t in enumerate(group):
@@ -401,7 +429,7 @@ def expert_reference(
         conds = [trials[i].training_conditions for i in seen]
         found = _collect(
             [trials[i].spec for i in seen], [c[np.arange(n) % len(c)] for c in conds],
-            "expert-reference", device, max_worlds, max_attempts=1, perceives=True,
+            "expert-reference", device, max_worlds, frames=False, max_attempts=1, perceives=True,
         )  # fmt: skip
         for i, demos in zip(seen, found, strict=True):
             out[i] = float(demos.success.mean())

@@ -21,7 +21,9 @@ from core.methods import METHODS, Method, MethodName, method
 from policies.config import STAGE1, STAGE2, LoraSpec, MatmulPrecision, PolicyConfig
 from sim.tasks import TASK_NAMES
 
-LATER_FIELDS = (("train", "matmul"), ("difficulty", None), ("pretrain", None))
+LATER_FIELDS = (
+    ("train", "matmul"), ("difficulty", None), ("pretrain", None), ("observation", None),
+)  # fmt: skip
 """(settings group, field) of the fields added after trial ids were first issued; field None:
 the whole group."""
 
@@ -153,6 +155,41 @@ class PretrainSettings(_Frozen):
     )
 
 
+CAMERAS = ("front", "wrist")
+"""The cameras of the Panda scene (sim.model): a fixed view of the table, one on the hand."""
+
+
+class ObservationSettings(_Frozen):
+    """What the policy sees (docs/pixels.md). 'state': the low-dimensional state, object pose
+    included. 'rgb': camera frames and the robot's own state (joints, gripper, TCP, its commands),
+    no object or target pose, so where the object is must come from the pixels. 'rgb+state':
+    the frames and the whole state."""
+
+    mode: Literal["state", "rgb", "rgb+state"] = "state"
+    cameras: tuple[Literal[CAMERAS], ...] = Field(CAMERAS, min_length=1)
+    image_size: int = Field(64, ge=8, le=256, description="frame side, pixels")
+    crop: int = Field(
+        0, ge=0, description="random crops this many pixels smaller in training (0: none)"
+    )
+    stage2_encoder: Literal["frozen", "adapted"] = Field(
+        "frozen", description="Stage 2 of a pixel policy: the image encoder frozen, or adapted"
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> ObservationSettings:
+        if len(set(self.cameras)) != len(self.cameras):
+            raise ValueError(f"cameras: {list(self.cameras)} names a camera twice")
+        if self.crop > self.image_size // 4:
+            raise ValueError(
+                f"crop: {self.crop} exceeds image_size/4 = {self.image_size // 4}; crop less"
+            )
+        return self
+
+    @property
+    def pixels(self) -> bool:
+        return self.mode != "state"
+
+
 class SurrogateSettings(_Frozen):
     """The analytic surrogate trial (the theory check of docs/architecture.md)."""
 
@@ -192,6 +229,7 @@ class TrialSpec(_Frozen):
     eval: EvalSettings = EvalSettings()
     difficulty: DifficultySettings = DifficultySettings()
     pretrain: PretrainSettings = PretrainSettings()
+    observation: ObservationSettings = ObservationSettings()
     surrogate: SurrogateSettings = SurrogateSettings()
 
     @model_validator(mode="before")
@@ -322,7 +360,7 @@ def cohort_key(spec: TrialSpec) -> tuple:
     episode carries its own noise and difficulty."""
     shared = spec.model_dump(
         mode="json",
-        include={"train", "decode", "lora", "eval", "pretrain", "surrogate"},
+        include={"train", "decode", "lora", "eval", "pretrain", "observation", "surrogate"},
         exclude={"train": set(PER_MEMBER_TRAIN)},
     )
     return spec.kind, spec.task, spec.d, json.dumps(shared, sort_keys=True)
@@ -353,15 +391,20 @@ def needs_base(spec: TrialSpec) -> bool:
 def base_fields(spec: TrialSpec) -> dict[str, Any]:
     """Exactly what determines a trial's pretrained base, as JSON fields: task, condition
     dimension, expert noise, difficulty, the pretrain settings and the training and network
-    settings in BASE_TRAIN. Budgets, K, layout, method, seed, decoding and evaluation do not
-    enter, so every trial of a sweep that differs only in those shares one base."""
-    return spec.model_dump(
+    settings in BASE_TRAIN, and what the policy sees where that is not the state (which keeps
+    the keys of state bases as they were). Budgets, K, layout, method, seed, decoding and
+    evaluation do not enter, so every trial of a sweep that differs only in those shares one
+    base."""
+    fields = spec.model_dump(
         mode="json",
         include={
             **dict.fromkeys(("task", "d", "sigma", "difficulty", "pretrain"), True),
             "train": set(BASE_TRAIN),
         },
     )
+    if spec.observation.pixels:
+        fields["observation"] = spec.observation.model_dump(mode="json")
+    return fields
 
 
 def base_params(spec: TrialSpec) -> dict[str, Any]:
