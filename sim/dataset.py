@@ -8,7 +8,13 @@ On-disk format (`Demos.save`, numpy .npz, readable without this project):
     placed      (M, d) float64   where the object was really put (nominal plus reset jitter)
     success     (M,) bool
     attempts    (M,) int64       collections it took (failed demos are recollected)
-    meta        0-d str          JSON: task, backend, control_hz, embodiment, obs_layout
+    meta        0-d str          JSON: task, backend, control_hz, embodiment, obs_layout, and
+                                 with frames cameras and image_size
+    images_00000, images_00001, ...
+                (T_i, n_cam, S, S, 3) uint8, one member per episode i (5 digits), trimmed to
+                its length: frames recorded with the observations (camera order as
+                meta["cameras"], rgb, row 0 at the image top); absent without cameras. One
+                episode reads alone: np.load(path)["images_00003"] inflates only that member.
 """
 
 from __future__ import annotations
@@ -38,6 +44,9 @@ class Demos:
     success: np.ndarray
     attempts: np.ndarray
     meta: dict = field(default_factory=dict)
+    images: np.ndarray | None = None
+    """(M, T, n_cam, S, S, 3) uint8 frames with the observations, zero after each episode's
+    end; None when collected without cameras."""
 
     def __len__(self) -> int:
         return len(self.lengths)
@@ -49,37 +58,39 @@ class Demos:
     def subset(self, idx) -> Demos:
         idx = np.asarray(idx, dtype=np.int64)
         t = int(self.lengths[idx].max()) if len(idx) else 0
+        images = None if self.images is None else self.images[idx, :t]
         return Demos(
             self.obs[idx, :t], self.actions[idx, :t], self.lengths[idx], self.conditions[idx],
-            self.placed[idx], self.success[idx], self.attempts[idx], dict(self.meta),
+            self.placed[idx], self.success[idx], self.attempts[idx], dict(self.meta), images,
         )  # fmt: skip
 
     def save(self, path: str | Path) -> None:
-        arrays = {
-            k: getattr(self, k)
-            for k in ("obs", "actions", "lengths", "conditions", "placed", "success", "attempts")
-        }
+        arrays = {k: getattr(self, k) for k in _ARRAYS}
+        if self.images is not None:
+            arrays |= {image_key(i): self.images[i, :n] for i, n in enumerate(self.lengths)}
         np.savez_compressed(path, meta=np.array(json.dumps(self.meta)), **arrays)
 
     @classmethod
     def load(cls, path: str | Path) -> Demos:
         with np.load(path, allow_pickle=False) as f:
             meta = json.loads(str(f["meta"]))
-            return cls(
-                *(
-                    f[k]
-                    for k in (
-                        "obs",
-                        "actions",
-                        "lengths",
-                        "conditions",
-                        "placed",
-                        "success",
-                        "attempts",
-                    )
-                ),
-                meta=meta,
-            )
+            arrays = [f[k] for k in _ARRAYS]
+            images = None
+            if image_key(0) in f:
+                obs, lengths = arrays[0], arrays[2]
+                images = np.zeros(obs.shape[:2] + f[image_key(0)].shape[1:], np.uint8)
+                for i, n in enumerate(lengths):
+                    images[i, :n] = f[image_key(i)]
+            return cls(*arrays, meta=meta, images=images)
+
+
+_ARRAYS = ("obs", "actions", "lengths", "conditions", "placed", "success", "attempts")
+"""Demos' whole-dataset npz members, in field order."""
+
+
+def image_key(episode: int) -> str:
+    """The npz member holding one episode's frames (T_i, n_cam, S, S, 3)."""
+    return f"images_{episode:05d}"
 
 
 def _seed(*parts) -> int:
@@ -110,7 +121,8 @@ def rollout_expert(
     obs_jitter=0.0,
     perceives: bool = False,
 ):
-    """One batched expert episode per world; returns (obs (W,T,D), actions (W,T,7), lengths, success).
+    """One batched expert episode per world; returns (obs (W,T,D), actions (W,T,7), lengths,
+    success, images (W, T, n_cam, S, S, 3) uint8 recorded with obs, or None without cameras).
     graph: capture the control step on CUDA (ControlStep; None: core.graphs.CONTROL_GRAPH);
     difficulty (one or (W,)) and the perception noise (one or (W,) each): see sim.expert and
     TabletopEnv.reset, every draw from the world's seed."""
@@ -123,12 +135,19 @@ def rollout_expert(
     acts = torch.zeros(w, steps, 7, device=dev)
     lengths = torch.zeros(w, dtype=torch.long, device=dev)
     done = torch.zeros(w, dtype=torch.bool, device=dev)
+    frames = (
+        torch.zeros((w, steps, *env.images().shape[1:]), dtype=torch.uint8, device=dev)
+        if env.cameras
+        else None
+    )
     o = env.observe()
     step = ControlStep(env, expert.act, graph)
     for t in range(steps):
         live = ~done
         # Recorded before the step: on CUDA the step overwrites o, the last step's observation.
         obs[:, t] = torch.where(live[:, None], o, 0.0)
+        if frames is not None:
+            frames[:, t] = env.images() * live[:, None, None, None, None]
         lengths += live.long()
         a, r = step()
         acts[:, t] = torch.where(live[:, None], a, 0.0)
@@ -139,7 +158,7 @@ def rollout_expert(
     t = int(lengths.max())
     return (
         obs[:, :t].cpu().numpy(), acts[:, :t].cpu().numpy(), lengths.cpu().numpy(),
-        r.success.cpu().numpy(),
+        r.success.cpu().numpy(), None if frames is None else frames[:, :t].cpu().numpy(),
     )  # fmt: skip
 
 
@@ -157,6 +176,8 @@ def collect(
     obs_jitter=0.0,
     embodiment: dict | None = None,
     perceives: bool = False,
+    cameras: tuple[str, ...] = (),
+    image_size: int = 64,
 ) -> Demos:
     """Runs all M expert episodes in one batched simulation (or batches of `max_worlds`).
 
@@ -165,7 +186,8 @@ def collect(
     noise depend on (seed[j], j-th occurrence of that seed) only. Failed demonstrations are
     recollected, each attempt with a fresh placement and expert noise, up to `max_attempts` in
     all. embodiment: TabletopEnv's tcp_offset and action_gain (default: the target robot);
-    perceives: the expert reads the object position as observed (sim.expert)."""
+    perceives: the expert reads the object position as observed (sim.expert). cameras,
+    image_size: record these cameras' frames with the observations (Demos.images; TabletopEnv)."""
     nominal = check_conditions(conditions)
     m = len(nominal)
     sigma = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (m,))
@@ -181,8 +203,14 @@ def collect(
     for s in np.unique(seed):
         index[seed == s] = np.arange(int((seed == s).sum()))
     size = min(m, max_worlds or m)
-    env = TabletopEnv(task, size, device=device, backend=backend, **(embodiment or {}))
+    env = TabletopEnv(
+        task, size, device=device, backend=backend, cameras=cameras, image_size=image_size,
+        **(embodiment or {}),
+    )  # fmt: skip
     obs = np.zeros((m, env.max_steps, OBS_DIM), np.float32)
+    images = (
+        np.zeros((m, env.max_steps, *env.images().shape[1:]), np.uint8) if env.cameras else None
+    )
     acts = np.zeros((m, env.max_steps, 7), np.float32)
     lengths, success = np.zeros(m, np.int64), np.zeros(m, bool)
     placed, attempts = nominal.copy(), np.zeros(m, np.int64)
@@ -195,12 +223,16 @@ def collect(
             k = len(ids)
             # A short last batch repeats its last episode to fill the env's worlds.
             rows = np.concatenate([ids, np.repeat(ids[-1:], size - k)])
-            o, a, n, ok = rollout_expert(
+            o, a, n, ok, frames = rollout_expert(
                 env, placed[rows], sigma[rows], streams[rows], difficulty=[difficulty[i] for i in rows],
                 obs_noise=noise[rows, 0], obs_jitter=noise[rows, 1], perceives=perceives,
             )  # fmt: skip
             obs[ids, : o.shape[1]], acts[ids, : a.shape[1]] = o[:k], a[:k]
             lengths[ids], success[ids] = n[:k], ok[:k]
+            if images is not None:
+                # A recollected episode may be shorter than its failed attempt: clear the tail.
+                images[ids] = 0
+                images[ids, : frames.shape[1]] = frames[:k]
         attempts[todo] += 1
         todo = np.nonzero(~success)[0]
         if not len(todo):
@@ -209,4 +241,7 @@ def collect(
     meta = {"task": task, "backend": env.physics.name, "control_hz": env.control_hz,
             "embodiment": embodiment or {},
             "obs_layout": [list(x) for x in OBS_LAYOUT]}  # fmt: skip
-    return Demos(obs[:, :t], acts[:, :t], lengths, nominal, placed, success, attempts, meta)
+    if images is not None:
+        meta |= {"cameras": list(env.cameras), "image_size": env.image_size}
+        images = images[:, :t]
+    return Demos(obs[:, :t], acts[:, :t], lengths, nominal, placed, success, attempts, meta, images)

@@ -17,6 +17,11 @@ soft output never leaves the cube half-gripped. The deltas move a desired TCP
 pose (set to the measured one at reset); each control period (20 Hz default) damped-least-squares
 differential IK on MuJoCo Warp's TCP Jacobian turns the gap between desired and measured pose
 into joint position targets within the joint limits, so servo lag does not bend the path.
+
+Frames (optional, `cameras=("front", "wrist")`): `images()` (W, n_cam, S, S, 3) uint8, rgb, of
+the state after the last reset or step, rendered on the physics' device. `front` is fixed and
+sees the whole workspace, the targets and the arm; `wrist` rides on the hand and looks down
+along the gripper.
 """
 
 from __future__ import annotations
@@ -33,6 +38,7 @@ from core.graphs import Replayed
 from core.workspace import check_conditions
 from sim.model import ARM_JOINTS, FINGER_OPEN, HOME_QPOS, TIMESTEP, compile_xml, scene_xml
 from sim.physics import make_physics
+from sim.render import check_cameras
 from sim.rotations import exp_map, log_map, mat_to_rot6d, quat_to_mat, yaw_quat
 from sim.tasks import Task, get_task
 
@@ -116,13 +122,17 @@ class TabletopEnv:
         sync_every: int | None = None,
         tcp_offset: float = 0.0,
         action_gain: float = 1.0,
+        cameras: tuple[str, ...] = (),
+        image_size: int = 64,
     ):
         """sync_every: control steps between host reads of the device (see `finished`);
         None: SYNC_EVERY_CUDA on CUDA, 1 (every step) on the CPU, where a read costs nothing.
         tcp_offset, action_gain: the embodiment. A robot whose TCP calibration is off by
         tcp_offset (m, along x) reports its TCP there; one with gain g moves g times each
         position delta. The default (0, 1) is the target robot; a pretrained base's source
-        robot differs."""
+        robot differs. cameras, image_size: the MJCF cameras rendered after every reset and step
+        at image_size x image_size pixels (sim.render.IMAGE_SIZES bounds it); none by default,
+        which renders nothing."""
         self.task = get_task(task) if isinstance(task, str) else task
         if nworld < 1:
             raise ValueError(f"nworld: {nworld} must be >= 1")
@@ -133,7 +143,12 @@ class TabletopEnv:
         self.nworld, self.control_hz, self.action_gain = nworld, control_hz, action_gain
         self.mjm = make_model(self.task)
         substeps = round(1.0 / (control_hz * TIMESTEP))
-        self.physics = make_physics(self.mjm, nworld, substeps, device, backend)
+        # Checked before the physics is built, which costs seconds on Warp.
+        self.cameras = check_cameras(self.mjm, cameras, image_size)
+        self.image_size = image_size
+        self.physics = make_physics(
+            self.mjm, nworld, substeps, device, backend, self.cameras, image_size
+        )
         self.device = self.physics.torch_device
         if sync_every is None:
             sync_every = SYNC_EVERY_CUDA if self.device.type == "cuda" else 1
@@ -207,6 +222,13 @@ class TabletopEnv:
     @property
     def arm_q(self) -> torch.Tensor:
         return self.physics.qpos[:, self._arm_q].float()
+
+    def images(self) -> torch.Tensor:
+        """(W, n_cam, S, S, 3) uint8 frames of the current state, camera order as `cameras`. A
+        view the next step overwrites: copy what must outlive it."""
+        if self.physics.images is None:
+            raise ValueError("cameras: this env renders no cameras; pass e.g. cameras=('front',)")
+        return self.physics.images
 
     # --- reset / step ------------------------------------------------------------------------
     def reset(

@@ -16,7 +16,10 @@ from sim.env import ControlStep, TabletopEnv
 PolicyFn = Callable[[torch.Tensor], torch.Tensor]
 """obs (W, OBS_DIM) -> action chunks (W, H, 7). With the control step's graphs on (CUDA), obs is
 the step's static output, overwritten by the next step: a policy that keeps observations copies
-them."""
+them. When the env has cameras the policy gets (W, OBS_DIM + n_cam * S * S * 3) float32 instead:
+the observation followed by the frames of the same state (env.images(), (W, n_cam, S, S, 3)
+flattened in that order: camera, row from the image top, column, rgb), pixel values 0..255
+unscaled, a fresh tensor each call (`with_frames`)."""
 
 
 @dataclass(frozen=True)
@@ -33,6 +36,14 @@ def region_conditions(region: int, n: int, d: int, seed: int) -> np.ndarray:
     return to_world(sample_region(region, n, d, np.random.default_rng(seed)))
 
 
+def with_frames(env: TabletopEnv, obs: torch.Tensor) -> torch.Tensor:
+    """What the policy sees: obs (W, OBS_DIM), with the env's frames appended when it has
+    cameras (W, OBS_DIM + n_cam * S * S * 3), see PolicyFn."""
+    if not env.cameras:
+        return obs
+    return torch.cat([obs, env.images().flatten(1).float()], 1)
+
+
 def rollout_policy(
     env: TabletopEnv,
     policy: PolicyFn,
@@ -46,7 +57,8 @@ def rollout_policy(
     """Runs every world closed loop from its condition; returns (W,) bool success.
     graph: capture the control step on CUDA (ControlStep; None: core.graphs.CONTROL_GRAPH);
     the policy is called once per chunk, outside the step's graphs. seeds, obs_noise and
-    obs_jitter: the perception noise of TabletopEnv.reset, one or (W,) each."""
+    obs_jitter: the perception noise of TabletopEnv.reset, one or (W,) each. With cameras the
+    policy also sees the frames (PolicyFn)."""
     if actions_per_chunk < 1:
         raise ValueError(f"actions_per_chunk: {actions_per_chunk} must be >= 1")
     obs = env.reset(conditions, obs_noise=obs_noise, obs_jitter=obs_jitter, seeds=seeds)
@@ -56,7 +68,7 @@ def rollout_policy(
     step = ControlStep(env, lambda: action, graph)
     for t in range(env.max_steps):
         if t % actions_per_chunk == 0:
-            chunk = policy(obs)
+            chunk = policy(with_frames(env, obs))
             if chunk.ndim != 3 or chunk.shape[0] != env.nworld or chunk.shape[2] != 7:
                 raise ValueError(
                     f"policy: returned shape {tuple(chunk.shape)}, expected ({env.nworld}, H, 7)"
@@ -83,8 +95,11 @@ def evaluate(
     d: int = 2,
     device: str = "cpu",
     backend: str | None = None,
+    cameras: tuple[str, ...] = (),
+    image_size: int = 64,
 ) -> EvalResult:
-    """Closed-loop episodes in one batch, at `conditions` (M, d) or `n_episodes` drawn in `region`."""
+    """Closed-loop episodes in one batch, at `conditions` (M, d) or `n_episodes` drawn in `region`.
+    cameras, image_size: the policy also sees these cameras' frames (PolicyFn)."""
     if (conditions is None) == (region is None):
         raise ValueError("conditions/region: give exactly one of them")
     if conditions is None:
@@ -92,7 +107,10 @@ def evaluate(
             raise ValueError(f"n_episodes: {n_episodes} must be >= 1 with a region")
         conditions = region_conditions(region, n_episodes, d, seed)
     conditions = check_conditions(conditions)
-    env = TabletopEnv(task, len(conditions), device=device, backend=backend)
+    env = TabletopEnv(
+        task, len(conditions), device=device, backend=backend, cameras=cameras,
+        image_size=image_size,
+    )  # fmt: skip
     success = rollout_policy(env, policy, conditions, actions_per_chunk, seeds=seed)
     return EvalResult(
         success, float(success.mean()), wilson_interval(int(success.sum()), len(success))

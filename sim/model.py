@@ -41,8 +41,13 @@ _SCENE = """
     <default class="fixture"><geom contype="1" conaffinity="1" condim="3" friction="1 0.03 0.003" solref="0.01 1"/></default>
     <default class="marker"><geom contype="0" conaffinity="0" group="1" density="0"/></default>
   </default>
+  <visual>
+    <headlight ambient="0.25 0.25 0.25" diffuse="0.35 0.35 0.35" specular="0 0 0"/>
+  </visual>
   <worldbody>
     <light pos="0.5 0 1.5" dir="0 0 -1"/>
+    <light pos="1.2 -0.6 1.0" dir="-0.6 0.4 -0.7" diffuse="0.4 0.4 0.4" directional="true"/>
+    <camera name="front" pos="1.15 0 0.75" xyaxes="0 1 0 -0.669 0 0.743" fovy="45"/>
     <geom name="table" type="plane" size="1 1 0.01" class="fixture" rgba="0.55 0.45 0.35 1"/>
     {panda}
     {fixtures}

@@ -9,6 +9,13 @@ thread pool (mj_step releases the GIL). On a CPU machine it is much faster than 
 device, whose per-kernel launch cost dominates at the tens of worlds tests and small sweeps use.
 Both expose: qpos (W, nq), qvel (W, nv), ctrl (W, nu), site_xpos (W, nsite, 3),
 site_xmat (W, nsite, 9 or 3x3), jacp / jacr (W, 3, nv) of the TCP, and step / forward / reset.
+
+Cameras (optional, `cameras=(names), image_size=S`): `images` (W, n_cam, S, S, 3) uint8 holds
+the frames of the current state, rendered by MuJoCo Warp's ray tracer (sim.render) after every
+step, forward and reset; `depth=True` adds `depth` (W, n_cam, S, S) float32 (m). The frames show
+the kinematics the observations read: those of the last physics substep's start, 5 ms behind
+qpos (mj_step and mjw.step both integrate after their kinematics). Without cameras `images` and
+`depth` are None and nothing else changes.
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ import warp as wp
 
 from core.graphs import CUDA_GRAPH
 from sim.model import HOME_QPOS
+from sim.render import Renderer
 from sim.rotations import quat_to_mat
 
 NCONMAX = 48
@@ -58,7 +66,16 @@ class WarpPhysics:
 
     name = "warp"
 
-    def __init__(self, mjm: mujoco.MjModel, nworld: int, substeps: int, device: str = "cpu"):
+    def __init__(
+        self,
+        mjm: mujoco.MjModel,
+        nworld: int,
+        substeps: int,
+        device: str = "cpu",
+        cameras: tuple[str, ...] = (),
+        image_size: int = 64,
+        depth: bool = False,
+    ):
         self.mjm, self.nworld, self.substeps = mjm, nworld, substeps
         self.wp_device = wp.get_device("cpu" if device == "cpu" else device)
         self.torch_device = torch.device("cpu" if device == "cpu" else device)
@@ -75,6 +92,12 @@ class WarpPhysics:
             self._body = wp.zeros(nworld, dtype=int)
             self._jacp = wp.zeros((nworld, 3, mjm.nv), dtype=float)
             self._jacr = wp.zeros((nworld, 3, mjm.nv), dtype=float)
+            # Same device, model and data as the physics: the frames need no copy of the state.
+            self._renderer = (
+                Renderer(mjm, self.m, self.d, cameras, image_size, depth) if cameras else None
+            )
+        self.images = self._renderer.images if self._renderer else None
+        self.depth = self._renderer.depth if self._renderer else None
         t = wp.to_torch
         self.qpos, self.qvel, self.ctrl = t(self.d.qpos), t(self.d.qvel), t(self.d.ctrl)
         self.site_xpos = t(self.d.site_xpos)
@@ -109,10 +132,15 @@ class WarpPhysics:
             yield
         torch_stream.wait_stream(self._torch_stream)
 
-    def _substeps_and_jac(self):
+    def _control_period(self):
         for _ in range(self.substeps):
             mjw.step(self.m, self.d)
         self._jac()
+        self._render()
+
+    def _render(self):
+        if self._renderer is not None:
+            self._renderer.render()
 
     def _jac(self):
         # Kinematics of the last substep: the Jacobian lags the state by one 5 ms step, like the
@@ -126,17 +154,18 @@ class WarpPhysics:
         mjw.jac(self.m, self.d, self._jacp, self._jacr, self._point, self._body)
 
     def step(self):
-        """Advances every world by `substeps` physics steps with the current ctrl."""
+        """Advances every world by `substeps` physics steps with the current ctrl (and renders
+        the cameras, inside the same graph on CUDA)."""
         with self._scope():
             if self._graph is not None:
                 wp.capture_launch(self._graph)
                 return
             # The first step runs kernel by kernel, which loads every module before the capture
             # (a capture only records: the graph's first replay is the second step).
-            self._substeps_and_jac()
+            self._control_period()
             if self.wp_device.is_cuda and CUDA_GRAPH:
                 with wp.ScopedCapture() as capture:
-                    self._substeps_and_jac()
+                    self._control_period()
                 self._graph = capture.graph
 
     @property
@@ -145,10 +174,11 @@ class WarpPhysics:
         return self._graph is not None
 
     def forward(self):
-        """Recomputes derived quantities (positions, Jacobian) after the state was written."""
+        """Recomputes derived quantities (positions, Jacobian, frames) after the state was written."""
         with self._scope():
             mjw.forward(self.m, self.d)
             self._jac()
+            self._render()
 
     def reset(self, world_ids: torch.Tensor, qpos: torch.Tensor):
         """Resets `world_ids` to `qpos` (len(ids), nq) at rest with the home control."""
@@ -185,7 +215,16 @@ class MujocoPhysics:
     name = "mujoco"
     graph_captured = False
 
-    def __init__(self, mjm: mujoco.MjModel, nworld: int, substeps: int, device: str = "cpu"):
+    def __init__(
+        self,
+        mjm: mujoco.MjModel,
+        nworld: int,
+        substeps: int,
+        device: str = "cpu",
+        cameras: tuple[str, ...] = (),
+        image_size: int = 64,
+        depth: bool = False,
+    ):
         if device != "cpu":
             raise ValueError(f"device: the 'mujoco' backend runs on the CPU only, not {device!r}")
         self.mjm, self.nworld, self.substeps = mjm, nworld, substeps
@@ -208,6 +247,11 @@ class MujocoPhysics:
             setattr(self, key, torch.from_numpy(arr))
         self._pool = ThreadPoolExecutor(max(1, min(nworld, os.cpu_count() or 1)))
         self._chunks = np.array_split(np.arange(nworld), self._pool._max_workers)
+        self._mirror = (
+            _WarpMirror(mjm, self.datas[0], nworld, cameras, image_size, depth) if cameras else None
+        )
+        self.images = self._mirror.renderer.images if self._mirror else None
+        self.depth = self._mirror.renderer.depth if self._mirror else None
         self.forward()
 
     def _pull(self, i: int):
@@ -218,18 +262,32 @@ class MujocoPhysics:
 
     def _step_chunk(self, ids):
         for i in ids:
-            self.datas[i].ctrl[:] = self._np["ctrl"][i]
-            mujoco.mj_step(self.mjm, self.datas[i], nstep=self.substeps)
+            d = self.datas[i]
+            d.ctrl[:] = self._np["ctrl"][i]
+            if self._mirror is None:
+                mujoco.mj_step(self.mjm, d, nstep=self.substeps)
+            else:
+                # The frame shows the last substep's start, whose kinematics the observation
+                # reads; mj_step(nstep=n) is n single steps, so the split changes no state.
+                if self.substeps > 1:
+                    mujoco.mj_step(self.mjm, d, nstep=self.substeps - 1)
+                self._mirror.qpos[i] = d.qpos
+                mujoco.mj_step(self.mjm, d)
             self._pull(i)
 
     def step(self):
         list(self._pool.map(self._step_chunk, self._chunks))
+        if self._mirror is not None:
+            self._mirror.render()
 
     def forward(self):
         for i, d in enumerate(self.datas):
             d.ctrl[:] = self._np["ctrl"][i]
             mujoco.mj_forward(self.mjm, d)
             self._pull(i)
+        if self._mirror is not None:
+            self._mirror.qpos[:] = self._np["qpos"]
+            self._mirror.render()
 
     def reset(self, world_ids: torch.Tensor, qpos: torch.Tensor):
         for row, i in enumerate(world_ids.tolist()):
@@ -247,6 +305,28 @@ class MujocoPhysics:
                 raise RuntimeError("physics overflow: the MuJoCo arena filled; raise <size memory>")
 
 
+class _WarpMirror:
+    """MuJoCo Warp on the CPU device for C MuJoCo's W worlds, kinematics only: the owner writes
+    qpos (W, nq) float64, `render` poses every geom, camera and light from it and traces."""
+
+    def __init__(self, mjm: mujoco.MjModel, mjd: mujoco.MjData, nworld, cameras, image_size, depth):
+        self.qpos = np.zeros((nworld, mjm.nq))
+        self._device = wp.get_device("cpu")
+        with wp.ScopedDevice(self._device):
+            self.m = mjw.put_model(mjm)
+            # No contacts or constraint rows are ever made here: the smallest buffers do.
+            self.d = mjw.put_data(mjm, mjd, nworld=nworld, nconmax=1, njmax=1)
+            self.renderer = Renderer(mjm, self.m, self.d, cameras, image_size, depth)
+        self._qpos = wp.to_torch(self.d.qpos)
+
+    def render(self):
+        self._qpos.copy_(torch.from_numpy(self.qpos))
+        with wp.ScopedDevice(self._device):
+            mjw.kinematics(self.m, self.d)
+            mjw.camlight(self.m, self.d)
+            self.renderer.render()
+
+
 BACKENDS = {"warp": WarpPhysics, "mujoco": MujocoPhysics}
 
 
@@ -257,10 +337,19 @@ def default_backend(device: str) -> str:
     return os.environ.get("ANCHORSWEEP_BACKEND", "mujoco")
 
 
-def make_physics(mjm: mujoco.MjModel, nworld: int, substeps: int, device: str, backend: str | None):
+def make_physics(
+    mjm: mujoco.MjModel,
+    nworld: int,
+    substeps: int,
+    device: str,
+    backend: str | None,
+    cameras: tuple[str, ...] = (),
+    image_size: int = 64,
+    depth: bool = False,
+):
     backend = backend or default_backend(device)
     if backend not in BACKENDS:
         raise ValueError(
             f"backend: unknown physics backend {backend!r}; use one of {', '.join(BACKENDS)}"
         )
-    return BACKENDS[backend](mjm, nworld, substeps, device)
+    return BACKENDS[backend](mjm, nworld, substeps, device, cameras, image_size, depth)

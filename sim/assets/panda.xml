@@ -39,6 +39,7 @@
                     <inertial mass="0.73" pos="-0.01 0 0.03" diaginertia="0.001 0.0025 0.0017"/>
                     <geom name="hand_capsule" type="capsule" size="0.04 0.06" pos="0 0 0.03" quat="1 1 0 0" contype="0" conaffinity="1" rgba="0.9 0.9 0.9 1"/>
                     <site name="tcp" pos="0 0 0.1034" size="0.005" rgba="1 0 0 1"/>
+                    <camera name="wrist" pos="0.07 0 0.02" quat="0 1 0 0" fovy="70"/>
                     <body name="left_finger" pos="0 0 0.0584">
                       <inertial mass="0.015" pos="0 0 0" diaginertia="2.375e-6 2.375e-6 7.5e-7"/>
                       <joint name="finger_joint1" class="finger"/>
