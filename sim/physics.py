@@ -168,6 +168,11 @@ class WarpPhysics:
                     self._control_period()
                 self._graph = capture.graph
 
+    def render(self):
+        """Renders the frames of the current state again (step, forward and reset already do)."""
+        with self._scope():
+            self._render()
+
     @property
     def graph_captured(self) -> bool:
         """Whether `step` replays a CUDA graph (true on CUDA after the first step)."""
@@ -277,8 +282,7 @@ class MujocoPhysics:
 
     def step(self):
         list(self._pool.map(self._step_chunk, self._chunks))
-        if self._mirror is not None:
-            self._mirror.render()
+        self.render()
 
     def forward(self):
         for i, d in enumerate(self.datas):
@@ -287,6 +291,11 @@ class MujocoPhysics:
             self._pull(i)
         if self._mirror is not None:
             self._mirror.qpos[:] = self._np["qpos"]
+        self.render()
+
+    def render(self):
+        """Renders the frames of the current state again (step, forward and reset already do)."""
+        if self._mirror is not None:
             self._mirror.render()
 
     def reset(self, world_ids: torch.Tensor, qpos: torch.Tensor):
