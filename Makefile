@@ -9,7 +9,7 @@ N       ?= 100
 TRIALS  ?= 40
 TASK    ?= stack
 
-.PHONY: sweep study test test-fast smoke ui search optuna-ui plan bench bench-sim bench-train bench-sweep bench-profile bench-learn bench-gpu lint format clean
+.PHONY: sweep study test test-fast smoke ui search optuna-ui plan bench bench-sim bench-render bench-train bench-sweep bench-profile bench-learn bench-gpu lint format clean
 
 # torch==2.13.0 first: on the CPU machines it is a local CPU build, which spares a multi-GB CUDA download.
 $(STAMP): pyproject.toml
@@ -51,6 +51,9 @@ plan: $(STAMP)
 
 bench-sim: $(STAMP)
 	$(BIN)/python -m bench.bench_sim
+
+bench-render: $(STAMP)
+	$(BIN)/python -m bench.bench_render
 
 bench-train: $(STAMP)
 	$(BIN)/python -m bench.bench_train
