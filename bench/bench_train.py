@@ -2,6 +2,7 @@
 
     python -m bench.bench_train            # M in {1, 8, 32, 64, 128}
     python -m bench.bench_train --quick    # M in {1, 8, 32}, fewer steps (a CPU smoke run)
+    python -m bench.bench_train --image-size 64   # pixel policies: two 64x64 cameras each
 
 Each ensemble row times `train_ensemble` with M members (own synthetic dataset and seed each).
 The sequential column is the one-by-one baseline, `train` called per member: it is measured on
@@ -10,7 +11,7 @@ data), which the JSON records. On CUDA the run is Stage 1's default optimizer ru
 steps at batch 256; a trial sizes its steps by epochs), each step replayed as a CUDA graph in `--matmul` precision; at M = 64 (else the largest
 M) it adds a row in the other precision and, with --eager, one launched kernel by kernel, all
 in the same run.
-Writes bench/results/train_cpu.json or train_gpu.json.
+Writes bench/results/train_cpu.json or train_gpu.json (train_pixels_* with --image-size).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from policies import (
     Ensemble,
     PolicyConfig,
     TrainConfig,
+    VisionSpec,
     matmul_precision,
     train,
     train_ensemble,
@@ -43,6 +45,9 @@ COMPARE_M = 64
 def _datasets(cfg: PolicyConfig, members: int, windows: int) -> list[ChunkDataset]:
     gen = torch.Generator().manual_seed(0)
     obs = torch.randn(windows, cfg.obs_dim, generator=gen)
+    if cfg.vision:
+        pixels = torch.randint(0, 256, (windows, cfg.vision.pixels), generator=gen)
+        obs = torch.cat([obs, pixels.float()], dim=1)
     act = torch.randn(windows, cfg.horizon, cfg.action_dim, generator=gen)
     # Distinct sizes, as in a real cohort; the tensors are shared to keep memory small.
     return [ChunkDataset(obs[: windows - m % 7], act[: windows - m % 7]) for m in range(members)]
@@ -91,6 +96,8 @@ def _parse() -> argparse.Namespace:
     parser.add_argument("--sequential-members", type=int, default=3, help="one-by-one runs per row")
     parser.add_argument("--windows", type=int, default=2000, help="windows per member dataset")
     parser.add_argument("--obs-dim", type=int, default=32)
+    parser.add_argument("--image-size", type=int, default=0, help="pixel policies: frame side S")
+    parser.add_argument("--cameras", type=int, default=2, help="pixel policies: frames per step")
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument(
         "--matmul", choices=get_args(MatmulPrecision), default="fp32", help="CUDA matmuls"
@@ -104,7 +111,8 @@ def run(args: argparse.Namespace) -> dict:
     default_members = "1,8,32" if args.quick else "1,8,32,64,128"
     members = [int(m) for m in (args.members or default_members).split(",")]
     on_gpu = args.device.startswith("cuda")
-    cfg = PolicyConfig(obs_dim=args.obs_dim)
+    vision = VisionSpec(args.cameras, args.image_size) if args.image_size else None
+    cfg = PolicyConfig(obs_dim=args.obs_dim, vision=vision)
     if args.steps or args.quick or not on_gpu:
         tc = TrainConfig(steps=args.steps or (20 if args.quick else 40), warmup_steps=0)
     else:
@@ -158,7 +166,8 @@ def main() -> None:
     args = _parse()
     report = run(args)
     _print(report, args.device)
-    print(f"wrote {write('train', args.device, report)}")
+    name = "train_pixels" if args.image_size else "train"
+    print(f"wrote {write(name, args.device, report)}")
 
 
 if __name__ == "__main__":

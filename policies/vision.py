@@ -1,9 +1,9 @@
 """The image encoder of a pixel policy: a small CNN with spatial-softmax keypoints (robomimic's
 and Diffusion Policy's recipe, far smaller than their ResNet-18), stacked over ensemble members.
 
-Every member's convolutions run as one grouped convolution: member m's channels are group m of
-an (N, M * C, H, W) activation, so no group ever sees another member's channels, the same
-property that makes a stacked linear layer equal to M separate ones. Each camera's frame goes
+Activations are laid out (N, M * C, H, W), member m's channels the m-th block: every member's
+convolution reads only its own block, its norms and keypoints too, the same property that makes
+a stacked linear layer equal to M separate ones. Each camera's frame goes
 through the same trunk (the cameras are rows of N); the keypoints of all cameras are projected
 to the features the action head is conditioned on.
 """
@@ -25,7 +25,7 @@ LAYERS = ((5, 2), (3, 1), (3, 1))
 
 
 class StackedConv2d(nn.Module):
-    """M independent 2-D convolutions as one grouped convolution, 'same' padding, no bias: each
+    """M independent 2-D convolutions, 'same' padding, no bias: each
     is followed by a GroupNorm of one channel per group or by a spatial softmax, both blind to a
     per-channel constant, so a bias would get only rounding noise as its gradient, which Adam
     would blow up to full-size steps."""
@@ -36,10 +36,16 @@ class StackedConv2d(nn.Module):
         self.weight = nn.Parameter(torch.zeros(members, c_out, c_in, kernel, kernel))
 
     def forward(self, x: Tensor) -> Tensor:
-        """x (N, M * c_in, H, W) -> (N, M * c_out, H', W')."""
-        members = self.weight.shape[0]
-        weight = self.weight.flatten(0, 1)
-        return F.conv2d(x, weight, None, self.stride, self.padding, groups=members)
+        """x (N, M * c_in, H, W) -> (N, M * c_out, H', W'), one convolution per member: a
+        grouped convolution's kernels change with the number of groups and round differently,
+        which would make a trial's result depend on the size of its ensemble."""
+        # Contiguous blocks: the kernel chosen, and its rounding, also depends on the strides.
+        parts = x.unflatten(1, (self.weight.shape[0], -1)).unbind(1)
+        convs = [
+            F.conv2d(xm.contiguous(), w, None, self.stride, self.padding)
+            for xm, w in zip(parts, self.weight, strict=True)
+        ]
+        return torch.cat(convs, dim=1)
 
     def init_member(self, m: int, generator: torch.Generator) -> None:
         uniform_init_(self.weight[m], self.weight[m, 0].numel(), generator)

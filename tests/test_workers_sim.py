@@ -75,3 +75,41 @@ def test_the_decode_setting_and_units_reach_the_policy():
     assert cfg.held_actions == ROTATION_ACTIONS  # d = 2: the hand never turns
     assert policy_config(spec.model_copy(update={"d": 3})).held_actions == ()
     assert set(cfg.obs_units) <= {"m", "rad", "1", "cmd"} and cfg.action_units[0] == "m/step"
+
+
+def _pixels(method: str, mode: str = "rgb", K: int = 2, **observation) -> TrialSpec:
+    seen = {"mode": mode, "image_size": 16, **observation}
+    return TrialSpec(N=10, K=K, method=method, radius=0.1, observation=seen, **TINY)
+
+
+def test_a_pixel_trial_runs_end_to_end_sees_frames_and_is_deterministic():
+    """'rgb': the policy takes both cameras' frames and the robot's own state only, through
+    Stage 1, the teacher-forced deviation, the Stage-2 residual and the closed-loop evaluation;
+    the same spec gives the same result, in a cohort with another pixel trial or alone."""
+    spec = _pixels("aca")
+    cfg = policy_config(spec)
+    assert cfg.vision.cameras == 2 and cfg.vision.size == 16
+    assert cfg.obs_dim == 7 + 1 + 3 + 6 + 3 + 1  # no object or target pose
+    assert policy_config(_pixels("aca", mode="rgb+state")).obs_dim == policy_config(_spec("aca")).obs_dim
+    alone = run_cohort([spec])[0]
+    assert set(alone.curves) == {"stage1_loss", "stage2_loss"}
+    assert alone.artifacts["deviation"].shape == (spec.N_probe,)
+    assert 0.0 <= alone.metrics["S_mean"] <= 1.0
+    _, shared = run_cohort([_pixels("diverse", K=0), spec])
+    assert shared.metrics == alone.metrics and shared.curves == alone.curves
+
+
+def test_stage2_of_a_pixel_policy_adapts_the_encoder_only_when_asked(monkeypatch):
+    from workers import sim_cohort
+
+    seen = []
+    real = sim_cohort.train_ensemble
+
+    def spy(*args, trainable="all", **kwargs):
+        seen.append(trainable)
+        return real(*args, trainable=trainable, **kwargs)
+
+    monkeypatch.setattr(sim_cohort, "train_ensemble", spy)
+    run_cohort([_pixels("aca", stage2_encoder="adapted")])
+    run_cohort([_pixels("aca")])
+    assert seen == ["all", "lora+encoder", "all", "lora"]
