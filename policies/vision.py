@@ -61,7 +61,6 @@ class StackedGroupNorm(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         """x (N, M * C, H, W) -> the same shape; groups never straddle two members."""
-        members = self.weight.shape[0]
         groups = x.shape[1] // GROUPS_OF
         return F.group_norm(x, groups, self.weight.flatten(), self.bias.flatten())
 
@@ -112,7 +111,9 @@ class VisionEncoder(nn.Module):
         rows = (at[..., 0, None] + span)[..., :, None]  # (M, B, cameras, side, 1)
         cols = (at[..., 1, None] + span)[..., None, :]  # (M, B, cameras, 1, side)
         m, b, k = (torch.arange(n, device=frames.device) for n in frames.shape[:3])
-        return frames[m[:, None, None, None, None], b[:, None, None, None], k[:, None, None], rows, cols]
+        return frames[
+            m[:, None, None, None, None], b[:, None, None, None], k[:, None, None], rows, cols
+        ]
 
     def forward(self, pixels: Tensor, crop_at: Tensor | None = None) -> Tensor:
         """pixels (M, B, spec.pixels) raw 0..255 (any dtype), laid out (camera, row, column,

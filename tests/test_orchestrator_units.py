@@ -503,9 +503,7 @@ def test_a_pause_ends_within_a_wait_of_a_stop():
         assert time.monotonic() - start < 0.2 + 2 * WAIT_S
 
 
-def test_a_stop_at_any_store_statement_of_a_claim_leaves_nothing_running(
-    sqlite_template, tmp_path
-):
+def test_a_stop_at_any_store_statement_of_a_claim_leaves_nothing_running(sqlite_template, tmp_path):
     """Ctrl-C lands after the n-th SQL statement of an invocation that claims two trials, for
     every n from its start to its end: each time the invocation ends KILLED or FINISHED with no
     trial run left RUNNING, and nothing but the interrupt is raised."""

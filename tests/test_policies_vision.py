@@ -67,8 +67,10 @@ def test_the_encoder_maps_frames_to_features_and_members_keep_their_own_channels
 def test_spatial_softmax_finds_a_bright_spot():
     x = torch.full((1, 1, 9, 9), -50.0)
     x[0, 0, 2, 6] = 50.0  # row 2, column 6
-    (px, py), = spatial_softmax(x)[0]
-    assert px == pytest.approx(2 * 6 / 8 - 1, abs=1e-3) and py == pytest.approx(2 * 2 / 8 - 1, abs=1e-3)
+    ((px, py),) = spatial_softmax(x)[0]
+    assert px == pytest.approx(2 * 6 / 8 - 1, abs=1e-3) and py == pytest.approx(
+        2 * 2 / 8 - 1, abs=1e-3
+    )
 
 
 def test_crops_take_the_window_at_their_corner_and_the_centre_when_decoding():

@@ -90,7 +90,10 @@ def test_a_pixel_trial_runs_end_to_end_sees_frames_and_is_deterministic():
     cfg = policy_config(spec)
     assert cfg.vision.cameras == 2 and cfg.vision.size == 16
     assert cfg.obs_dim == 7 + 1 + 3 + 6 + 3 + 1  # no object or target pose
-    assert policy_config(_pixels("aca", mode="rgb+state")).obs_dim == policy_config(_spec("aca")).obs_dim
+    assert (
+        policy_config(_pixels("aca", mode="rgb+state")).obs_dim
+        == policy_config(_spec("aca")).obs_dim
+    )
     alone = run_cohort([spec])[0]
     assert set(alone.curves) == {"stage1_loss", "stage2_loss"}
     assert alone.artifacts["deviation"].shape == (spec.N_probe,)
@@ -113,3 +116,28 @@ def test_stage2_of_a_pixel_policy_adapts_the_encoder_only_when_asked(monkeypatch
     run_cohort([_pixels("aca", stage2_encoder="adapted")])
     run_cohort([_pixels("aca")])
     assert seen == ["all", "lora+encoder", "all", "lora"]
+
+
+def test_a_pixel_trial_learns_from_its_state_twins_demonstrations(monkeypatch):
+    """The same allocation, demonstrations and evaluation conditions whatever the policy sees:
+    the state-vs-pixels comparison is on the same data."""
+    from workers import sim_cohort
+
+    collected = []
+    real = sim_cohort.collect
+
+    def spy(task, conditions, sigma, seed, **kwargs):
+        collected.append((np.asarray(conditions).copy(), np.asarray(seed).copy()))
+        return real(task, conditions, sigma, seed, **kwargs)
+
+    monkeypatch.setattr(sim_cohort, "collect", spy)
+    state, pixels = _spec("anchor"), _pixels("anchor")
+    assert state.trial_id != pixels.trial_id and pixels.data_id == state.trial_id
+    a, b = (sim_cohort.start_trials([s])[0] for s in (state, pixels))
+    np.testing.assert_array_equal(a.alloc.anchor_conditions, b.alloc.anchor_conditions)
+    sim_cohort.collect_stage1([a], "cpu", None)
+    sim_cohort.collect_stage1([b], "cpu", None)
+    for x, y in zip(*collected, strict=True):
+        np.testing.assert_array_equal(x, y)
+    np.testing.assert_array_equal(a.anchor_demos.actions, b.anchor_demos.actions)
+    assert a.anchor_demos.images is None and b.anchor_demos.images.shape[3:] == (16, 16, 3)

@@ -11,7 +11,14 @@ from sim.dataset import Demos
 from sim.env import OBS_LAYOUT, OBS_UNITS
 from workers.spec import ObservationSettings
 
-PROPRIOCEPTION = ("joint_pos", "finger_opening", "tcp_pos", "tcp_rot6d", "tcp_pos_cmd", "gripper_cmd")
+PROPRIOCEPTION = (
+    "joint_pos",
+    "finger_opening",
+    "tcp_pos",
+    "tcp_rot6d",
+    "tcp_pos_cmd",
+    "gripper_cmd",
+)
 """The state fields an 'rgb' policy keeps: what the robot knows of itself without a pose
 estimator (no object or target pose)."""
 
@@ -21,7 +28,11 @@ def state_dims(obs: ObservationSettings) -> np.ndarray:
     keep = [name for name, _ in OBS_LAYOUT if obs.mode != "rgb" or name in PROPRIOCEPTION]
     starts = np.cumsum([0, *(n for _, n in OBS_LAYOUT)])
     return np.concatenate(
-        [np.arange(a, a + n) for (name, n), a in zip(OBS_LAYOUT, starts, strict=False) if name in keep]
+        [
+            np.arange(a, a + n)
+            for (name, n), a in zip(OBS_LAYOUT, starts, strict=False)
+            if name in keep
+        ]
     )
 
 

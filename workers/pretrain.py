@@ -33,6 +33,7 @@ from policies import (
     train,
 )
 from sim.dataset import collect
+from workers.observation import cameras
 from workers.sim_cohort import (
     _dataset,
     _perception,
@@ -42,7 +43,6 @@ from workers.sim_cohort import (
     expert_difficulty,
     policy_config,
 )
-from workers.observation import cameras
 from workers.spec import TrialSpec, base_key
 
 CACHE_ENV = "ANCHORSWEEP_BASE_CACHE"

@@ -2,7 +2,8 @@
 
 All trials of a cohort share one batched collection per stage, one stacked ensemble per
 training stage and one batched evaluation. Every random stream is derived from the trial's own
-id, so a trial's demonstrations and metrics do not depend on which trials share its cohort.
+data id (TrialSpec.data_id: its id, or its state twin's for a pixel trial), so a trial's
+demonstrations and metrics do not depend on which trials share its cohort.
 `naive=True` runs the same steps for one trial with one world at a time (the baseline).
 """
 
@@ -115,14 +116,14 @@ def _evaluate(
             c
             for s, train in zip(specs, train_conditions, strict=True)
             for c in (
-                *(region_conditions(r, n, d, _seed(s.trial_id, "eval", r)) for r in (1, 2, 3)),
+                *(region_conditions(r, n, d, _seed(s.data_id, "eval", r)) for r in (1, 2, 3)),
                 to_world(train[np.arange(n) % len(train)]),
             )
         ]
     )
     m, per = len(specs), 4 * n
     # Perception noise is drawn per evaluation episode, from the trial's id and the episode.
-    seeds = np.array([_seed(s.trial_id, "eval-perception", j) for s in specs for j in range(per)])
+    seeds = np.array([_seed(s.data_id, "eval-perception", j) for s in specs for j in range(per)])
     perception = _perception(specs, [per] * m)
     size = min(len(conds), max_worlds or len(conds))
     seen = specs[0].observation
@@ -197,7 +198,7 @@ def _collect(
         return [None] * len(specs)
     conds = np.concatenate([to_world(c) for c in conditions_unit if len(c)])
     sigma = np.repeat([s.sigma for s in specs], counts)
-    seeds = np.repeat([_seed(s.trial_id, tag) for s in specs], counts)
+    seeds = np.repeat([_seed(s.data_id, tag) for s in specs], counts)
     difficulty = [
         expert_difficulty(s) for s, n in zip(specs, counts, strict=True) for _ in range(n)
     ]
@@ -260,7 +261,7 @@ def start_trials(specs: Sequence[TrialSpec]) -> list[Trial]:
     """Allocates every trial; anchors and repeats become its first artifacts."""
     trials = []
     for s in specs:
-        alloc = allocate(s, np.random.default_rng(_seed(s.trial_id, "allocate")))
+        alloc = allocate(s, np.random.default_rng(_seed(s.data_id, "allocate")))
         # Artifacts are in unit coordinates, like the surrogate's, so one map drawer serves both.
         trials.append(
             Trial(s, alloc, artifacts={"anchors": alloc.anchors, "repeats": alloc.repeats})
@@ -287,7 +288,7 @@ def train_stage1(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -> Non
 
     data = [_dataset([t.anchor_demos], cfg.horizon, t.spec.observation) for t in trials]
     tcs = [_stage_config(t.spec, 1, len(ds)) for t, ds in zip(trials, data, strict=True)]
-    seeds = [_seed(t.spec.trial_id, "stage1") for t in trials]
+    seeds = [_seed(t.spec.data_id, "stage1") for t in trials]
     init = None
     if needs_base(trials[0].spec):
         specs = {base_key(t.spec): t.spec for t in trials}
@@ -302,7 +303,7 @@ def train_stage1(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -> Non
 def _mine(spec: TrialSpec, e: np.ndarray) -> np.ndarray:
     """Indices of the k boundary probes: the top-k deviation, or k at random."""
     if spec.method_record.mining == "random":
-        return np.random.default_rng(_seed(spec.trial_id, "random-k")).choice(
+        return np.random.default_rng(_seed(spec.data_id, "random-k")).choice(
             spec.N_probe, spec.k, replace=False
         )
     return top_k(torch.as_tensor(e), spec.k).numpy()
@@ -325,7 +326,7 @@ def mine_boundary(trials: Sequence[Trial]) -> None:
         t.picked = _mine(s, e)
         centres = t.alloc.probe_conditions[t.picked]
         expansion = (
-            expansion_sampler(centres, s.N_bd, s.radius, np.zeros(s.d), np.ones(s.d), _seed(s.trial_id, "expand"))
+            expansion_sampler(centres, s.N_bd, s.radius, np.zeros(s.d), np.ones(s.d), _seed(s.data_id, "expand"))
             if s.N_bd else np.zeros((0, s.d))
         )  # fmt: skip
         t.artifacts.update(
@@ -377,7 +378,7 @@ def train_stage2(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -> Non
         tcs = [_stage_config(t.spec, 2, len(ds)) for t, ds in zip(group, data, strict=True)]
         first = group[0].spec.lora
         res = train_ensemble(
-            cfg, tcs, data, [_seed(t.spec.trial_id, "stage2") for t in group],
+            cfg, tcs, data, [_seed(t.spec.data_id, "stage2") for t in group],
             init=Ensemble.stack([t.policy for t in group]), trainable=trainable,
             lora=LoraSpec(first.rank, first.alpha) if stage2 == "lora" else None,
             device=device,

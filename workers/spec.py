@@ -313,6 +313,16 @@ class TrialSpec(_Frozen):
         return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
     @property
+    def data_id(self) -> str:
+        """The trial id of this spec seen as the state (the observation group at its defaults):
+        every random stream of a sim trial derives from it (allocation, demonstrations, mining,
+        training seeds, evaluation), so a pixel trial learns from the demonstrations its state
+        twin learns from and is evaluated at the same conditions. A state trial's own id."""
+        if self.observation == ObservationSettings():
+            return self.trial_id
+        return self.model_copy(update={"observation": ObservationSettings()}).trial_id
+
+    @property
     def method_record(self) -> Method:
         return method(self.method)
 
