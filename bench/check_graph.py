@@ -3,8 +3,9 @@
     python -m bench.check_graph      # CUDA only; bench/gpu.sh runs it first
 
 Three checks, each run from the same start with graphs and without:
-- sim: `stack` under the expert (IK in the loop) for 30 control steps in W = 64 worlds; the
-  physics substeps replay one captured Warp graph. Compares qpos.
+- sim: `stack` under the expert (IK in the loop) for 30 control steps in W = 64 worlds with
+  both cameras at 32 x 32; the physics substeps and the frames' trace replay one captured Warp
+  graph. Compares qpos and the frames.
 - control: the same rollout for 60 control steps with the physics graph in both runs, the
   control step around it replayed as torch graphs (sim.env.ControlStep) or launched kernel by
   kernel, once under the expert and once under a chunked policy fed through the action
@@ -35,17 +36,22 @@ from sim.expert import ScriptedExpert
 
 SIM_TOL = 1e-4
 """qpos tolerance (rad or m): graph replay runs the same kernels in the same order."""
+FRAME_TOL = 0.005
+"""Share of pixels a replayed rollout's frames may differ in beyond what a second eager run's
+do: a qpos difference within SIM_TOL moves an edge by a pixel at most."""
 TRAIN_RTOL = 1e-4
 
 
-def _sim(graph: bool, worlds: int = 64, steps: int = 30) -> tuple[np.ndarray, bool]:
+def _sim(graph: bool, worlds: int = 64, steps: int = 30) -> tuple[np.ndarray, np.ndarray, bool]:
+    """qpos (W, nq), frames (W, 2, 32, 32, 3) and whether the physics graph was captured."""
     sim.physics.CUDA_GRAPH = graph
-    env = TabletopEnv("stack", worlds, device="cuda")
+    env = TabletopEnv("stack", worlds, device="cuda", cameras=("front", "wrist"), image_size=32)
     env.reset(to_world(np.random.default_rng(0).random((worlds, 2))))
     expert = ScriptedExpert(env, 0.5, np.arange(worlds))
     for _ in range(steps):
         env.step(expert.act())
-    return env.physics.qpos.cpu().numpy(), env.physics.graph_captured
+    frames = env.images().cpu().numpy()
+    return env.physics.qpos.cpu().numpy(), frames, env.physics.graph_captured
 
 
 def _control(graph: bool, policy: bool, worlds: int = 64, steps: int = 60) -> dict:
@@ -122,13 +128,21 @@ def _against_eager(eager: np.ndarray, again: np.ndarray, replay: np.ndarray):
     return diff, repeat, diff <= max(SIM_TOL, 10 * repeat)
 
 
+def _pixels_apart(a: np.ndarray, b: np.ndarray) -> float:
+    """Share of pixels whose rgb differ by more than 8 levels in some channel."""
+    return float((np.abs(a.astype(int) - b.astype(int)).max(-1) > 8).mean())
+
+
 def check_sim() -> dict:
-    eager, _ = _sim(False)
-    again, _ = _sim(False)
-    replay, captured = _sim(True)
+    (eager, f_eager, _), (again, f_again, _) = _sim(False), _sim(False)
+    replay, f_replay, captured = _sim(True)
     diff, repeat, agrees = _against_eager(eager, again, replay)
-    ok = captured and agrees
-    return {"ok": ok, "captured": captured, "max_abs_qpos_diff": diff, "eager_repeat_diff": repeat}
+    frames, frames_repeat = _pixels_apart(f_replay, f_eager), _pixels_apart(f_again, f_eager)
+    ok = captured and agrees and frames <= frames_repeat + FRAME_TOL
+    return {
+        "ok": ok, "captured": captured, "max_abs_qpos_diff": diff, "eager_repeat_diff": repeat,
+        "frame_pixels_apart": frames, "frame_pixels_apart_eager_repeat": frames_repeat,
+    }  # fmt: skip
 
 
 def check_control() -> dict:

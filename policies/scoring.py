@@ -12,6 +12,12 @@ from policies.data import chunk_windows
 from policies.model import check_tensor
 from policies.policy import Ensemble, FlowPolicy
 
+ROWS_PER_CALL = 8192
+"""Probe rows a state policy decodes per call."""
+PIXEL_ROWS_PER_CALL = 256
+"""Probe rows a pixel policy decodes per call: its encoder holds some hundred kB of
+activations per row and member."""
+
 Demo = tuple[Tensor, Tensor]
 """One probe demonstration: obs (T, D) and actions (T, A)."""
 
@@ -39,7 +45,7 @@ def deviation(
     policy: Ensemble | FlowPolicy,
     probe_episodes: Sequence[Sequence[Demo]],
     seed: int = 0,
-    rows_per_call: int = 8192,
+    rows_per_call: int | None = None,
 ) -> list[Tensor]:
     """Teacher-forced deviation e(p) of every probe demo of every member: a list of (n_m,).
 
@@ -52,7 +58,9 @@ def deviation(
     Noise: member m's R_m rows (its demos' steps, concatenated in order) start from
     torch.randn((R_m, H, A)) of a generator seeded with `seed`, times the policy's decode
     noise_scale (the same decoding evaluation uses), so e does not depend on which other members
-    share the batch. Members decode together, `rows_per_call` rows at a time.
+    share the batch. Members decode together, `rows_per_call` rows at a time (None:
+    ROWS_PER_CALL, or PIXEL_ROWS_PER_CALL for a pixel policy, whose encoder's activations per
+    row are a thousand times a state row's), each call's rows moved to the device on their own.
     """
     ens = policy.ensemble if isinstance(policy, FlowPolicy) else policy
     if len(probe_episodes) != ens.size:
@@ -62,16 +70,18 @@ def deviation(
     r_max = max(len(r[0]) for r in rows)
     if r_max == 0:
         return [torch.zeros(0) for _ in rows]
-    obs = torch.zeros(ens.size, r_max, cfg.input_dim, device=dev)
+    if rows_per_call is None:
+        rows_per_call = ROWS_PER_CALL if cfg.vision is None else PIXEL_ROWS_PER_CALL
+    obs = torch.zeros(ens.size, r_max, cfg.input_dim)
     noise = torch.zeros(ens.size, r_max, cfg.horizon, cfg.action_dim, device=dev)
     for m, (o, _, _) in enumerate(rows):
         gen = torch.Generator(dev).manual_seed(seed)
-        obs[m, : len(o)] = o.to(dev)
+        obs[m, : len(o)] = o
         draw = torch.randn((len(o), *noise.shape[2:]), generator=gen, device=dev)
         noise[m, : len(o)] = draw * cfg.noise_scale
     decoded = torch.cat(
         [
-            ens.sample(obs[:, s : s + rows_per_call], noise[:, s : s + rows_per_call]).cpu()
+            ens.sample(obs[:, s : s + rows_per_call].to(dev), noise[:, s : s + rows_per_call]).cpu()
             for s in range(0, r_max, rows_per_call)
         ],
         dim=1,
