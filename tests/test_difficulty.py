@@ -146,6 +146,7 @@ def test_perception_noise_reaches_the_evaluated_policy(monkeypatch):
 
     class _Ensemble:
         device = torch.device("cpu")
+        cfg = sim_cohort.policy_config(spec)
 
         def chunk_sampler(self):
             return None
