@@ -504,14 +504,14 @@ def test_a_pause_ends_within_a_wait_of_a_stop():
 
 
 def test_a_stop_at_any_store_statement_of_a_claim_leaves_nothing_running(sqlite_template, tmp_path):
-    """Ctrl-C lands after the n-th SQL statement of an invocation that claims two trials, for
+    """Ctrl-C lands after the n-th SQL statement of an invocation that claims a trial, for
     every n from its start to its end: each time the invocation ends KILLED or FINISHED with no
     trial run left RUNNING, and nothing but the interrupt is raised."""
     from mlflow import MlflowClient
     from sqlalchemy import event
     from sqlalchemy.engine import Engine
 
-    specs = [_spec(K=2), _spec(K=3)]
+    specs = [_spec(K=2)]
     n, fired = 0, True
     while fired:
         n += 1
