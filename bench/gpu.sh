@@ -17,8 +17,8 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | 
 nvidia-smi --query-gpu=timestamp,utilization.gpu,memory.used --format=csv,nounits -l 2 > "$R/gpu_util_gpu.log" 2>&1 &
 mon=$!
 stamp() { echo "== $(date +%T) $*"; }
-# CHECK_GRAPH=0 skips the check (about 2 minutes with the cold kernel compile) where it has
-# already passed on the same package versions.
+# CHECK_GRAPH=0 skips the check (about 2 minutes with a cold kernel compile); the check holds
+# for the package versions it ran on, so skip it only on those.
 if [[ ${CHECK_GRAPH:-1} == 1 ]]; then
     stamp check_graph
     $PY -m bench.check_graph

@@ -36,12 +36,16 @@ def region_conditions(region: int, n: int, d: int, seed: int) -> np.ndarray:
     return to_world(sample_region(region, n, d, np.random.default_rng(seed)))
 
 
+def with_pixels(obs: torch.Tensor, frames: torch.Tensor) -> torch.Tensor:
+    """obs (N, D) followed by frames (N, n_cam, S, S, 3) flattened as float32, raw 0..255: the
+    layout a pixel policy takes, in rollouts and in the datasets it learns from."""
+    return torch.cat([obs, frames.flatten(1).float()], 1)
+
+
 def with_frames(env: TabletopEnv, obs: torch.Tensor) -> torch.Tensor:
     """What the policy sees: obs (W, OBS_DIM), with the env's frames appended when it has
     cameras (W, OBS_DIM + n_cam * S * S * 3), see PolicyFn."""
-    if not env.cameras:
-        return obs
-    return torch.cat([obs, env.images().flatten(1).float()], 1)
+    return with_pixels(obs, env.images()) if env.cameras else obs
 
 
 def rollout_policy(

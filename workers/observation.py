@@ -9,6 +9,7 @@ import torch
 from policies import VisionSpec
 from sim.dataset import Demos
 from sim.env import OBS_LAYOUT, OBS_UNITS
+from sim.evaluate import with_pixels
 from workers.spec import ObservationSettings
 
 PROPRIOCEPTION = (
@@ -59,8 +60,7 @@ def episode_inputs(demos: Demos, obs: ObservationSettings) -> list[torch.Tensor]
     for i, (o, _) in enumerate(demos.episodes()):
         rows = torch.from_numpy(np.ascontiguousarray(o[:, dims]))
         if obs.pixels:
-            frames = torch.from_numpy(demos.images[i, : len(o)]).flatten(1).float()
-            rows = torch.cat([rows, frames], dim=1)
+            rows = with_pixels(rows, torch.from_numpy(demos.images[i, : len(o)]))
         out.append(rows)
     return out
 

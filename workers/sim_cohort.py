@@ -123,7 +123,8 @@ def _evaluate(
     )
     m, per = len(specs), 4 * n
     # Perception noise is drawn per evaluation episode, from the trial's id and the episode.
-    seeds = np.array([_seed(s.data_id, "eval-perception", j) for s in specs for j in range(per)])
+    ids = [s.data_id for s in specs]  # a content hash: once per trial, not once per episode
+    seeds = np.array([_seed(i, "eval-perception", j) for i in ids for j in range(per)])
     perception = _perception(specs, [per] * m)
     size = min(len(conds), max_worlds or len(conds))
     seen = specs[0].observation
@@ -224,7 +225,7 @@ def _dataset(
     demos_list: Sequence[Demos | None], horizon: int, seen: ObservationSettings
 ) -> ChunkDataset:
     pairs = [p for demos in demos_list if demos is not None for p in _episodes(demos, seen)]
-    obs, acts = zip(*pairs, strict=True)
+    obs, acts = [x for x, _ in pairs], [a for _, a in pairs]
     return ChunkDataset.from_episodes(obs, acts, horizon=horizon)
 
 
