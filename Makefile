@@ -39,9 +39,10 @@ smoke: $(STAMP)
 ui: $(STAMP)
 	$(BIN)/python -m orchestrator ui $(if $(EXPERIMENT),--experiment '$(EXPERIMENT)',)
 
-# On a CPU machine pass BASE=franka_stack_cpu (the default base is sized for a GPU).
+# On a CPU machine pass BASE=franka_stack_cpu (the default base is sized for a GPU); SET holds
+# spec fields fixed, e.g. SET="layout=spread sigma=0.3".
 search: $(STAMP)
-	$(BIN)/python -m orchestrator search --N $(N) --trials $(TRIALS) --task $(TASK) $(if $(BASE),--base $(BASE),)
+	$(BIN)/python -m orchestrator search --N $(N) --trials $(TRIALS) --task $(TASK) $(if $(BASE),--base $(BASE),) $(foreach s,$(SET),--set $(s))
 
 optuna-ui: $(STAMP)
 	$(BIN)/python -m orchestrator optuna-ui

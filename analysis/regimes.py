@@ -27,6 +27,7 @@ import numpy as np
 
 from analysis.kstar import bootstrap_means, k_star_for_budget, seed_matrix
 from analysis.locality import LocalityFit, fit_locality, predicted_k_star
+from analysis.mechanisms import MECHANISM_FIELDS
 from core.regions import REGION_KEYS
 from core.stats import wilson_interval
 
@@ -44,6 +45,7 @@ REGIME_FIELDS = (
     "pretrain.epochs",
     "pretrain.tcp_offset",
     "pretrain.action_gain",
+    *MECHANISM_FIELDS,
 )
 """Record keys that name a regime, in the order a label lists them."""
 INERT_UNLESS = {

@@ -60,6 +60,17 @@ BASES: tuple[Base, ...] = (
         eval={"episodes_per_region": 16},
     ),
     _base(
+        "knn_positive_cpu",
+        "The positive control at CPU size (docs/mechanisms.md): condition-local retrieval "
+        "(knn, bandwidth 0.06 in unit coordinates) on demonstrations with an uncorrected 12 mm "
+        "grasp offset, accepted at the task's 2 cm and scored at 1 cm; Stage-1 anchors on the "
+        "covering `spread` layout, 32 evaluation episodes per region.",
+        **{**_STACK, "method": "anchor", "N": 24, "K": 2, "layout": "spread"},
+        policy={"kind": "knn", "bandwidth": 0.06},
+        difficulty={"grasp_offset": 0.012},
+        eval={"success_radius": 0.01, "episodes_per_region": 32},
+    ),
+    _base(
         "franka_debug",
         "The smallest sim trial that still runs every stage (smoke tests, not science).",
         **{**_STACK, "N": 20, "K": 2},

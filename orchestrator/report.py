@@ -19,6 +19,7 @@ import numpy as np
 
 from analysis.fit import fit_tradeoff, loglog_slope, slope_text, theory_slope
 from analysis.kstar import KStar, k_star_per_budget
+from analysis.mechanisms import MECHANISMS, mechanisms_in
 from analysis.plots import plot_kstar_vs_n, plot_regime_map, plot_success_vs_k
 from analysis.regimes import MIN_GAP, REGIME_FIELDS, RegimeCell, regime_cells, regime_label
 from core.methods import method
@@ -50,6 +51,15 @@ REGIME_NOTE = (
     "K*/N with its bootstrap interval; and the K* the regime's pilot locality fit predicts at "
     f"the cell's N_A. A verdict needs |gap| >= {MIN_GAP:.2f} and intervals that separate; the "
     "gate counts the cell's under-trained trials."
+)
+
+
+MECHANISM_NOTE = (
+    "Anchors can beat diverse sampling only where the error that decides success is comparable "
+    "to the tolerance (C1), the learner averages repeats but not neighbouring conditions (C2) "
+    "and its error grows slowly away from the data (C3). Each row below is one setting of the "
+    "mechanism fields, named by those it sets away from their defaults; what each stands for "
+    "in a real collection:"
 )
 
 
@@ -373,7 +383,11 @@ def _sections(
         table = _kstar_table(rows, keys) + ("\n\n" + slopes if slopes else "")
         parts.append("## K* per budget\n\n" + GATE_NOTE + "\n\n" + table)
     regime_rows, regime_text = regime_section(sweep, rs, folder)
-    if regime_rows:
+    used = mechanisms_in(rs, REGIME_DEFAULTS)
+    if regime_rows and used:
+        lines = "\n".join(f"- `{key}`: {MECHANISMS[key]}." for key in used)
+        parts.append(f"## Mechanisms\n\n{MECHANISM_NOTE}\n\n{lines}\n\n{regime_text}")
+    elif regime_rows:
         parts.append("## Regime map\n\n" + regime_text)
     return parts, rows, regime_rows
 

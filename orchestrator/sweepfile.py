@@ -9,11 +9,17 @@
       train.stage1_epochs: [100, 200]
     zip:                          # optional: a list of groups; keys in one group are zipped
       - {method: [diverse, aca], K: [0, 6]}
+    grids:                        # optional: a list of grids, each its own set, axes and zip
+      - {set: {policy.kind: knn}, axes: {K: [0, 2, 24]}}
+      - {set: {policy.kind: flow}, axes: {K: [0, 2]}}
     seeds: 3                      # optional: n (seeds 0..n-1) or a list; default [0]
 
 The rule is robomimic's: keys of one group are zipped, groups are crossed (axes in file order,
-then zip groups, then seeds innermost). Every problem is a BadInput naming the file, the key and
-the fix, raised before anything is written or any Ray work starts.
+then zip groups, then seeds innermost). With `grids`, each grid's groups are crossed with the
+top-level ones and its `set` added to the top-level `set`; the sweep is the union of the grids
+(a trial two grids share is listed once), so a sweep can hold grids of different shapes, e.g.
+a fine K grid for one policy and a coarse one for its controls. Every problem is a BadInput
+naming the file, the key and the fix, raised before anything is written or any Ray work starts.
 """
 
 from __future__ import annotations
@@ -35,7 +41,8 @@ from orchestrator.bases import BASE_NAMES, get_base
 from orchestrator.errors import BadInput
 from workers.spec import TrialSpec, flatten
 
-TOP_KEYS = ("name", "description", "base", "set", "axes", "zip", "seeds")
+TOP_KEYS = ("name", "description", "base", "set", "axes", "zip", "grids", "seeds")
+GRID_KEYS = ("set", "axes", "zip")
 MAX_TRIALS = 100_000
 """The most trials one sweep file may expand to: a bigger grid is counted and refused before a
 single spec is built (expanding 10^9 would take hours and grow without bound)."""
@@ -266,23 +273,29 @@ def read_yaml(path: Path, kind: YamlFile = SWEEP_FILE) -> tuple[str, dict[str, A
     return text, data
 
 
-def _groups(data: dict[str, Any], r: _Reader) -> list[tuple[tuple[str, ...], list[tuple]]]:
-    """[(keys, rows)]: one group per axis, one per zip entry; rows are value tuples."""
+def _groups(
+    data: dict[str, Any], r: _Reader, where: str = ""
+) -> list[tuple[tuple[str, ...], list[tuple]]]:
+    """[(keys, rows)]: one group per axis, one per zip entry; rows are value tuples. `where`
+    prefixes the sections named in errors (a grid's 'grids[1].')."""
     groups = []
-    for key, values in r.flat_mapping("axes", data.get("axes") or {}).items():
-        groups.append(((key,), [(v,) for v in r.axis_values("axes", key, values)]))
+    axes = f"{where}axes"
+    for key, values in r.flat_mapping(axes, data.get("axes") or {}).items():
+        groups.append(((key,), [(v,) for v in r.axis_values(axes, key, values)]))
     zips = data.get("zip") or []
     if not isinstance(zips, list):
         raise r.fail(
-            "zip", "expected a list of groups", "write '- {key: [..], other: [..]}' entries"
+            f"{where}zip",
+            "expected a list of groups",
+            "write '- {key: [..], other: [..]}' entries",
         )
     for i, group in enumerate(zips):
-        flat = r.flat_mapping(f"zip[{i}]", group)
-        cols = [r.axis_values(f"zip[{i}]", k, v) for k, v in flat.items()]
+        flat = r.flat_mapping(f"{where}zip[{i}]", group)
+        cols = [r.axis_values(f"{where}zip[{i}]", k, v) for k, v in flat.items()]
         if len({len(c) for c in cols}) > 1:
             lengths = ", ".join(f"{k}: {len(c)}" for k, c in zip(flat, cols, strict=True))
             raise r.fail(
-                f"zip[{i}]",
+                f"{where}zip[{i}]",
                 f"zipped lists differ in length ({lengths})",
                 "give every key of a zip group the same number of values",
             )
@@ -379,22 +392,50 @@ def load_sweep(path: str | Path) -> Sweep:
     if not isinstance(name, str) or not NAME.match(name):
         raise r.fail("name", f"{name!r} is not a plain name", "use letters, digits, '_', '-', '.'")
     base, base_fields, overrides = _resolve(data, r)
-    groups = _groups(data, r)
-    swept = [k for keys, _ in groups for k in keys]
-    for key in swept:
-        if key in overrides or swept.count(key) > 1:
-            raise r.fail(key, "is given more than once (in 'set', 'axes' or 'zip')", "keep one")
+    top = _groups(data, r)
     seeds = r.seeds(data.get("seeds"))
-    count = math.prod(len(rows) for _, rows in groups) * len(seeds)
-    if count > MAX_TRIALS:
-        raise r.fail(
-            ",".join(swept) or "seeds",
-            f"the grid expands to {count:,} trials, over the limit of {MAX_TRIALS:,}",
-            "split it into several sweep files or sweep fewer values",
-        )
-    trials = _expand(r, base_fields | overrides, groups, seeds)
+    trials: dict[str, Trial] = {}
+    all_groups: dict[tuple[str, ...], None] = {}
+    grids = _grids(data, r)
+    for where, grid in grids:
+        extra = r.flat_mapping(f"{where}set", grid.get("set") or {})
+        groups = top + _groups(grid, r, where)
+        swept = [k for keys, _ in groups for k in keys]
+        for key in [*swept, *extra]:
+            if key in overrides or (swept + list(extra)).count(key) > 1:
+                raise r.fail(
+                    key, "is given more than once (in 'set', 'axes', 'zip' or a grid)", "keep one"
+                )
+        count = math.prod(len(rows) for _, rows in groups) * len(seeds)
+        if count > MAX_TRIALS:
+            raise r.fail(
+                ",".join(swept) or "seeds",
+                f"the grid expands to {count:,} trials, over the limit of {MAX_TRIALS:,}",
+                "split it into several sweep files or sweep fewer values",
+            )
+        for t in _expand(r, base_fields | overrides | extra, groups, seeds):
+            trials.setdefault(t.spec.trial_id, t)
+        all_groups.update(dict.fromkeys(keys for keys, _ in groups))
+        # A key that grids set to different values is swept too: the report's rows tell it.
+        all_groups.update(dict.fromkeys((k,) for k in extra if len(grids) > 1))
     desc = str(data.get("description") or "")
-    return Sweep(name, path, base, desc, text, tuple(trials), tuple(keys for keys, _ in groups))
+    return Sweep(name, path, base, desc, text, tuple(trials.values()), tuple(all_groups))
+
+
+def _grids(data: dict[str, Any], r: _Reader) -> list[tuple[str, dict[str, Any]]]:
+    """[(error prefix, grid)]: the file's grids, or the file itself as its one grid."""
+    grids = data.get("grids")
+    if grids is None:
+        return [("", {})]
+    if not isinstance(grids, list) or not grids:
+        raise r.fail("grids", "expected a non-empty list of grids", "write '- {set: .., axes: ..}'")
+    out = []
+    for i, grid in enumerate(grids):
+        if not isinstance(grid, dict) or set(grid) - set(GRID_KEYS):
+            extra = sorted(set(grid) - set(GRID_KEYS)) if isinstance(grid, dict) else grid
+            raise r.fail(f"grids[{i}]", f"unknown entries {extra}", f"use {', '.join(GRID_KEYS)}")
+        out.append((f"grids[{i}].", grid))
+    return out
 
 
 def expand(path: str | Path) -> list[TrialSpec]:

@@ -8,6 +8,8 @@ On-disk format (`Demos.save`, numpy .npz, readable without this project):
     placed      (M, d) float64   where the object was really put (nominal plus reset jitter)
     success     (M,) bool
     attempts    (M,) int64       collections it took (failed demos are recollected)
+    final       (M, 3) float64   the object's centre at the episode's end (m; absent in files
+                                 written before it was recorded)
     meta        0-d str          JSON: task, backend, control_hz, embodiment, obs_layout, and
                                  with frames cameras and image_size
     images_00000, images_00001, ...
@@ -28,8 +30,9 @@ import numpy as np
 import torch
 
 from core.workspace import check_conditions, extent
+from sim.difficulty import PRACTICE_RADIUS, RESET_YAW_PER_M
 from sim.env import OBS_DIM, OBS_LAYOUT, ControlStep, TabletopEnv
-from sim.expert import NOISE, PLAIN, ScriptedExpert
+from sim.expert import NOISE, PLAIN, ScriptedExpert, demonstrators
 
 
 @dataclass(frozen=True)
@@ -47,6 +50,9 @@ class Demos:
     images: np.ndarray | None = None
     """(M, T, n_cam, S, S, 3) uint8 frames with the observations, zero after each episode's
     end; None when collected without cameras."""
+    final: np.ndarray | None = None
+    """(M, 3) the object's true centre (m) at each episode's end: how close to the target it came
+    (the observed one may carry perception noise); None in files that predate it."""
 
     def __len__(self) -> int:
         return len(self.lengths)
@@ -59,15 +65,19 @@ class Demos:
         idx = np.asarray(idx, dtype=np.int64)
         t = int(self.lengths[idx].max()) if len(idx) else 0
         images = None if self.images is None else self.images[idx, :t]
+        final = None if self.final is None else self.final[idx]
         return Demos(
             self.obs[idx, :t], self.actions[idx, :t], self.lengths[idx], self.conditions[idx],
             self.placed[idx], self.success[idx], self.attempts[idx], dict(self.meta), images,
+            final,
         )  # fmt: skip
 
     def save(self, path: str | Path) -> None:
         arrays = {k: getattr(self, k) for k in _ARRAYS}
         if self.images is not None:
             arrays |= {image_key(i): self.images[i, :n] for i, n in enumerate(self.lengths)}
+        if self.final is not None:
+            arrays["final"] = self.final
         np.savez_compressed(path, meta=np.array(json.dumps(self.meta)), **arrays)
 
     @classmethod
@@ -81,7 +91,8 @@ class Demos:
                 images = np.zeros(obs.shape[:2] + f[image_key(0)].shape[1:], np.uint8)
                 for i, n in enumerate(lengths):
                     images[i, :n] = f[image_key(i)]
-            return cls(*arrays, meta=meta, images=images)
+            final = f["final"] if "final" in f else None
+            return cls(*arrays, meta=meta, images=images, final=final)
 
 
 _ARRAYS = ("obs", "actions", "lengths", "conditions", "placed", "success", "attempts")
@@ -98,16 +109,44 @@ def _seed(*parts) -> int:
     return int.from_bytes(hashlib.sha256(repr(parts).encode()).digest()[:8], "little") >> 1
 
 
-def jitter(conditions: np.ndarray, sigma: np.ndarray, seeds: np.ndarray) -> np.ndarray:
-    """Re-placement is never exact: nominal conditions (M, d) plus the expert's reset jitter
-    (sigma and seed per row), kept in P."""
+def jitter(
+    conditions: np.ndarray, sigma: np.ndarray, seeds: np.ndarray, std: np.ndarray | None = None
+) -> np.ndarray:
+    """Re-placement is never exact: nominal conditions (M, d) plus the reset jitter (seed per
+    row), kept in P: the expert's own (NOISE.reset_xy sigma) where `std` (M,) is NaN or absent,
+    else xy std `std` (m) and yaw RESET_YAW_PER_M times it (sim.difficulty)."""
     d = conditions.shape[1]
-    scale = np.array([NOISE.reset_xy, NOISE.reset_xy, NOISE.reset_yaw][:d])
+    sigma = np.asarray(sigma, dtype=np.float64)
+    own = np.ones(len(conditions), bool) if std is None else np.isnan(std)
+    scale = np.where(
+        own[:, None],
+        np.array([NOISE.reset_xy, NOISE.reset_xy, NOISE.reset_yaw][:d]),
+        np.array([1.0, 1.0, RESET_YAW_PER_M][:d]),
+    )
+    factor = sigma if std is None else np.where(own, sigma, std)
     noise = np.stack([np.random.default_rng(int(s)).standard_normal(d) for s in seeds]).reshape(
         -1, d
     )
     lo, hi = extent(d)
-    return np.clip(conditions + noise * scale * np.asarray(sigma)[:, None], lo, hi)
+    return np.clip(conditions + noise * scale * factor[:, None], lo, hi)
+
+
+def practice_counts(nominal: np.ndarray, seeds: np.ndarray, operators: np.ndarray) -> np.ndarray:
+    """(M,) r: how many earlier demonstrations (lower index) of the same seed, by the same
+    operator, were at this nominal condition (within PRACTICE_RADIUS in xy, and its yaw
+    counterpart for d = 3)."""
+    d = nominal.shape[1]
+    tol = np.array([PRACTICE_RADIUS, PRACTICE_RADIUS, RESET_YAW_PER_M * PRACTICE_RADIUS][:d])
+    r = np.zeros(len(nominal), np.int64)
+    for s in np.unique(seeds):
+        rows = np.nonzero(seeds == s)[0]
+        p, who = nominal[rows] / tol, operators[rows]
+        near = (np.linalg.norm(p[:, None, :2] - p[None, :, :2], axis=-1) <= 1.0) & (
+            np.abs(p[:, None, 2:] - p[None, :, 2:]) <= 1.0
+        ).all(-1)
+        same = near & (who[:, None] == who[None, :])
+        r[rows] = np.tril(same, k=-1).sum(axis=1)
+    return r
 
 
 def rollout_expert(
@@ -122,7 +161,8 @@ def rollout_expert(
     perceives: bool = False,
 ):
     """One batched expert episode per world; returns (obs (W,T,D), actions (W,T,7), lengths,
-    success, images (W, T, n_cam, S, S, 3) uint8 recorded with obs, or None without cameras).
+    success, images (W, T, n_cam, S, S, 3) uint8 recorded with obs, or None without cameras,
+    final (W, 3) the object's centre after its episode's last recorded step).
     graph: capture the control step on CUDA (ControlStep; None: core.graphs.CONTROL_GRAPH);
     difficulty (one or (W,)) and the perception noise (one or (W,) each): see sim.expert and
     TabletopEnv.reset, every draw from the world's seed."""
@@ -141,6 +181,7 @@ def rollout_expert(
         else None
     )
     o = env.observe()
+    end = env.object_pos.clone()
     step = ControlStep(env, expert.act, graph)
     for t in range(steps):
         live = ~done
@@ -151,6 +192,7 @@ def rollout_expert(
         lengths += live.long()
         a, r = step()
         acts[:, t] = torch.where(live[:, None], a, 0.0)
+        end = torch.where(live[:, None], env.object_pos, end)
         o, done = r.obs, done | r.done
         if env.finished(done, t):
             break
@@ -159,6 +201,7 @@ def rollout_expert(
     return (
         obs[:, :t].cpu().numpy(), acts[:, :t].cpu().numpy(), lengths.cpu().numpy(),
         r.success.cpu().numpy(), None if frames is None else frames[:, :t].cpu().numpy(),
+        end.cpu().numpy().astype(np.float64),
     )  # fmt: skip
 
 
@@ -178,6 +221,7 @@ def collect(
     perceives: bool = False,
     cameras: tuple[str, ...] = (),
     image_size: int = 64,
+    success_radius: float | None = None,
 ) -> Demos:
     """Runs all M expert episodes in one batched simulation (or batches of `max_worlds`).
 
@@ -187,7 +231,11 @@ def collect(
     recollected, each attempt with a fresh placement and expert noise, up to `max_attempts` in
     all. embodiment: TabletopEnv's tcp_offset and action_gain (default: the target robot);
     perceives: the expert reads the object position as observed (sim.expert). cameras,
-    image_size: record these cameras' frames with the observations (Demos.images; TabletopEnv)."""
+    image_size: record these cameras' frames with the observations (Demos.images; TabletopEnv).
+    success_radius: the tolerance (m) a demonstration is accepted at (None: the task's own).
+    The difficulty's reset jitter sets the re-placement and its practice shrinks the noise of a
+    demonstration by the earlier ones of its seed at its condition (sim.difficulty), counted
+    with the operator of each episode's first attempt."""
     nominal = check_conditions(conditions)
     m = len(nominal)
     sigma = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (m,))
@@ -205,7 +253,7 @@ def collect(
     size = min(m, max_worlds or m)
     env = TabletopEnv(
         task, size, device=device, backend=backend, cameras=cameras, image_size=image_size,
-        **(embodiment or {}),
+        success_radius=success_radius, **(embodiment or {}),
     )  # fmt: skip
     obs = np.zeros((m, env.max_steps, OBS_DIM), np.float32)
     images = (
@@ -213,22 +261,27 @@ def collect(
     )
     acts = np.zeros((m, env.max_steps, 7), np.float32)
     lengths, success = np.zeros(m, np.int64), np.zeros(m, bool)
+    final = np.zeros((m, 3))
     placed, attempts = nominal.copy(), np.zeros(m, np.int64)
     todo, streams = np.arange(m), np.zeros(m, np.int64)
+    reset_std = np.array([np.nan if d.reset_jitter is None else d.reset_jitter for d in difficulty])
+    reset_sigma = sigma  # the re-placement is not the operator's: practice leaves it as it is
     for attempt in range(max_attempts):
         streams[todo] = [_seed(task, int(seed[j]), int(index[j]), attempt) for j in todo]
-        placed[todo] = jitter(nominal[todo], sigma[todo], streams[todo])
+        placed[todo] = jitter(nominal[todo], reset_sigma[todo], streams[todo], reset_std[todo])
+        if attempt == 0 and any(d.practice for d in difficulty):
+            sigma, difficulty = _practised(nominal, seed, streams, sigma, difficulty)
         for start in range(0, len(todo), size):
             ids = todo[start : start + size]
             k = len(ids)
             # A short last batch repeats its last episode to fill the env's worlds.
             rows = np.concatenate([ids, np.repeat(ids[-1:], size - k)])
-            o, a, n, ok, frames = rollout_expert(
+            o, a, n, ok, frames, end = rollout_expert(
                 env, placed[rows], sigma[rows], streams[rows], difficulty=[difficulty[i] for i in rows],
                 obs_noise=noise[rows, 0], obs_jitter=noise[rows, 1], perceives=perceives,
             )  # fmt: skip
             obs[ids, : o.shape[1]], acts[ids, : a.shape[1]] = o[:k], a[:k]
-            lengths[ids], success[ids] = n[:k], ok[:k]
+            lengths[ids], success[ids], final[ids] = n[:k], ok[:k], end[:k]
             if images is not None:
                 # A recollected episode may be shorter than its failed attempt: clear the tail.
                 images[ids] = 0
@@ -244,4 +297,15 @@ def collect(
     if images is not None:
         meta |= {"cameras": list(env.cameras), "image_size": env.image_size}
         images = images[:, :t]
-    return Demos(obs[:, :t], acts[:, :t], lengths, nominal, placed, success, attempts, meta, images)
+    return Demos(
+        obs[:, :t], acts[:, :t], lengths, nominal, placed, success, attempts, meta, images, final
+    )
+
+
+def _practised(nominal, seed, streams, sigma, difficulty):
+    """Every episode's sigma (M,) and Difficulty list after its practice (sim.difficulty): the
+    operator of its first attempt's stream has demonstrated its condition r times before."""
+    who = demonstrators(difficulty, streams).operator
+    r = practice_counts(nominal, seed, who)
+    factor = (1.0 + r) ** -np.array([d.practice for d in difficulty])
+    return sigma * factor, [d.practised(float(f)) for d, f in zip(difficulty, factor, strict=True)]

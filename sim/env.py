@@ -124,6 +124,7 @@ class TabletopEnv:
         action_gain: float = 1.0,
         cameras: tuple[str, ...] = (),
         image_size: int = 64,
+        success_radius: float | None = None,
     ):
         """sync_every: control steps between host reads of the device (see `finished`);
         None: SYNC_EVERY_CUDA on CUDA, 1 (every step) on the CPU, where a read costs nothing.
@@ -132,7 +133,8 @@ class TabletopEnv:
         position delta. The default (0, 1) is the target robot; a pretrained base's source
         robot differs. cameras, image_size: the MJCF cameras rendered after every reset and step
         at image_size x image_size pixels (sim.render.IMAGE_SIZES bounds it); none by default,
-        which renders nothing."""
+        which renders nothing. success_radius: the largest xy distance (m) of the object from the
+        target that the success test accepts (None: the task's own tolerance)."""
         self.task = get_task(task) if isinstance(task, str) else task
         if nworld < 1:
             raise ValueError(f"nworld: {nworld} must be >= 1")
@@ -140,7 +142,12 @@ class TabletopEnv:
             raise ValueError(f"sync_every: {sync_every} must be >= 1 (or None for the default)")
         if not 0.2 < action_gain <= 5:
             raise ValueError(f"action_gain: {action_gain} must be in (0.2, 5]")
+        if success_radius is not None and not (
+            math.isfinite(success_radius) and success_radius > 0
+        ):
+            raise ValueError(f"success_radius: {success_radius} must be a finite number > 0 (m)")
         self.nworld, self.control_hz, self.action_gain = nworld, control_hz, action_gain
+        self.success_radius = self.task.success_radius if success_radius is None else success_radius
         self.mjm = make_model(self.task)
         substeps = round(1.0 / (control_hz * TIMESTEP))
         # Checked before the physics is built, which costs seconds on Warp.
@@ -414,7 +421,7 @@ class TabletopEnv:
         """(W,) bool: the task's physical success test on the current state."""
         t = self.task
         obj = self.object_pos
-        near = (obj[:, :2] - self.target_pos[:2]).norm(dim=-1) < t.success_radius
+        near = (obj[:, :2] - self.target_pos[:2]).norm(dim=-1) < self.success_radius
         still = self.object_speed < REST_SPEED
         if t.kind == "push":
             return near & still

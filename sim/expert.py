@@ -25,7 +25,11 @@ human teleoperators', each draw per demonstration and independent of its conditi
 - operators: `operators` styles (a speed and a constant hover bias of scale operator_noise),
   the same team in every trial, one operator drawn per demonstration;
 - pauses: with probability `pause_prob` the demonstration holds still for 5-20 steps at the
-  start of its transit, the phase's timeout extended by as much.
+  start of its transit, the phase's timeout extended by as much;
+- success-critical offsets: xy offsets of std `grasp_offset` on the grasp point and
+  `place_offset` on the place point (or, for push, the goal it pushes to), added to the sigma
+  noise of those waypoints and, like it, never corrected.
+The Difficulty record itself is sim.difficulty's.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from sim.difficulty import PLAIN, Difficulty
 from sim.env import TabletopEnv
 from sim.rotations import log_map, rot_z
 
@@ -74,42 +79,6 @@ class NoiseScales:
 NOISE = NoiseScales()
 
 
-@dataclass(frozen=True)
-class Difficulty:
-    """The expert's sources of difficulty beyond sigma (see the module docstring)."""
-
-    modes: int = 1
-    mode_prob: float = 0.5
-    mode_separation: float = 0.06
-    operator_noise: float = 0.0
-    operators: int = 1
-    pause_prob: float = 0.0
-
-    def __post_init__(self) -> None:
-        if self.modes < 1 or self.operators < 1:
-            raise ValueError(f"modes/operators: {self.modes}/{self.operators} must be >= 1")
-        for name in ("mode_prob", "pause_prob"):
-            if not 0 <= getattr(self, name) <= 1:
-                raise ValueError(f"{name}: {getattr(self, name)} must be in [0, 1]")
-        for name in ("mode_separation", "operator_noise"):
-            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
-                raise ValueError(f"{name}: {getattr(self, name)} must be a finite number >= 0 (m)")
-
-    def route_offsets(self) -> np.ndarray:
-        """(modes,) the strategies' sideways bows (m): symmetric about the straight route."""
-        if self.modes == 1:
-            return np.zeros(1)
-        return self.mode_separation * np.linspace(-1.0, 1.0, self.modes)
-
-    def mode_probs(self) -> np.ndarray:
-        """(modes,) the first strategy keeps 1 - mode_prob, the others share mode_prob."""
-        if self.modes == 1:
-            return np.ones(1)
-        rest = np.full(self.modes - 1, self.mode_prob / (self.modes - 1))
-        return np.concatenate([[1.0 - self.mode_prob], rest])
-
-
-PLAIN = Difficulty()
 OPERATOR_SEED = 20_261_218
 """The team of operators is the same in every trial: styles come from this seed alone."""
 STUDENT_DOF = 3
@@ -138,6 +107,12 @@ class Demonstrator:
     """(W,) the operator's speed factor."""
     pause: np.ndarray
     """(W,) steps held still at the start of the transit (0: none)."""
+    grasp: np.ndarray
+    """(W, 2) uncorrected offset (m) of the grasp point."""
+    place: np.ndarray
+    """(W, 2) uncorrected offset (m) of the place point."""
+    operator: np.ndarray
+    """(W,) which operator of the team demonstrates."""
 
 
 def _operator_styles(n: int, scale: float) -> tuple[np.ndarray, np.ndarray]:
@@ -158,7 +133,20 @@ def demonstrators(difficulty, seeds: np.ndarray) -> Demonstrator:
     diffs = [difficulty] * w if isinstance(difficulty, Difficulty) else list(difficulty)
     if len(diffs) != w:
         raise ValueError(f"difficulty: {len(diffs)} given for {w} world(s)")
-    out = {k: [] for k in ("route", "hover", "place_hover", "cruise", "speed", "pause")}
+    out = {
+        k: []
+        for k in (
+            "route",
+            "hover",
+            "place_hover",
+            "cruise",
+            "speed",
+            "pause",
+            "grasp",
+            "place",
+            "operator",
+        )
+    }
     # One team per distinct difficulty, not one per world: a batch shares a handful.
     teams = {
         key: _operator_styles(*key) for key in {(d.operators, d.operator_noise) for d in diffs}
@@ -178,6 +166,11 @@ def demonstrators(difficulty, seeds: np.ndarray) -> Demonstrator:
         out["cruise"].append(max(t[5], -0.03))
         out["speed"].append(speeds[who])
         out["pause"].append(steps if pause else 0)
+        # Drawn last, so the draws above are those of a difficulty without offsets.
+        off = rng.standard_normal(4)
+        out["grasp"].append(off[:2] * diff.grasp_offset)
+        out["place"].append(off[2:] * diff.place_offset)
+        out["operator"].append(who)
     return Demonstrator(**{k: np.asarray(v, dtype=np.float64) for k, v in out.items()})
 
 
@@ -236,11 +229,12 @@ class ScriptedExpert:
             [np.random.default_rng(int(s)).standard_normal(7 + 6 * env.max_steps) for s in seeds]
         )
         z = torch.as_tensor(draws * sigma[:, None], dtype=torch.float32, device=dev)
-        self.grasp_off = torch.cat([z[:, 0:2] * NOISE.grasp_xy, z[:, 2:3] * NOISE.grasp_z], 1)
-        self.approach_dz = z[:, 3] * NOISE.approach_z
-        self.place_off = z[:, 4:6] * NOISE.place_xy
         demo = demonstrators(difficulty, seeds)
         f64 = {"device": dev, "dtype": torch.float32}
+        grasp_xy = z[:, 0:2] * NOISE.grasp_xy + torch.as_tensor(demo.grasp, **f64)
+        self.grasp_off = torch.cat([grasp_xy, z[:, 2:3] * NOISE.grasp_z], 1)
+        self.approach_dz = z[:, 3] * NOISE.approach_z
+        self.place_off = z[:, 4:6] * NOISE.place_xy + torch.as_tensor(demo.place, **f64)
         self.speed = torch.exp(z[:, 6] * NOISE.log_speed) * torch.as_tensor(demo.speed, **f64)
         self.route = torch.as_tensor(demo.route, **f64)
         self.hover = torch.as_tensor(demo.hover, **f64)

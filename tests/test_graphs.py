@@ -84,7 +84,7 @@ def test_the_graphed_rollouts_and_training_read_nothing_back_to_the_host(replaye
     w = 4
     conditions = to_world(np.random.default_rng(0).random((w, 2)))
     env = TabletopEnv(task, w, sync_every=8)
-    obs, actions, lengths, _, _ = rollout_expert(env, conditions, np.full(w, 0.5), np.arange(w))
+    obs, actions, lengths, *_ = rollout_expert(env, conditions, np.full(w, 0.5), np.arange(w))
     cfg = PolicyConfig(obs_dim=OBS_DIM, hidden=32, depth=2, flow_steps=2)
     windows = ChunkDataset.from_episodes(
         [o[:n] for o, n in zip(obs, lengths, strict=True)],

@@ -64,7 +64,9 @@ def base_conditions(spec: TrialSpec) -> np.ndarray:
 
 def _train_config(spec: TrialSpec, windows: int) -> TrainConfig:
     """Stage 1's TrainConfig, sized by `windows` with pretrain.epochs as its length."""
-    train_settings = spec.train.model_copy(update={"stage1_epochs": spec.pretrain.epochs})
+    train_settings = spec.train.model_copy(
+        update={"stage1_epochs": spec.pretrain.epochs, "stage1_steps": None}
+    )
     return _stage_config(spec.model_copy(update={"train": train_settings}), 1, windows)
 
 

@@ -38,10 +38,12 @@ from policies import (
     top_k,
     train_ensemble,
 )
+from policies.knn import RetrievalPolicy
 from sim.dataset import Demos, collect
+from sim.difficulty import Difficulty
 from sim.env import ACTION_UNITS, OBS_DIM, ROTATION_ACTIONS, TabletopEnv
 from sim.evaluate import region_conditions, rollout_policy
-from sim.expert import Difficulty
+from sim.tasks import get_task
 from workers.allocate import Allocation, allocate
 from workers.observation import (
     cameras,
@@ -51,6 +53,7 @@ from workers.observation import (
     state_units,
     vision_spec,
 )
+from workers.retrieval import fit_retrieval
 from workers.spec import (
     ObservationSettings,
     TrialResult,
@@ -85,14 +88,15 @@ def policy_config(spec: TrialSpec) -> PolicyConfig:
 
 def _stage_config(spec: TrialSpec, stage: int, windows: int) -> TrainConfig:
     """The TrainConfig of one trial's stage 1 or 2 (STAGE1 or STAGE2 with the spec's settings),
-    its length sized by its `windows`."""
+    its length sized by its `windows`, or a fixed number of steps whatever the data where the
+    spec sets one (the paper's recipe)."""
     t = spec.train
-    base, epochs, lr = (
-        (STAGE1, t.stage1_epochs, t.stage1_lr)
+    base, epochs, fixed, lr = (
+        (STAGE1, t.stage1_epochs, t.stage1_steps, t.stage1_lr)
         if stage == 1
-        else (STAGE2, t.stage2_epochs, t.stage2_lr)
+        else (STAGE2, t.stage2_epochs, t.stage2_steps, t.stage2_lr)
     )
-    steps = steps_for_epochs(epochs, windows, t.batch_size, t.min_steps)
+    steps = fixed or steps_for_epochs(epochs, windows, t.batch_size, t.min_steps)
     warmup = t.warmup_steps if stage == 1 else base.warmup_steps
     return replace(
         base, steps=steps, lr=lr, warmup_steps=min(warmup, steps), batch_size=t.batch_size,
@@ -128,7 +132,10 @@ def _evaluate(
     perception = _perception(specs, [per] * m)
     size = min(len(conds), max_worlds or len(conds))
     seen = specs[0].observation
-    env = TabletopEnv(specs[0].task, size, device=device, **cameras(seen))
+    env = TabletopEnv(
+        specs[0].task, size, device=device, success_radius=specs[0].eval.success_radius,
+        **cameras(seen),
+    )  # fmt: skip
     cfg = ensemble.cfg
     columns = input_columns(seen, OBS_DIM, cfg.vision.pixels if cfg.vision else 0).to(env.device)
     success = np.zeros(len(conds), bool)
@@ -176,7 +183,8 @@ def _gate(metrics: dict[str, float], expert: float, tolerance: float) -> dict[st
 
 
 def expert_difficulty(spec: TrialSpec) -> Difficulty:
-    """The spec's difficulty as the expert takes it (the perception fields go to the env)."""
+    """The spec's difficulty as the expert and the collection take it (the perception fields go
+    to the env)."""
     return Difficulty(**spec.difficulty.model_dump(exclude={"obs_noise", "obs_jitter"}))
 
 
@@ -193,7 +201,8 @@ def _collect(
 ) -> list[Demos | None]:
     """One batched collection of every trial's conditions; returns one Demos per trial, with
     the camera frames a pixel policy needs unless `frames` is false. options: more of
-    sim.dataset.collect's (max_attempts, perceives)."""
+    sim.dataset.collect's (max_attempts, perceives, success_radius: by default the specs'
+    acceptance tolerance)."""
     counts = [len(c) for c in conditions_unit]
     if not sum(counts):
         return [None] * len(specs)
@@ -203,6 +212,7 @@ def _collect(
     difficulty = [
         expert_difficulty(s) for s, n in zip(specs, counts, strict=True) for _ in range(n)
     ]
+    options.setdefault("success_radius", specs[0].eval.accept_radius)
     demos = collect(
         specs[0].task, conds, sigma, seeds, device=device, max_worlds=max_worlds,
         difficulty=difficulty, **_perception(specs, counts),
@@ -241,7 +251,7 @@ class Trial:
     spec: TrialSpec
     alloc: Allocation
     anchor_demos: Demos | None = None
-    policy: FlowPolicy | None = None
+    policy: FlowPolicy | RetrievalPolicy | None = None
     """The Stage-1 policy, then the final one."""
     probes: Demos | None = None
     picked: np.ndarray | None = None
@@ -249,6 +259,8 @@ class Trial:
     boundary_demos: Demos | None = None
     locality: dict[str, float] = field(default_factory=dict)
     """Teacher-forced error against distance to the training conditions (`locality`)."""
+    fitted: dict[str, float] = field(default_factory=dict)
+    """What the policy's fit chose (knn: the bandwidth it uses), logged with the metrics."""
     curves: dict[str, list[float]] = field(default_factory=dict)
     artifacts: dict[str, np.ndarray] = field(default_factory=dict)
 
@@ -280,7 +292,23 @@ def collect_stage1(trials: Sequence[Trial], device: str, max_worlds: int | None)
 
 
 def train_stage1(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -> None:
-    """Every trial's Stage-1 policy on its anchor demonstrations, as one ensemble: from scratch,
+    """Every trial's Stage-1 policy on its anchor demonstrations, by its policy kind (one kind
+    per cohort: the kind is part of the cohort key)."""
+    if trials[0].spec.policy.kind == "knn":
+        fit_retrieval_stage1(trials, cfg)
+    else:
+        train_flow_stage1(trials, cfg, device)
+
+
+def fit_retrieval_stage1(trials: Sequence[Trial], cfg: PolicyConfig) -> None:
+    """Every trial's retrieval policy over its own anchor demonstrations (nothing trains)."""
+    for t in trials:
+        t.policy, b = fit_retrieval(t.spec, cfg, _episodes(t.anchor_demos, t.spec.observation))
+        t.fitted["knn_bandwidth"] = b
+
+
+def train_flow_stage1(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -> None:
+    """Every trial's flow-matching policy on its anchor demonstrations, as one ensemble: from scratch,
     or, when the spec has a pretrained base (workers.pretrain), every weight fine-tuned from it,
     its normalisers kept. pretrain is part of the cohort key: all of a cohort's trials or none
     have a base, though trials of other noise or difficulty have other bases."""
@@ -320,9 +348,10 @@ def collect_probes(trials: Sequence[Trial], device: str, max_worlds: int | None)
 def mine_boundary(trials: Sequence[Trial]) -> None:
     """Teacher-forced e(p) of every probe under the trial's Stage-1 policy, then its k mined
     boundary probes and the expansion conditions drawn around them."""
-    ens = Ensemble.stack([t.policy for t in trials])
+    ens = _stack([t.policy for t in trials])
     eps = [_episodes(t.probes, t.spec.observation) for t in trials]
-    for t, e in zip(trials, deviation(ens, eps, seed=0), strict=True):
+    found = ens.deviation(eps) if isinstance(ens, RetrievalPolicy) else deviation(ens, eps, seed=0)
+    for t, e in zip(trials, found, strict=True):
         s, e = t.spec, e.cpu().numpy()
         t.picked = _mine(s, e)
         centres = t.alloc.probe_conditions[t.picked]
@@ -368,7 +397,16 @@ def _stage2_demos(t: Trial) -> list[Demos | None]:
 
 def train_stage2(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -> None:
     """Stage 2 on the mined probes and their expansion demos (and the anchors', `_stage2_demos`):
-    LoRA residuals on the frozen Stage-1 policies, or full fine-tunes, one ensemble per kind."""
+    LoRA residuals on the frozen Stage-1 policies, or full fine-tunes, one ensemble per kind. A
+    retrieval policy's memory becomes the anchor, mined and expansion demonstrations (replay or
+    not: a memory without the anchors would forget them)."""
+    if trials[0].spec.policy.kind == "knn":
+        for t in trials:
+            demos = [t.anchor_demos, t.probes.subset(t.picked), t.boundary_demos]
+            episodes = [p for d in demos if d is not None for p in _episodes(d, t.spec.observation)]
+            t.policy, b = fit_retrieval(t.spec, cfg, episodes)
+            t.fitted["knn_bandwidth_stage2"] = b
+        return
     seen = trials[0].spec.observation
     adapted = seen.pixels and seen.stage2_encoder == "adapted"
     for stage2, trainable in (("lora", "lora+encoder" if adapted else "lora"), ("full", "all")):
@@ -403,7 +441,7 @@ def evaluate_trials(
         by_lora.setdefault(t.policy.lora, []).append(i)
     for j, idx in enumerate(by_lora.values()):
         group = [trials[i] for i in idx]
-        ens = policies[j] if policies else Ensemble.stack([t.policy for t in group])
+        ens = policies[j] if policies else _stack([t.policy for t in group])
         found = _evaluate(
             [t.spec for t in group], ens, [t.training_conditions for t in group], n, device,
             max_worlds,
@@ -411,6 +449,13 @@ def evaluate_trials(
         for i, t, metrics in zip(idx, group, found, strict=True):
             out[i] = {**metrics, **_gate(metrics, experts[i], t.spec.eval.gate_tolerance)}
     return out
+
+
+def _stack(policies: Sequence[FlowPolicy | RetrievalPolicy]) -> Ensemble | RetrievalPolicy:
+    """One batched policy of the trials' policies (of one kind: a cohort holds one)."""
+    if isinstance(policies[0], RetrievalPolicy):
+        return RetrievalPolicy.stack(policies)
+    return Ensemble.stack(policies)
 
 
 def _perceived(spec: TrialSpec) -> bool:
@@ -421,17 +466,19 @@ def expert_reference(
     trials: Sequence[Trial], n: int, device: str, max_worlds: int | None
 ) -> list[float]:
     """The expert's success per attempt on each trial's training conditions, the credibility
-    gate's reference. Without perception noise, that of the anchor demonstrations. With it, the
+    gate's reference, at the tolerance episodes are scored at. Without perception noise, that of
+    the anchor demonstrations (`_scored_rate`). With it, the
     privileged expert would set a bar no policy that sees the noise can reach, so it is the
     first-attempt success of an expert that reads the object as observed, over the n episodes
     that S_train cycles through, each with its own perception noise."""
-    out = [_success_rate(t.anchor_demos.attempts) for t in trials]
+    out = [_scored_rate(t.anchor_demos, t.spec) for t in trials]
     seen = [i for i, t in enumerate(trials) if _perceived(t.spec)]
     if seen:
         conds = [trials[i].training_conditions for i in seen]
         found = _collect(
             [trials[i].spec for i in seen], [c[np.arange(n) % len(c)] for c in conds],
             "expert-reference", device, max_worlds, frames=False, max_attempts=1, perceives=True,
+            success_radius=trials[seen[0]].spec.eval.success_radius,
         )  # fmt: skip
         for i, demos in zip(seen, found, strict=True):
             out[i] = float(demos.success.mean())
@@ -447,6 +494,18 @@ def episodes_per_region(spec: TrialSpec, device: str) -> int:
 def _success_rate(attempts: np.ndarray) -> float:
     """The expert's success per attempt: demonstrations over the collections they took."""
     return float(len(attempts) / attempts.sum())
+
+
+def _scored_rate(demos: Demos, spec: TrialSpec) -> float:
+    """The expert's success per attempt at the scoring tolerance (eval.success_radius): the
+    accepted demonstrations whose object ended that close to the target, over the collections
+    they took. A scoring tolerance wider than the acceptance one counts a rejected attempt as a
+    failure even where it would have scored, so it is a lower bound there."""
+    if spec.eval.success_radius is None:
+        return _success_rate(demos.attempts)
+    target = np.asarray(get_task(spec.task).target)
+    near = np.linalg.norm(demos.final[:, :2] - target, axis=1) < spec.eval.success_radius
+    return float((near & demos.success).sum() / demos.attempts.sum())
 
 
 def _demo_stats(t: Trial) -> dict[str, float]:
@@ -501,7 +560,7 @@ def _run_group(specs: list[TrialSpec], device: str, naive: bool) -> list[TrialRe
     return [
         TrialResult(
             spec=t.spec,
-            metrics={**m, **_demo_stats(t), **t.locality},
+            metrics={**m, **_demo_stats(t), **t.locality, **t.fitted},
             device=device,
             episodes_per_region=n,
             curves=t.curves,

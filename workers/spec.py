@@ -9,23 +9,31 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from core.layouts import LAYOUTS
 from core.methods import METHODS, Method, MethodName, method
 from policies.config import STAGE1, STAGE2, LoraSpec, MatmulPrecision, PolicyConfig
+from policies.kinds import PolicyKindName, policy_kind
+from sim.difficulty import PLAIN
 from sim.tasks import TASK_NAMES
 
 LATER_FIELDS = (
-    ("train", "matmul"), ("difficulty", None), ("pretrain", None), ("observation", None),
+    ("train", "matmul"), ("train", "stage1_steps"), ("train", "stage2_steps"),
+    ("eval", "success_radius"), ("eval", "accept_radius"),
+    ("difficulty", "grasp_offset"), ("difficulty", "place_offset"),
+    ("difficulty", "reset_jitter"), ("difficulty", "practice"),
+    ("difficulty", None), ("pretrain", None), ("observation", None), ("policy", None),
 )  # fmt: skip
 """(settings group, field) of the fields added after trial ids were first issued; field None:
-the whole group."""
+the whole group. Single fields are dropped first, so a group that was set before one of its
+fields was added keeps its id."""
 
 
 class _Frozen(BaseModel):
@@ -49,7 +57,13 @@ class TrainSettings(_Frozen):
     warmup_steps: int = Field(
         STAGE1.warmup_steps, ge=0, description="Stage-1 linear warm-up steps (Stage 2 has none)"
     )
+    stage1_steps: int | None = Field(
+        None, ge=1, description="Stage-1 length in optimizer steps, whatever N (None: epochs)"
+    )
     stage2_epochs: float = Field(100, gt=0, description="Stage-2 length, in epochs of its data")
+    stage2_steps: int | None = Field(
+        None, ge=1, description="Stage-2 length in optimizer steps, whatever N (None: epochs)"
+    )
     stage2_lr: float = Field(STAGE2.lr, gt=0, description="Stage-2 peak learning rate")
     stage2_replay: bool = Field(
         True,
@@ -102,6 +116,18 @@ class EvalSettings(_Frozen):
         le=1,
         description="credibility gate: training-condition success may trail the expert's by this",
     )
+    success_radius: float | None = Field(
+        None,
+        gt=0,
+        le=0.2,
+        description="xy tolerance (m) an episode is scored at (None: the task's own)",
+    )
+    accept_radius: float | None = Field(
+        None,
+        gt=0,
+        le=0.2,
+        description="xy tolerance (m) a demonstration is accepted at (None: the task's own)",
+    )
 
 
 class DifficultySettings(_Frozen):
@@ -112,22 +138,61 @@ class DifficultySettings(_Frozen):
     """
 
     modes: int = Field(
-        1, ge=1, le=4, description="strategies the expert picks among, once per demonstration"
+        PLAIN.modes,
+        ge=1,
+        le=4,
+        description="strategies the expert picks among, once per demonstration",
     )
     mode_prob: float = Field(
-        0.5, ge=0, le=1, description="probability of a strategy other than the first"
+        PLAIN.mode_prob, ge=0, le=1, description="probability of a strategy other than the first"
     )
     mode_separation: float = Field(
-        0.06, ge=0, le=0.15, description="lateral spread (m) of the strategies' transport routes"
+        PLAIN.mode_separation,
+        ge=0,
+        le=0.15,
+        description="lateral spread (m) of the strategies' transport routes",
     )
     operator_noise: float = Field(
-        0.0, ge=0, le=0.05, description="scale (m) of heavy-tailed per-demo free-space offsets"
+        PLAIN.operator_noise,
+        ge=0,
+        le=0.05,
+        description="scale (m) of heavy-tailed per-demo free-space offsets",
     )
     operators: int = Field(
-        1, ge=1, le=16, description="operators, each with a style, one drawn per demonstration"
+        PLAIN.operators,
+        ge=1,
+        le=16,
+        description="operators, each with a style, one drawn per demonstration",
     )
     pause_prob: float = Field(
-        0.0, ge=0, le=1, description="probability that a demonstration holds still mid-transport"
+        PLAIN.pause_prob,
+        ge=0,
+        le=1,
+        description="probability that a demonstration holds still mid-transport",
+    )
+    grasp_offset: float = Field(
+        PLAIN.grasp_offset,
+        ge=0,
+        le=0.03,
+        description="std (m per axis) of the per-demo grasp point offset, never corrected",
+    )
+    place_offset: float = Field(
+        PLAIN.place_offset,
+        ge=0,
+        le=0.03,
+        description="std (m per axis) of the per-demo place point offset, never corrected",
+    )
+    reset_jitter: float | None = Field(
+        PLAIN.reset_jitter,
+        ge=0,
+        le=0.03,
+        description="std (m) of a repeated condition's re-placement (None: 5 mm times sigma)",
+    )
+    practice: float = Field(
+        PLAIN.practice,
+        ge=0,
+        le=4,
+        description="alpha: a demo's noise times (1 + earlier demos at its condition)^-alpha",
     )
     obs_noise: float = Field(
         0.0,
@@ -190,6 +255,35 @@ class ObservationSettings(_Frozen):
         return self.mode != "state"
 
 
+class PolicySettings(_Frozen):
+    """The learner that turns a trial's demonstrations into its policy (policies.kinds): the
+    flow-matching MLP, or condition-local retrieval (docs/mechanisms.md)."""
+
+    kind: PolicyKindName = "flow"
+    bandwidth: float | Literal["auto", "inf"] = Field(
+        "auto",
+        description="knn: kernel width in unit condition coordinates (0: the nearest demo; "
+        "inf: every demo; auto: leave-one-out on the trial's own demos)",
+    )
+
+    @field_validator("bandwidth", mode="before")
+    @classmethod
+    def _infinite(cls, v: Any) -> Any:
+        # YAML's .inf arrives as a float; it means the same as "inf" (pool every demo).
+        return "inf" if isinstance(v, float) and v == float("inf") else v
+
+    @model_validator(mode="after")
+    def _check(self) -> PolicySettings:
+        b = self.bandwidth
+        if isinstance(b, float) and not (math.isfinite(b) and b >= 0):
+            raise ValueError(f"bandwidth: {b} must be >= 0, 'inf' or 'auto'")
+        if b != "auto" and not policy_kind(self.kind).bandwidth:
+            raise ValueError(
+                f"bandwidth: policy kind {self.kind!r} has no bandwidth; drop it or use kind knn"
+            )
+        return self
+
+
 class SurrogateSettings(_Frozen):
     """The analytic surrogate trial (the theory check of docs/architecture.md)."""
 
@@ -230,6 +324,7 @@ class TrialSpec(_Frozen):
     difficulty: DifficultySettings = DifficultySettings()
     pretrain: PretrainSettings = PretrainSettings()
     observation: ObservationSettings = ObservationSettings()
+    policy: PolicySettings = PolicySettings()
     surrogate: SurrogateSettings = SurrogateSettings()
 
     @model_validator(mode="before")
@@ -294,21 +389,37 @@ class TrialSpec(_Frozen):
             raise ValueError(
                 f"d: sim conditions are (x, y) or (x, y, yaw); d = {self.d} is not 2 or 3"
             )
+        self._check_policy_kind()
         return self
+
+    def _check_policy_kind(self) -> None:
+        """What the policy kind can do: a kind without training has no pretrained base, one
+        without a Stage 2 runs Stage-1 methods only, one without an image encoder sees the
+        state."""
+        k = policy_kind(self.policy.kind)
+        if self.has_stage2 and not k.stage2:
+            raise ValueError(
+                f"method: policy kind {k.name!r} has no Stage 2; use method diverse or anchor"
+            )
+        if self.observation.pixels and not k.pixels:
+            raise ValueError(
+                f"observation.mode: policy kind {k.name!r} reads the state; use mode state"
+            )
+        if self.pretrain.demos and not k.trains:
+            raise ValueError(
+                f"pretrain.demos: policy kind {k.name!r} trains nothing to pretrain; set it to 0"
+            )
 
     @property
     def trial_id(self) -> str:
         """Stable 12-hex content hash of every field (the MLflow run name). A field added after
         the first release (LATER_FIELDS) enters the hash only when set away from its default,
         so adding an option renames no existing trial and finished ones stay finished."""
-        fields = self.model_dump(mode="json")
+        fields = _without_later_defaults(self, self.model_dump(mode="json"))
         for group, key in LATER_FIELDS:
             settings = getattr(self, group)
-            if key is None:
-                if settings == type(settings)():
-                    del fields[group]
-            elif fields[group][key] == type(settings).model_fields[key].default:
-                del fields[group][key]
+            if key is None and settings == type(settings)():
+                del fields[group]
         blob = json.dumps(fields, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
@@ -335,6 +446,19 @@ class TrialSpec(_Frozen):
         return flatten(self.model_dump(mode="json"))
 
 
+def _without_later_defaults(
+    spec: TrialSpec, fields: dict[str, Any], groups: tuple[str, ...] | None = None
+) -> dict[str, Any]:
+    """`fields` (a JSON dump of spec, or part of it) less the single LATER_FIELDS (of `groups`,
+    default all) that spec leaves at their defaults."""
+    for group, key in LATER_FIELDS:
+        if key is None or key not in fields.get(group, {}) or group not in (groups or (group,)):
+            continue
+        if type(getattr(spec, group)).model_fields[key].default == fields[group][key]:
+            del fields[group][key]
+    return fields
+
+
 def flatten(nested: Mapping[str, Any]) -> dict[str, Any]:
     """Fields as one flat mapping, nested settings as 'train.stage1_epochs' etc."""
     out: dict[str, Any] = {}
@@ -350,6 +474,8 @@ PER_MEMBER_TRAIN = frozenset(
     {
         "stage1_epochs",
         "stage2_epochs",
+        "stage1_steps",
+        "stage2_steps",
         "stage1_lr",
         "stage2_lr",
         "stage2_replay",
@@ -370,8 +496,17 @@ def cohort_key(spec: TrialSpec) -> tuple:
     episode carries its own noise and difficulty."""
     shared = spec.model_dump(
         mode="json",
-        include={"train", "decode", "lora", "eval", "pretrain", "observation", "surrogate"},
-        exclude={"train": set(PER_MEMBER_TRAIN)},
+        include={
+            "train",
+            "decode",
+            "lora",
+            "eval",
+            "pretrain",
+            "observation",
+            "policy",
+            "surrogate",
+        },  # fmt: skip
+        exclude={"train": set(PER_MEMBER_TRAIN), "policy": {"bandwidth"}},
     )
     return spec.kind, spec.task, spec.d, json.dumps(shared, sort_keys=True)
 
@@ -412,6 +547,8 @@ def base_fields(spec: TrialSpec) -> dict[str, Any]:
             "train": set(BASE_TRAIN),
         },
     )
+    # Bases were keyed before the difficulty's offsets, jitter and practice existed.
+    fields = _without_later_defaults(spec, fields, groups=("difficulty",))
     if spec.observation.pixels:
         fields["observation"] = spec.observation.model_dump(mode="json")
     return fields

@@ -1,0 +1,91 @@
+"""The record of a demonstration's sources of difficulty beyond the expert's sigma.
+
+Torch-free, so trial specs read its defaults (workers.spec.DifficultySettings) without loading
+the simulator. The expert (sim.expert) takes the strategy, operator, pause and offset fields;
+the collection (sim.dataset.collect) takes the reset jitter and the practice.
+
+- strategies: one of `modes` transit routes, bowing sideways by up to `mode_separation`, the
+  first with probability 1 - mode_prob;
+- operator noise: heavy-tailed offsets of scale `operator_noise` on the free-space waypoints,
+  which the contact waypoints then correct; `operators` styles, one drawn per demonstration;
+- pauses: with probability `pause_prob` the demonstration holds still mid-transport;
+- success-critical offsets: a per-demonstration xy offset of the grasp point (std
+  `grasp_offset`, m per axis) and of the place point (std `place_offset`), which nothing
+  corrects: where the hand grips the object and where it lets go is where the object ends up;
+- reset jitter: a repeated nominal condition is re-placed with xy ~ N(0, reset_jitter^2) (m) and,
+  for d = 3, yaw ~ N(0, (RESET_YAW_PER_M reset_jitter)^2); None: the expert's own 5 mm sigma;
+- practice: an operator who has demonstrated a condition r times before (in collection order,
+  within PRACTICE_RADIUS of it) is more consistent: the demonstration's noise (sigma, the
+  operator noise and the offsets above, not the reset jitter) scales by (1 + r)^(-practice).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+RESET_YAW_PER_M = 10.0
+"""Yaw jitter (rad) per metre of xy reset jitter: the expert's own ratio (0.05 rad to 5 mm)."""
+PRACTICE_RADIUS = 0.005
+"""Two nominal conditions this close (m, in xy; yaw within RESET_YAW_PER_M times it) count as
+the same condition for practice: inside the reset jitter of the default expert, far below the
+spacing of any design the sweeps run."""
+
+
+@dataclass(frozen=True)
+class Difficulty:
+    """A demonstration's sources of difficulty beyond sigma (see the module docstring); every
+    default leaves the demonstrations as the plain expert makes them."""
+
+    modes: int = 1
+    mode_prob: float = 0.5
+    mode_separation: float = 0.06
+    operator_noise: float = 0.0
+    operators: int = 1
+    pause_prob: float = 0.0
+    grasp_offset: float = 0.0
+    place_offset: float = 0.0
+    reset_jitter: float | None = None
+    practice: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.modes < 1 or self.operators < 1:
+            raise ValueError(f"modes/operators: {self.modes}/{self.operators} must be >= 1")
+        for name in ("mode_prob", "pause_prob"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"{name}: {getattr(self, name)} must be in [0, 1]")
+        lengths = ("mode_separation", "operator_noise", "grasp_offset", "place_offset", "practice")
+        for name in (*lengths, *(("reset_jitter",) if self.reset_jitter is not None else ())):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(f"{name}: {getattr(self, name)} must be a finite number >= 0")
+
+    def route_offsets(self) -> np.ndarray:
+        """(modes,) the strategies' sideways bows (m): symmetric about the straight route."""
+        if self.modes == 1:
+            return np.zeros(1)
+        return self.mode_separation * np.linspace(-1.0, 1.0, self.modes)
+
+    def mode_probs(self) -> np.ndarray:
+        """(modes,) the first strategy keeps 1 - mode_prob, the others share mode_prob."""
+        if self.modes == 1:
+            return np.ones(1)
+        rest = np.full(self.modes - 1, self.mode_prob / (self.modes - 1))
+        return np.concatenate([[1.0 - self.mode_prob], rest])
+
+    def practised(self, factor: float) -> Difficulty:
+        """This difficulty with its operator's noise (operator noise and offsets) times factor."""
+        if factor == 1.0:
+            return self
+        return Difficulty(
+            **{
+                **self.__dict__,
+                "operator_noise": self.operator_noise * factor,
+                "grasp_offset": self.grasp_offset * factor,
+                "place_offset": self.place_offset * factor,
+            }
+        )
+
+
+PLAIN = Difficulty()

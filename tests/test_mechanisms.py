@@ -1,0 +1,265 @@
+"""The mechanisms that can make anchors pay (docs/mechanisms.md), each a trial-spec field: the
+success-critical offsets, the reset jitter, the scoring and acceptance tolerances, practice,
+the fixed-step recipe and the condition-local retrieval policy."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from core.workspace import to_world
+from policies.knn import (
+    BANDWIDTHS,
+    RetrievalPolicy,
+    build_memory,
+    fit_bandwidth,
+    kernel_weights,
+    loo_errors,
+)
+from sim.dataset import _seed as _stream
+from sim.dataset import collect, jitter, practice_counts
+from sim.difficulty import Difficulty
+from sim.env import TabletopEnv
+from sim.evaluate import rollout_policy
+from sim.expert import demonstrators
+from sim.tasks import get_task
+from workers import sim_cohort
+from workers.retrieval import fit_retrieval, retrieval_layout
+from workers.spec import TrialSpec
+
+CONDITIONS = to_world(np.random.default_rng(0).random((6, 2)))
+TARGET = np.array(get_task("stack").target)
+
+
+def _offsets(diff: Difficulty, seed: int, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """The (m, 2) grasp and place offsets the expert drew for a first-attempt collection."""
+    demo = demonstrators(diff, np.array([_stream("stack", seed, j, 0) for j in range(m)]))
+    return demo.grasp, demo.place
+
+
+def test_new_fields_enter_the_trial_id_only_when_set():
+    plain = TrialSpec(task="stack", method="anchor", N=20, K=4)
+    assert plain.trial_id == "37d8e6f8a849"  # the id pinned in test_difficulty
+    # A group set before its new fields existed keeps its id.
+    old = TrialSpec(task="stack", method="anchor", N=20, K=4, difficulty={"operator_noise": 0.01})
+    assert old.trial_id == "d5dc8590d0ff"  # its id before the offsets and practice existed
+    for update in (
+        {"difficulty": {"grasp_offset": 0.01}},
+        {"difficulty": {"reset_jitter": 0.0}},
+        {"eval": {"success_radius": 0.01}},
+        {"train": {"stage1_steps": 500}},
+        {"policy": {"kind": "knn"}},
+    ):
+        spec = TrialSpec(task="stack", method="anchor", N=20, K=4, **update)
+        assert spec.trial_id != plain.trial_id
+        ((group, fields),) = update.items()
+        ((key, value),) = fields.items()
+        assert spec.flat_params()[f"{group}.{key}"] == value
+
+
+@pytest.mark.parametrize(
+    ("update", "message"),
+    [
+        ({"policy": {"bandwidth": 0.05}}, "has no bandwidth"),
+        ({"policy": {"kind": "knn", "bandwidth": -1.0}}, "bandwidth"),
+        ({"policy": {"kind": "knn", "bandwidth": float("nan")}}, "bandwidth"),
+        ({"policy": {"kind": "knn"}, "observation": {"mode": "rgb"}}, "reads the state"),
+        ({"policy": {"kind": "knn"}, "pretrain": {"demos": 10}}, "trains nothing"),
+        ({"train": {"stage1_steps": 0}}, "stage1_steps"),
+        ({"eval": {"success_radius": 0.0}}, "success_radius"),
+    ],
+)
+def test_what_a_policy_kind_cannot_do_is_refused_naming_the_field(update, message):
+    fields = {"task": "stack", "method": "anchor", "N": 20, "K": 4, **update}
+    with pytest.raises(ValueError, match=message):
+        TrialSpec(**fields)
+
+
+def test_an_infinite_bandwidth_reads_from_yaml_as_inf():
+    spec = TrialSpec(N=20, K=4, method="anchor", policy={"kind": "knn", "bandwidth": math.inf})
+    assert spec.policy.bandwidth == "inf"
+    assert spec.flat_params()["policy.bandwidth"] == "inf"
+
+
+def test_grasp_and_place_offsets_reach_the_placed_object_uncorrected():
+    """Where the hand grips (across the jaw: along the closing axis the fingers centre the cube)
+    and where it lets go is where the object ends up, offset for offset."""
+    plain = collect("stack", CONDITIONS, 0.0, 5, max_attempts=1)
+    base = plain.final[:, :2] - TARGET
+    assert np.abs(base).max() < 0.004
+    diff = Difficulty(place_offset=0.008)
+    placed = collect("stack", CONDITIONS, 0.0, 5, difficulty=diff, max_attempts=1)
+    _, place = _offsets(diff, 5, len(CONDITIONS))
+    assert placed.success.all() and np.abs(place).max() > 0.006
+    np.testing.assert_allclose(placed.final[:, :2] - TARGET - base, place, atol=0.003)
+    diff = Difficulty(grasp_offset=0.008)
+    gripped = collect("stack", CONDITIONS, 0.0, 5, difficulty=diff, max_attempts=1)
+    grasp, _ = _offsets(diff, 5, len(CONDITIONS))
+    assert np.abs(grasp[:, 1]).max() > 0.006
+    np.testing.assert_allclose(
+        gripped.final[:, 1] - TARGET[1] - base[:, 1], -grasp[:, 1], atol=0.003
+    )
+
+
+def test_offsets_leave_every_other_draw_as_it_was():
+    seeds = np.arange(50)
+    a = demonstrators(Difficulty(operator_noise=0.01, modes=2), seeds)
+    b = demonstrators(Difficulty(operator_noise=0.01, modes=2, grasp_offset=0.01), seeds)
+    for name in ("route", "hover", "place_hover", "cruise", "speed", "pause", "operator"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert not a.grasp.any() and b.grasp.std() > 0.005
+
+
+def test_reset_jitter_is_its_own_field():
+    nominal = np.repeat(CONDITIONS[:1], 400, axis=0)
+    seeds = np.arange(400)
+    own = jitter(nominal, np.full(400, 0.5), seeds)
+    assert own.std(axis=0) == pytest.approx([0.0025, 0.0025], rel=0.15)
+    np.testing.assert_array_equal(
+        own, jitter(nominal, np.full(400, 0.5), seeds, np.full(400, np.nan))
+    )
+    set_ = jitter(nominal, np.full(400, 0.5), seeds, np.full(400, 0.008))
+    assert set_.std(axis=0) == pytest.approx([0.008, 0.008], rel=0.15)
+    np.testing.assert_array_equal(jitter(nominal, np.ones(400), seeds, np.zeros(400)), nominal)
+
+
+def test_practice_counts_earlier_demos_of_the_same_operator_at_the_same_condition():
+    p = np.array([[0.5, 0.0], [0.5, 0.0], [0.6, 0.1], [0.5, 0.002], [0.5, 0.0], [0.5, 0.0]])
+    seeds = np.array([1, 1, 1, 1, 1, 2])
+    who = np.array([0, 0, 0, 0, 1, 0])
+    # rows 0, 1, 3 are one condition by operator 0; row 4 is another operator; row 5 another seed
+    np.testing.assert_array_equal(practice_counts(p, seeds, who), [0, 1, 0, 2, 0, 0])
+
+
+def test_practice_tightens_later_repeats_and_leaves_first_attempts_alone():
+    repeats = np.repeat(CONDITIONS[:1], 4, axis=0)
+    off = Difficulty(place_offset=0.01)
+    practised = Difficulty(place_offset=0.01, practice=1.0)
+    a = collect("stack", repeats, 0.0, 3, difficulty=off, max_attempts=1)
+    b = collect("stack", repeats, 0.0, 3, difficulty=practised, max_attempts=1)
+    _, place = _offsets(off, 3, 4)
+    base = collect("stack", repeats, 0.0, 3, max_attempts=1).final[:, :2] - TARGET
+    # The r-th repeat lets go (1 + r) times closer to its own drawn offset.
+    np.testing.assert_allclose(
+        b.final[:, :2] - TARGET - base, place / (1 + np.arange(4))[:, None], atol=0.003
+    )
+    for x, y in zip(a.episodes()[0], b.episodes()[0], strict=True):
+        np.testing.assert_array_equal(x, y)  # the first attempt is untouched
+    # Distinct conditions are all first attempts: practice changes nothing.
+    c = collect("stack", CONDITIONS, 0.5, 3, difficulty=Difficulty(practice=2.0))
+    d = collect("stack", CONDITIONS, 0.5, 3)
+    np.testing.assert_array_equal(c.obs, d.obs)
+
+
+def test_fixed_steps_override_epochs_whatever_the_data():
+    spec = TrialSpec(N=20, K=4, method="aca", train={"stage1_steps": 321, "stage2_steps": 77})
+    for windows in (10, 10_000):
+        assert sim_cohort._stage_config(spec, 1, windows).steps == 321
+        assert sim_cohort._stage_config(spec, 2, windows).steps == 77
+    by_epochs = TrialSpec(N=20, K=4, method="aca")
+    assert (
+        sim_cohort._stage_config(by_epochs, 1, 10_000).steps
+        != sim_cohort._stage_config(by_epochs, 1, 100_000).steps
+    )
+
+
+def test_the_expert_reference_is_scored_at_the_scoring_tolerance():
+    demos = collect("stack", CONDITIONS, 0.5, 9, difficulty=Difficulty(place_offset=0.01))
+    loose = TrialSpec(N=6, K=6, method="anchor")
+    tight = TrialSpec(N=6, K=6, method="anchor", eval={"success_radius": 0.006})
+    near = np.linalg.norm(demos.final[:, :2] - TARGET, axis=1) < 0.006
+    assert 0 < near.sum() < len(near)
+    assert sim_cohort._scored_rate(demos, loose) == len(demos) / demos.attempts.sum()
+    assert sim_cohort._scored_rate(demos, tight) == near.sum() / demos.attempts.sum()
+
+
+def _knn(spec: TrialSpec, demos):
+    cfg = sim_cohort.policy_config(spec)
+    episodes = [(torch.from_numpy(o), torch.from_numpy(a)) for o, a in demos.episodes()]
+    return fit_retrieval(spec, cfg, episodes), episodes
+
+
+def test_knn_with_bandwidth_zero_replays_a_demo_at_its_own_condition():
+    spec = TrialSpec(N=6, K=0, method="diverse", policy={"kind": "knn", "bandwidth": 0.0})
+    demos = collect("stack", CONDITIONS, 0.5, 11)
+    (policy, b), episodes = _knn(spec, demos)
+    assert b == 0.0
+    obs, actions = episodes[2]
+    chunk = policy.decode(obs[None, :1], retrieval_layout(spec).condition(obs[:1])[None])[0, 0]
+    np.testing.assert_allclose(chunk.numpy(), actions[:16].numpy(), atol=1e-5)
+    env = TabletopEnv("stack", len(demos))
+    ok = rollout_policy(env, policy_of_all(policy, len(demos)), demos.placed, 8)
+    assert ok.all()
+    np.testing.assert_allclose(env.object_pos.numpy()[:, :2], demos.final[:, :2], atol=0.002)
+
+
+def policy_of_all(policy: RetrievalPolicy, w: int):
+    decode = policy.chunk_sampler()
+    return lambda obs: decode(obs[None])[0]
+
+
+def test_kernel_weights_span_nearest_to_all():
+    dist = torch.tensor([[0.3, 0.1, 0.2, math.inf]])
+    np.testing.assert_array_equal(kernel_weights(dist, 0.0).numpy(), [[0, 1, 0, 0]])
+    np.testing.assert_allclose(kernel_weights(dist, math.inf).numpy(), [[1 / 3] * 3 + [0]])
+    w = kernel_weights(dist, 0.1).numpy()[0]
+    assert w[1] > w[2] > w[0] > 0 and w[3] == 0 and w.sum() == pytest.approx(1)
+
+
+def test_leave_one_out_pools_repeats_whose_only_difference_is_noise():
+    """Six repeats of one condition differ only by their place offsets: leaving one out, the
+    mean of the others predicts it best, so the choice pools them all; with demonstrations at
+    distant conditions, pooling all borrows other conditions' paths and a finite kernel wins."""
+    spec = TrialSpec(N=6, K=1, method="anchor", policy={"kind": "knn"})
+    layout = retrieval_layout(spec)
+    repeats = collect(
+        "stack",
+        np.repeat(CONDITIONS[:1], 6, axis=0),
+        0.5,
+        4,
+        difficulty=Difficulty(place_offset=0.01),
+    )
+    (_, b), _ = _knn(spec, repeats)
+    assert b >= 0.05
+    corners = to_world(
+        np.array([[0.0, 0.0], [1.0, 1.0], [0.0, 1.0], [1.0, 0.0], [0.02, 0.0], [1.0, 0.98]])
+    )
+    spread = collect("stack", corners, 0.1, 4)
+    (_, b_spread), episodes = _knn(spec, spread)
+    memory = build_memory(episodes, layout, 16)
+    errors = loo_errors(memory, layout, episodes)
+    assert b_spread == fit_bandwidth(memory, layout, episodes) == BANDWIDTHS[int(errors.argmin())]
+    assert math.isfinite(b_spread) and errors.min() < 0.8 * errors[-1]
+
+
+def test_knn_deviation_is_zero_on_its_own_demo_with_bandwidth_zero_and_grows_away():
+    spec = TrialSpec(N=6, K=0, method="diverse", policy={"kind": "knn", "bandwidth": 0.0})
+    demos = collect("stack", CONDITIONS, 0.5, 11)
+    (policy, _), episodes = _knn(spec, demos)
+    own = policy.deviation([episodes[:3]])[0]
+    far = collect("stack", to_world(np.array([[0.0, 0.0], [1.0, 1.0]])), 0.5, 12)
+    away = policy.deviation(
+        [[(torch.from_numpy(o), torch.from_numpy(a)) for o, a in far.episodes()]]
+    )
+    assert own.shape == (3,) and own.max() < 2e-4 < away[0].min()
+
+
+def test_a_knn_trial_runs_through_the_worker_with_its_bandwidth_logged():
+    common = {"N": 8, "eval": {"episodes_per_region": 2}}
+    specs = [
+        TrialSpec(K=2, method="anchor", policy={"kind": "knn", "bandwidth": 0.06}, **common),
+        TrialSpec(K=3, method="anchor", policy={"kind": "knn"}, **common),
+        TrialSpec(K=2, method="aca", policy={"kind": "knn", "bandwidth": 0.06}, **common),
+    ]
+    results = sim_cohort.run_sim_cohort(specs)
+    assert results[0].metrics["knn_bandwidth"] == 0.06
+    assert results[1].metrics["knn_bandwidth"] >= 0
+    aca = results[2]
+    assert aca.metrics["knn_bandwidth_stage2"] == 0.06 and "locality_e0" in aca.metrics
+    assert aca.artifacts["deviation"].shape == (specs[2].N_probe,)
+    again = sim_cohort.run_sim_cohort(specs[:1])[0]
+    assert again.metrics == results[0].metrics
+    for r in results:
+        assert 0 <= r.metrics["S_mean"] <= 1 and "S_train" in r.metrics
+        assert "stage1_loss" not in r.curves
