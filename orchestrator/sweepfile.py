@@ -9,14 +9,15 @@
       train.stage1_epochs: [100, 200]
     zip:                          # optional: a list of groups; keys in one group are zipped
       - {method: [diverse, aca], K: [0, 6]}
-    grids:                        # optional: a list of grids, each its own set, axes and zip
-      - {set: {policy.kind: knn}, axes: {K: [0, 2, 24]}}
+    grids:                        # optional: a list of grids, each its own set, axes, zip, seeds
+      - {set: {policy.kind: knn}, axes: {K: [0, 2, 24]}, seeds: 5}
       - {set: {policy.kind: flow}, axes: {K: [0, 2]}}
     seeds: 3                      # optional: n (seeds 0..n-1) or a list; default [0]
 
 The rule is robomimic's: keys of one group are zipped, groups are crossed (axes in file order,
 then zip groups, then seeds innermost). With `grids`, each grid's groups are crossed with the
-top-level ones and its `set` added to the top-level `set`; the sweep is the union of the grids
+top-level ones, its `set` added to the top-level `set` and its `seeds` (if given) replacing the
+top-level ones; the sweep is the union of the grids
 (a trial two grids share is listed once), so a sweep can hold grids of different shapes, e.g.
 a fine K grid for one policy and a coarse one for its controls. Every problem is a BadInput
 naming the file, the key and the fix, raised before anything is written or any Ray work starts.
@@ -42,7 +43,7 @@ from orchestrator.errors import BadInput
 from workers.spec import TrialSpec, flatten
 
 TOP_KEYS = ("name", "description", "base", "set", "axes", "zip", "grids", "seeds")
-GRID_KEYS = ("set", "axes", "zip")
+GRID_KEYS = ("set", "axes", "zip", "seeds")
 MAX_TRIALS = 100_000
 """The most trials one sweep file may expand to: a bigger grid is counted and refused before a
 single spec is built (expanding 10^9 would take hours and grow without bound)."""
@@ -393,13 +394,14 @@ def load_sweep(path: str | Path) -> Sweep:
         raise r.fail("name", f"{name!r} is not a plain name", "use letters, digits, '_', '-', '.'")
     base, base_fields, overrides = _resolve(data, r)
     top = _groups(data, r)
-    seeds = r.seeds(data.get("seeds"))
+    top_seeds = r.seeds(data.get("seeds"))
     trials: dict[str, Trial] = {}
     all_groups: dict[tuple[str, ...], None] = {}
     grids = _grids(data, r)
     for where, grid in grids:
         extra = r.flat_mapping(f"{where}set", grid.get("set") or {})
         groups = top + _groups(grid, r, where)
+        seeds = r.seeds(grid["seeds"]) if "seeds" in grid else top_seeds
         swept = [k for keys, _ in groups for k in keys]
         for key in [*swept, *extra]:
             if key in overrides or (swept + list(extra)).count(key) > 1:

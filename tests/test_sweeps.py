@@ -184,15 +184,15 @@ def test_grids_are_unions_of_their_own_grids_crossed_with_the_top_level(tmp_path
         tmp_path,
         "base: franka_debug\nset: {method: anchor}\naxes: {N: [12, 24]}\n"
         "grids:\n"
-        "  - {set: {policy.kind: knn}, axes: {K: [0, 2, 12]}}\n"
+        "  - {set: {policy.kind: knn}, axes: {K: [0, 2, 12]}, seeds: 3}\n"
         "  - {set: {policy.kind: flow}, axes: {K: [0, 2]}}\n"
         "  - {axes: {K: [0, 2]}}\n"  # the flow grid again: its trials are listed once
         "seeds: 2\n",
     )
     sweep = load_sweep(path)
     cells = {(s.policy.kind, s.N, s.K, s.seed) for s in sweep.specs}
-    assert len(cells) == len(sweep.specs) == 2 * 2 * (3 + 2)
-    assert ("knn", 24, 12, 1) in cells and ("flow", 24, 12, 1) not in cells
+    assert len(cells) == len(sweep.specs) == 2 * 3 * 3 + 2 * 2 * 2
+    assert ("knn", 24, 12, 2) in cells and ("flow", 24, 2, 2) not in cells
     assert {"N", "K", "policy.kind"} <= set(sweep.swept_keys)
 
 
@@ -201,7 +201,7 @@ def test_grids_are_unions_of_their_own_grids_crossed_with_the_top_level(tmp_path
     [
         ("grids: {set: {K: 2}}\n", "grids"),
         ("grids: []\n", "grids"),
-        ("grids:\n  - {seeds: 2}\n", "grids[0]"),
+        ("grids:\n  - {base: surrogate}\n", "grids[0]"),
         ("grids:\n  - {axes: {K: [1, 30]}}\n", "K"),
         ("axes: {K: [1, 2]}\ngrids:\n  - {axes: {K: [1, 2]}}\n", "K"),
         ("grids:\n  - {set: {K: 2}, axes: {K: [1, 2]}}\n", "K"),
