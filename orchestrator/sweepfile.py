@@ -16,7 +16,7 @@
 
 The rule is robomimic's: keys of one group are zipped, groups are crossed (axes in file order,
 then zip groups, then seeds innermost). With `grids`, each grid's groups are crossed with the
-top-level ones, its `set` added to the top-level `set` and its `seeds` (if given) replacing the
+top-level ones, its `set` laid over the top-level `set` and its `seeds` (if given) replacing the
 top-level ones; the sweep is the union of the grids
 (a trial two grids share is listed once), so a sweep can hold grids of different shapes, e.g.
 a fine K grid for one policy and a coarse one for its controls. Every problem is a BadInput
@@ -403,8 +403,10 @@ def load_sweep(path: str | Path) -> Sweep:
         groups = top + _groups(grid, r, where)
         seeds = r.seeds(grid["seeds"]) if "seeds" in grid else top_seeds
         swept = [k for keys, _ in groups for k in keys]
-        for key in [*swept, *extra]:
-            if key in overrides or (swept + list(extra)).count(key) > 1:
+        # A grid's set overrides the top-level one (base < set < the grid's set); a swept key
+        # may be set nowhere else.
+        for key in swept:
+            if key in overrides or key in extra or swept.count(key) > 1:
                 raise r.fail(
                     key, "is given more than once (in 'set', 'axes', 'zip' or a grid)", "keep one"
                 )

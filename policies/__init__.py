@@ -14,6 +14,7 @@ _HOME = {
     "RANGE_FLOOR": "config",
     "STAGE1": "config",
     "STAGE2": "config",
+    "FourierSpec": "config",
     "LoraSpec": "config",
     "MatmulPrecision": "config",
     "PolicyConfig": "config",

@@ -66,6 +66,39 @@ class VisionSpec:
 
 
 @dataclass(frozen=True)
+class FourierSpec:
+    """Random Fourier features of some state dims (the object's position): a locality knob for
+    the MLP. The dims are mapped to unit coordinates by a fixed box (low, high), not by the
+    data's own range, so one scale means one spatial frequency in every trial; the features are
+    sin and cos of 2 pi u @ W, W (len(dims), features / 2) ~ N(0, scale^2) from FOURIER_SEED,
+    the same for every member (Tancik et al. 2020). A larger scale lets the fit vary faster
+    across conditions: it pools less of the neighbouring conditions' data."""
+
+    dims: tuple[int, ...]
+    """State columns the features read."""
+    low: tuple[float, ...]
+    high: tuple[float, ...]
+    scale: float
+    """Std of the frequencies, in cycles per unit coordinate."""
+    features: int = 64
+    """Width of the features appended to the condition (sin and cos: features / 2 each)."""
+
+    def __post_init__(self) -> None:
+        if not self.dims or len(self.low) != len(self.dims) or len(self.high) != len(self.dims):
+            raise ValueError(f"dims/low/high: {len(self.dims)} dims need as many low and high")
+        if any(h <= lo for lo, h in zip(self.low, self.high, strict=True)):
+            raise ValueError(f"high: must exceed low in every dim, got {self.low} .. {self.high}")
+        if not (math.isfinite(self.scale) and self.scale > 0):
+            raise ValueError(f"scale: must be a finite number > 0, got {self.scale}")
+        if self.features < 2 or self.features % 2:
+            raise ValueError(f"features: must be even and >= 2, got {self.features}")
+
+
+FOURIER_SEED = 20_261_221
+"""The frequencies of every policy's Fourier features come from this seed alone."""
+
+
+@dataclass(frozen=True)
 class PolicyConfig:
     """Shapes, normalisation and decoding of one flow-matching action-chunk policy (every
     ensemble member shares them).
@@ -112,6 +145,8 @@ class PolicyConfig:
     """Action dimensions that are not learned: always their training mean."""
     vision: VisionSpec | None = None
     """Cameras in the observation and their encoder; None: a state policy."""
+    fourier: FourierSpec | None = None
+    """Random Fourier features appended to the condition; None: none."""
 
     def __post_init__(self) -> None:
         for name in ("obs_dim", "action_dim", "horizon", "hidden", "depth", "flow_steps"):
@@ -136,6 +171,8 @@ class PolicyConfig:
             raise ValueError(f"held_actions: indices must be in 0..{self.action_dim - 1}")
         if len(set(self.held_actions)) == self.action_dim:
             raise ValueError("held_actions: at least one action dimension must be learned")
+        if self.fourier and any(not 0 <= i < self.obs_dim for i in self.fourier.dims):
+            raise ValueError(f"fourier.dims: indices must be in 0..{self.obs_dim - 1}")
 
     @property
     def input_dim(self) -> int:
@@ -146,7 +183,10 @@ class PolicyConfig:
     def cond_dim(self) -> int:
         """Width of what the velocity field is conditioned on besides the flow time: the
         normalised state, then the image features if any."""
-        return self.obs_dim + (self.vision.features if self.vision else 0)
+        extra = (self.vision.features if self.vision else 0) + (
+            self.fourier.features if self.fourier else 0
+        )
+        return self.obs_dim + extra
 
     @property
     def layer_names(self) -> tuple[str, ...]:

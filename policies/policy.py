@@ -6,6 +6,7 @@ dx_t/dt of the whole (H, A) chunk; the flow-time convention is stated in `polici
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 from typing import get_args
@@ -16,7 +17,7 @@ from torch import Tensor, nn
 
 from core import graphs
 from core.graphs import Replayed
-from policies.config import LoraSpec, PolicyConfig
+from policies.config import FOURIER_SEED, LoraSpec, PolicyConfig
 from policies.data import ChunkDataset
 from policies.flow_matching import (
     euler_integrate,
@@ -59,6 +60,17 @@ class Ensemble(nn.Module):
             if name != "out":
                 self.film[name] = StackedLinear(members, cond, 2 * d_out)
         self.encoder = VisionEncoder(members, cfg.vision) if cfg.vision else None
+        if cfg.fourier:
+            f = cfg.fourier
+            gen = torch.Generator().manual_seed(FOURIER_SEED)
+            freqs = torch.randn(len(f.dims), f.features // 2, generator=gen) * f.scale
+            # Not persistent: a fixed function of the config, so stacked members share it and
+            # checkpoints need not carry it.
+            self.register_buffer("fourier_freqs", freqs, persistent=False)
+            self.register_buffer("fourier_low", torch.tensor(f.low), persistent=False)
+            self.register_buffer(
+                "fourier_span", torch.tensor(f.high) - torch.tensor(f.low), persistent=False
+            )
         self.obs_norm = Normalizer(members, cfg.floors("obs"))
         self.action_norm = Normalizer(members, cfg.floors("action"), cfg.held_actions)
         self.reset()
@@ -137,10 +149,16 @@ class Ensemble(nn.Module):
         self, obs_n: Tensor, pixels: Tensor | None = None, crop_at: Tensor | None = None
     ) -> Tensor:
         """What the velocity field is conditioned on (M, B, cfg.cond_dim): the normalised state
-        obs_n (M, B, obs_dim), then the encoded frames (policies.vision.VisionEncoder)."""
-        if self.encoder is None:
-            return obs_n
-        return torch.cat([obs_n, self.encoder(pixels, crop_at)], dim=-1)
+        obs_n (M, B, obs_dim), its Fourier features (cfg.fourier), then the encoded frames
+        (policies.vision.VisionEncoder)."""
+        parts = [obs_n]
+        if self.cfg.fourier:
+            raw = self.obs_norm.unnormalize(obs_n)[..., list(self.cfg.fourier.dims)]
+            z = 2 * math.pi * ((raw - self.fourier_low) / self.fourier_span) @ self.fourier_freqs
+            parts += [torch.sin(z), torch.cos(z)]
+        if self.encoder is not None:
+            parts.append(self.encoder(pixels, crop_at))
+        return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
 
     def velocity(self, obs_n: Tensor, x_t: Tensor, t: Tensor) -> Tensor:
         """Condition obs_n (M, B, cfg.cond_dim) (`condition`), chunk x_t (M, B, H, A), time t

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from core.workspace import to_world
+from policies import Ensemble
 from policies.knn import (
     BANDWIDTHS,
     RetrievalPolicy,
@@ -263,3 +264,46 @@ def test_a_knn_trial_runs_through_the_worker_with_its_bandwidth_logged():
     for r in results:
         assert 0 <= r.metrics["S_mean"] <= 1 and "S_train" in r.metrics
         assert "stage1_loss" not in r.curves
+
+
+def test_fourier_features_read_the_objects_unit_position_at_the_stated_frequencies():
+    spec = TrialSpec(N=8, K=2, method="anchor", policy={"fourier_scale": 3.0})
+    cfg = sim_cohort.policy_config(spec)
+    assert cfg.cond_dim == cfg.obs_dim + 64
+    demos = collect("stack", CONDITIONS[:2], 0.5, 2)
+    ds = sim_cohort._dataset([demos], cfg.horizon, spec.observation)
+    ens = Ensemble.initialise(cfg, [0, 1], [ds, ds])
+    obs = ds.obs[None, :5].expand(2, -1, -1)
+    cond = ens.condition(ens.obs_norm.normalize(obs))
+    u = (obs[..., [17, 18]] - torch.tensor([0.45, -0.15])) / torch.tensor([0.2, 0.3])
+    z = 2 * math.pi * u @ ens.fourier_freqs
+    torch.testing.assert_close(cond[..., cfg.obs_dim : cfg.obs_dim + 32], torch.sin(z))
+    assert ens.fourier_freqs.std() == pytest.approx(3.0, rel=0.3)
+    # A fixed function of the config: another ensemble, or a stacked one, has the same features.
+    again = Ensemble.stack([ens.member(1), ens.member(0)])
+    torch.testing.assert_close(again.fourier_freqs, ens.fourier_freqs)
+    with pytest.raises(ValueError, match="fourier_scale"):
+        TrialSpec(N=8, K=2, method="anchor", policy={"kind": "knn", "fourier_scale": 1.0})
+    with pytest.raises(ValueError, match="fourier_scale"):
+        TrialSpec(
+            N=8, K=2, method="anchor", policy={"fourier_scale": 1.0}, observation={"mode": "rgb"}
+        )
+
+
+def test_the_memorisation_index_tells_a_lookup_table_from_a_global_average():
+    common = {
+        "N": 8,
+        "K": 0,
+        "method": "diverse",
+        "eval": {"episodes_per_region": 1, "heldout_demos": 6},
+    }
+    table, average = sim_cohort.run_sim_cohort(
+        [
+            TrialSpec(policy={"kind": "knn", "bandwidth": 0.0}, **common),
+            TrialSpec(policy={"kind": "knn", "bandwidth": "inf"}, **common),
+        ]
+    )
+    assert table.metrics["memorisation"] > 0.5 > abs(average.metrics["memorisation"])
+    for r in (table, average):
+        m = r.metrics
+        assert m["memorisation"] == pytest.approx(1 - m["e_train"] / m["e_heldout"])

@@ -24,6 +24,7 @@ import optuna
 import pytest
 from optuna.trial import FixedTrial, TrialState
 
+from analysis.kstar import k_star_for_budget
 from orchestrator.cli import main
 from orchestrator.report import record
 from orchestrator.search import (
@@ -67,6 +68,41 @@ def _known_truth() -> tuple[dict[int, float], list[dict]]:
         if K in (2, 4, 6, 8, 10, 11, 12, 16, 24, 32, 48):
             grid += [record(r.spec, r.metrics) for r in results]
     return truth, grid
+
+
+POSITIVE_SETS = ["layout=spread", "eval.episodes_per_region=8"]
+"""The positive control (orchestrator.bases: knn_positive_cpu) at N = 8 with few episodes: the
+search holds the layout fixed, so its trials are the grid's own at the K they share."""
+
+
+def test_search_on_the_positive_control_lands_in_the_grids_k_star_interval(
+    ray_cluster, sqlite_uri, tmp_path, monkeypatch
+):
+    """The sim's interior-K* capability on a real simulated learner, not the surrogate: the grid
+    sweep's K* interval (every K of the space, two seeds) holds the search's best K, and the
+    search report sets the two side by side."""
+    monkeypatch.chdir(tmp_path)
+    plan = build_plan(8, "knn_positive_cpu", "stack", POSITIVE_SETS, seeds=2)
+    grid = []
+    for K in range(1, plan.space.K_max + 1):
+        results = run_cohort(plan.specs(plan.space.suggest(FixedTrial({"K": K}))))
+        grid += [record(r.spec, r.metrics) for r in results]
+    sweep = tmp_path / "reports" / "positive_grid"
+    sweep.mkdir(parents=True)
+    (sweep / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in grid))
+    for r in grid:
+        r["objective"] = plan.objective.value(r)
+    ks = k_star_for_budget(grid, 8, "objective")
+    storage = f"sqlite:///{tmp_path}/optuna.db"
+    argv = ["search", "--N", "8", "--trials", "8", "--base", "knn_positive_cpu"]
+    argv += [*_flags(*POSITIVE_SETS), "--seeds", "2", "--batch", "2", "--storage", storage]
+    argv += ["--tracking-uri", sqlite_uri, "--reports-dir", str(tmp_path / "reports")]
+    assert main(argv) == 0
+    study = optuna.load_study(study_name="knn_positive_cpu-stack-N8", storage=storage)
+    best_K = study.best_trial.params["K"]
+    assert ks.ci[0] <= best_K <= ks.ci[1]
+    summary = (tmp_path / "reports" / "search_knn_positive_cpu-stack-N8" / "summary.md").read_text()
+    assert f"{ks.k_best} [{ks.ci[0]:g}, {ks.ci[1]:g}] (positive_grid)" in summary
 
 
 def _mlflow_runs(uri: str, study_name: str):

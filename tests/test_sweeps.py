@@ -212,3 +212,12 @@ def test_a_bad_grid_names_its_key(tmp_path, text, where):
     with pytest.raises(BadInput) as e:
         load_sweep(path)
     assert where in str(e.value)
+
+
+def test_a_grids_set_overrides_the_top_level_set(tmp_path):
+    path = _write(
+        tmp_path,
+        "base: franka_debug\nset: {method: anchor, K: 2, sigma: 0.3}\n"
+        "grids:\n  - {}\n  - {set: {sigma: 0.1}}\n",
+    )
+    assert sorted(s.sigma for s in load_sweep(path).specs) == [0.1, 0.3]

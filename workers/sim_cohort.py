@@ -21,13 +21,14 @@ import torch
 
 from core.regions import REGION_KEYS
 from core.stats import wilson_interval
-from core.workspace import to_world
+from core.workspace import extent, to_world
 from policies import (
     STAGE1,
     STAGE2,
     ChunkDataset,
     Ensemble,
     FlowPolicy,
+    FourierSpec,
     LoraSpec,
     PolicyConfig,
     TrainConfig,
@@ -41,7 +42,7 @@ from policies import (
 from policies.knn import RetrievalPolicy
 from sim.dataset import Demos, collect
 from sim.difficulty import Difficulty
-from sim.env import ACTION_UNITS, OBS_DIM, ROTATION_ACTIONS, TabletopEnv
+from sim.env import ACTION_UNITS, OBS_DIM, OBS_LAYOUT, ROTATION_ACTIONS, TabletopEnv
 from sim.evaluate import region_conditions, rollout_policy
 from sim.tasks import get_task
 from workers.allocate import Allocation, allocate
@@ -80,10 +81,24 @@ def policy_config(spec: TrialSpec) -> PolicyConfig:
         n_action_steps=min(spec.eval.actions_per_chunk, t.horizon),
         flow_steps=dec.flow_steps, noise_scale=dec.noise_scale,
         obs_units=state_units(seen), action_units=ACTION_UNITS, vision=vision_spec(seen),
+        fourier=fourier_spec(spec),
         # Without yaw among the conditions the expert never turns the hand: its rotation
         # deltas are pure noise, which a policy would only learn to replay.
         held_actions=ROTATION_ACTIONS if spec.d == 2 else (),
     )  # fmt: skip
+
+
+def fourier_spec(spec: TrialSpec) -> FourierSpec | None:
+    """The Fourier features of the object's (x, y) in unit workspace coordinates, at the spec's
+    scale; None at scale 0."""
+    if not spec.policy.fourier_scale:
+        return None
+    start = sum(n for _, n in OBS_LAYOUT[: [name for name, _ in OBS_LAYOUT].index("object_pos")])
+    dims = [int(np.nonzero(state_dims(spec.observation) == start + i)[0][0]) for i in range(2)]
+    low, high = extent(2)
+    return FourierSpec(
+        tuple(dims), tuple(low.tolist()), tuple(high.tolist()), spec.policy.fourier_scale
+    )
 
 
 def _stage_config(spec: TrialSpec, stage: int, windows: int) -> TrainConfig:
@@ -348,9 +363,7 @@ def collect_probes(trials: Sequence[Trial], device: str, max_worlds: int | None)
 def mine_boundary(trials: Sequence[Trial]) -> None:
     """Teacher-forced e(p) of every probe under the trial's Stage-1 policy, then its k mined
     boundary probes and the expansion conditions drawn around them."""
-    ens = _stack([t.policy for t in trials])
-    eps = [_episodes(t.probes, t.spec.observation) for t in trials]
-    found = ens.deviation(eps) if isinstance(ens, RetrievalPolicy) else deviation(ens, eps, seed=0)
+    found = _deviations(trials, [t.probes for t in trials])
     for t, e in zip(trials, found, strict=True):
         s, e = t.spec, e.cpu().numpy()
         t.picked = _mine(s, e)
@@ -376,6 +389,48 @@ def locality(points: np.ndarray, e: np.ndarray, train: np.ndarray) -> dict[str, 
         return {**out, "locality_e0": float(e.mean())}  # no spread of distances: no slope
     slope, e0 = np.polyfit(dist, e, 1)
     return {**out, "locality_e0": float(e0), "locality_slope": float(slope)}
+
+
+def _deviations(trials: Sequence[Trial], demos: Sequence[Demos]) -> list[torch.Tensor]:
+    """Teacher-forced e(p) of each trial's `demos` under its current policy (policies.scoring's
+    definition, the same for both policy kinds): one (n_i,) tensor per trial."""
+    ens = _stack([t.policy for t in trials])
+    eps = [_episodes(d, t.spec.observation) for t, d in zip(trials, demos, strict=True)]
+    return ens.deviation(eps) if isinstance(ens, RetrievalPolicy) else deviation(ens, eps, seed=0)
+
+
+def memorisation(
+    trials: Sequence[Trial], device: str, max_worlds: int | None
+) -> list[dict[str, float]]:
+    """How much more closely each final policy follows its own demonstrations than new ones
+    (eval.heldout_demos of them, at uniform conditions): teacher-forced e on as many of its
+    Stage-1 demonstrations (e_train) and on the held-out ones (e_heldout), and the index
+    1 - e_train / e_heldout (0: no closer to its own data; 1: reproduces it exactly). A local
+    learner memorises (each demonstration's own offsets come back); a global one averages them.
+    Empty for trials that ask for none."""
+    out: list[dict[str, float]] = [{} for _ in trials]
+    asked = [i for i, t in enumerate(trials) if t.spec.eval.heldout_demos]
+    if not asked:
+        return out
+    group = [trials[i] for i in asked]
+    conds = [
+        np.random.default_rng(_seed(t.spec.data_id, "heldout")).random((t.spec.eval.heldout_demos, t.spec.d))
+        for t in group
+    ]  # fmt: skip
+    heldout = _collect([t.spec for t in group], conds, "heldout", device, max_worlds)
+    own = [
+        t.anchor_demos.subset(np.arange(min(len(c), len(t.anchor_demos))))
+        for t, c in zip(group, conds, strict=True)
+    ]
+    for i, e_own, e_new in zip(
+        asked, _deviations(group, own), _deviations(group, heldout), strict=True
+    ):
+        e_train, e_heldout = float(e_own.mean()), float(e_new.mean())
+        out[i] = {
+            "e_train": e_train, "e_heldout": e_heldout,
+            "memorisation": 1.0 - e_train / e_heldout if e_heldout > 0 else float("nan"),
+        }  # fmt: skip
+    return out
 
 
 def collect_boundary(trials: Sequence[Trial], device: str, max_worlds: int | None) -> None:
@@ -557,6 +612,8 @@ def _run_group(specs: list[TrialSpec], device: str, naive: bool) -> list[TrialRe
     n = episodes_per_region(specs[0], device)
     with phase("eval"):
         metrics = evaluate_trials(trials, n, device, max_worlds)
+        for m, extra in zip(metrics, memorisation(trials, device, max_worlds), strict=True):
+            m.update(extra)
     return [
         TrialResult(
             spec=t.spec,

@@ -26,7 +26,7 @@ from sim.tasks import TASK_NAMES
 
 LATER_FIELDS = (
     ("train", "matmul"), ("train", "stage1_steps"), ("train", "stage2_steps"),
-    ("eval", "success_radius"), ("eval", "accept_radius"),
+    ("eval", "success_radius"), ("eval", "accept_radius"), ("eval", "heldout_demos"),
     ("difficulty", "grasp_offset"), ("difficulty", "place_offset"),
     ("difficulty", "reset_jitter"), ("difficulty", "practice"),
     ("difficulty", None), ("pretrain", None), ("observation", None), ("policy", None),
@@ -121,6 +121,12 @@ class EvalSettings(_Frozen):
         gt=0,
         le=0.2,
         description="xy tolerance (m) an episode is scored at (None: the task's own)",
+    )
+    heldout_demos: int = Field(
+        0,
+        ge=0,
+        le=256,
+        description="demonstrations at new conditions the memorisation index is scored on (0: none)",
     )
     accept_radius: float | None = Field(
         None,
@@ -266,6 +272,14 @@ class PolicySettings(_Frozen):
         "inf: every demo; auto: leave-one-out on the trial's own demos)",
     )
 
+    fourier_scale: float = Field(
+        0.0,
+        ge=0,
+        le=64,
+        description="flow: std (cycles per unit coordinate) of random Fourier features of the "
+        "object's position (0: none)",
+    )
+
     @field_validator("bandwidth", mode="before")
     @classmethod
     def _infinite(cls, v: Any) -> Any:
@@ -280,6 +294,10 @@ class PolicySettings(_Frozen):
         if b != "auto" and not policy_kind(self.kind).bandwidth:
             raise ValueError(
                 f"bandwidth: policy kind {self.kind!r} has no bandwidth; drop it or use kind knn"
+            )
+        if self.fourier_scale and not policy_kind(self.kind).trains:
+            raise ValueError(
+                f"fourier_scale: policy kind {self.kind!r} has no network to feed; set it to 0"
             )
         return self
 
@@ -404,6 +422,11 @@ class TrialSpec(_Frozen):
         if self.observation.pixels and not k.pixels:
             raise ValueError(
                 f"observation.mode: policy kind {k.name!r} reads the state; use mode state"
+            )
+        if self.policy.fourier_scale and self.observation.mode == "rgb":
+            raise ValueError(
+                "policy.fourier_scale: an rgb policy does not observe the object's position; "
+                "use mode rgb+state or fourier_scale 0"
             )
         if self.pretrain.demos and not k.trains:
             raise ValueError(

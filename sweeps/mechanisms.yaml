@@ -1,0 +1,31 @@
+# The mechanism map at GPU size (docs/mechanisms.md): mechanisms_cpu.yaml's grids at the paper's
+# budgets N in {50, 100, 150}, five seeds for the positive control, 200 evaluation episodes per
+# region (the GPU default), and the flow policy's rows on the same demonstrations.
+description: Mechanism map, GPU-sized - the knn positive control (fine K grid, N in {50, 100, 150}) and its controls, the flow policy with practice and fixed steps.
+base: franka_stack
+set:
+  method: anchor
+  layout: spread
+  policy: {kind: knn, bandwidth: 0.06}
+  difficulty: {grasp_offset: 0.012}
+  eval: {success_radius: 0.01}
+grids:
+  - zip:
+      - &fine
+        N: [50, 50, 50, 50, 50, 50, 50, 50, 50, 100, 100, 100, 100, 100, 100, 100, 100, 100, 100, 150, 150, 150, 150, 150, 150, 150, 150, 150, 150]
+        K: [0, 1, 2, 3, 4, 6, 8, 16, 50, 0, 1, 2, 3, 4, 6, 8, 12, 24, 100, 0, 1, 2, 3, 4, 6, 8, 12, 24, 150]
+    seeds: 5
+  - set: {policy.bandwidth: 0.0}
+    zip: [&coarse {N: [50, 50, 50, 50, 50, 50, 100, 100, 100, 100, 100, 100, 150, 150, 150, 150, 150, 150], K: [0, 1, 2, 4, 8, 50, 0, 1, 2, 4, 8, 100, 0, 1, 2, 4, 8, 150]}]
+  - set: {policy.bandwidth: auto}
+    zip: [*coarse]
+  - set: {difficulty.grasp_offset: 0.0}
+    zip: [*coarse]
+  - set: {policy.kind: flow, policy.bandwidth: auto}
+    zip: [*coarse]
+  - set: {policy.kind: flow, policy.bandwidth: auto, difficulty.practice: 1.0}
+    zip: [*coarse]
+  # The paper's recipe: 20k steps at batch 64 whatever N.
+  - set: {policy.kind: flow, policy.bandwidth: auto, train: {stage1_steps: 20000, batch_size: 64}}
+    zip: [*coarse]
+seeds: 3
