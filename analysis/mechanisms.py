@@ -36,6 +36,10 @@ MECHANISMS: dict[str, str] = {
         "operators getting more consistent as they repeat a condition (the power law of "
         "practice): anchor repeats are tighter than a diverse collection's first attempts (C1)"
     ),
+    "difficulty.wrap_yaw": (
+        "a behaviour that changes abruptly across the workspace (the grasp's quarter-turn jump, "
+        "d = 3): a fit that averages neighbours across the jump is wrong on both sides (C3)"
+    ),
     "eval.success_radius": (
         "the precision the task demands: a tolerance tighter than the demonstrations' own "
         "scatter makes their per-demonstration error decide success (C1)"

@@ -10,12 +10,29 @@ from scipy.stats import qmc
 
 from core.regions import region_bounds
 
+GOLDEN = (math.sqrt(5) - 1) / 2
+
+
+def _spread_yaw(out: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """For d = 3, gives K >= 2 points K evenly spaced yaws over [lo, hi] (cell centres), in the
+    golden-ratio order of the points, so that yaw varies across the layout and is not tied to
+    the grid's row order. K = 1 keeps the middle yaw."""
+    K = len(out)
+    if out.shape[1] == 3 and K >= 2:
+        rank = np.argsort((np.arange(K) * GOLDEN) % 1.0, kind="stable")
+        levels = np.empty(K)
+        levels[rank] = (np.arange(K) + 0.5) / K
+        out[:, 2] = lo + levels * (hi - lo)
+    return out
+
 
 def _grid_in_box(K: int, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """K cell centres of a near-square grid over the box's first two axes (others at the middle).
+    """K cell centres of a near-square grid over the box's first two axes; for d = 3 their yaws
+    spread over the box's yaw range (`_spread_yaw`), else the other axes at the middle.
 
     Two and three points take two rows (a diagonal, a triangle), so that every K >= 2 spans
-    both axes: a single row would leave the policy one y to learn from.
+    both axes: a single row would leave the policy one y to learn from. Likewise a layout
+    whose anchors all shared one yaw would leave it one yaw to learn from.
     """
     d = lo.shape[0]
     if d == 1:
@@ -23,7 +40,7 @@ def _grid_in_box(K: int, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     if K == 2:
         out = np.full((K, d), 0.5)
         out[:, :2] = lo[:2] + np.array([[0.25, 0.25], [0.75, 0.75]]) * (hi[:2] - lo[:2])
-        return out
+        return _spread_yaw(out, lo[-1], hi[-1])
     rows = 2 if K == 3 else max(1, math.isqrt(K))
     cols = math.ceil(K / rows)
     pts = []
@@ -35,7 +52,7 @@ def _grid_in_box(K: int, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
             pts.append(((c + offset + 0.5) / cols, (r + 0.5) / rows))
     out = np.full((K, d), 0.5)
     out[:, :2] = lo[:2] + np.array(pts) * (hi[:2] - lo[:2])
-    return out
+    return _spread_yaw(out, lo[-1], hi[-1])
 
 
 def center_rect(K: int, d: int) -> np.ndarray:
@@ -51,7 +68,8 @@ def center_circle(K: int, d: int) -> np.ndarray:
     out = np.full((K, d), 0.5)
     out[:, 0] += 0.25 * np.cos(angle)
     out[:, 1] += 0.25 * np.sin(angle)
-    return out
+    lo, hi = region_bounds(1, d)
+    return _spread_yaw(out, lo[-1], hi[-1])
 
 
 def top_left(K: int, d: int) -> np.ndarray:

@@ -16,7 +16,12 @@ the collection (sim.dataset.collect) takes the reset jitter and the practice.
   for d = 3, yaw ~ N(0, (RESET_YAW_PER_M reset_jitter)^2); None: the expert's own 5 mm sigma;
 - practice: an operator who has demonstrated a condition r times before (in collection order,
   within PRACTICE_RADIUS of it) is more consistent: the demonstration's noise (sigma, the
-  operator noise and the offsets above, not the reset jitter) scales by (1 + r)^(-practice).
+  operator noise and the offsets above, not the reset jitter) scales by (1 + r)^(-practice);
+- the grasp wrap: the box and the jaw repeat every quarter turn, so the expert grasps at the
+  object yaw's equivalent in a window a quarter turn wide, [wrap_yaw - pi/2, wrap_yaw); where
+  the yaw crosses wrap_yaw its grasp jumps by a quarter turn. None: [-pi/4, pi/4), whose edges
+  are the yaw range's (core.workspace), so no condition sees the jump; wrap_yaw = 0 puts it in
+  the middle of the range (d = 3), a discontinuity an averaging learner cannot fit.
 """
 
 from __future__ import annotations
@@ -49,6 +54,7 @@ class Difficulty:
     place_offset: float = 0.0
     reset_jitter: float | None = None
     practice: float = 0.0
+    wrap_yaw: float | None = None
 
     def __post_init__(self) -> None:
         if self.modes < 1 or self.operators < 1:
@@ -60,6 +66,8 @@ class Difficulty:
         for name in (*lengths, *(("reset_jitter",) if self.reset_jitter is not None else ())):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise ValueError(f"{name}: {getattr(self, name)} must be a finite number >= 0")
+        if self.wrap_yaw is not None and not abs(self.wrap_yaw) <= math.pi / 4:
+            raise ValueError(f"wrap_yaw: {self.wrap_yaw} must be in [-pi/4, pi/4] (rad)")
 
     def route_offsets(self) -> np.ndarray:
         """(modes,) the strategies' sideways bows (m): symmetric about the straight route."""

@@ -113,6 +113,8 @@ class Demonstrator:
     """(W, 2) uncorrected offset (m) of the place point."""
     operator: np.ndarray
     """(W,) which operator of the team demonstrates."""
+    wrap: np.ndarray
+    """(W,) the object yaw (rad) at which the grasp turns a quarter (NaN: the default window)."""
 
 
 def _operator_styles(n: int, scale: float) -> tuple[np.ndarray, np.ndarray]:
@@ -145,6 +147,7 @@ def demonstrators(difficulty, seeds: np.ndarray) -> Demonstrator:
             "grasp",
             "place",
             "operator",
+            "wrap",
         )
     }
     # One team per distinct difficulty, not one per world: a batch shares a handful.
@@ -171,6 +174,7 @@ def demonstrators(difficulty, seeds: np.ndarray) -> Demonstrator:
         out["grasp"].append(off[:2] * diff.grasp_offset)
         out["place"].append(off[2:] * diff.place_offset)
         out["operator"].append(who)
+        out["wrap"].append(np.nan if diff.wrap_yaw is None else diff.wrap_yaw)
     return Demonstrator(**{k: np.asarray(v, dtype=np.float64) for k, v in out.items()})
 
 
@@ -249,7 +253,12 @@ class ScriptedExpert:
         self.ar = torch.zeros(w, 6, device=dev)
         self.phase = torch.zeros(w, dtype=torch.long, device=dev)
         self.timer = torch.zeros(w, dtype=torch.long, device=dev)
-        self.grip_yaw = _wrap_quarter(self._object_yaw())
+        wrap = torch.as_tensor(demo.wrap, **f64)
+        yaw = self._object_yaw()
+        # The grasp yaw is the object yaw's quarter-turn equivalent in [wrap - pi/2, wrap); NaN
+        # wrap: the default window [-pi/4, pi/4), whose edges are those of the yaw range.
+        window = torch.remainder(yaw - (wrap - math.pi / 2), math.pi / 2) + (wrap - math.pi / 2)
+        self.grip_yaw = torch.where(torch.isnan(wrap), _wrap_quarter(yaw), window)
         self.push_dir = torch.zeros(w, 2, device=dev)
         self.backoff = torch.zeros(w, 2, device=dev)
         self.retries = torch.zeros(w, dtype=torch.long, device=dev)

@@ -1,6 +1,7 @@
 # The mechanism map at GPU size (docs/mechanisms.md): mechanisms_cpu.yaml's grids at the paper's
 # budgets N in {50, 100, 150}, five seeds for the positive control, 200 evaluation episodes per
-# region (the GPU default), and the flow policy's rows on the same demonstrations.
+# region (the GPU default), and the flow policy's rows on the same demonstrations, with its
+# locality knob (Fourier features) at two scales; every trial logs its memorisation index.
 description: Mechanism map, GPU-sized - the knn positive control (fine K grid, N in {50, 100, 150}) and its controls, the flow policy with practice and fixed steps.
 base: franka_stack
 set:
@@ -8,7 +9,7 @@ set:
   layout: spread
   policy: {kind: knn, bandwidth: 0.06}
   difficulty: {grasp_offset: 0.012}
-  eval: {success_radius: 0.01}
+  eval: {success_radius: 0.01, heldout_demos: 16}
 grids:
   - zip:
       - &fine
@@ -24,6 +25,10 @@ grids:
   - set: {policy.kind: flow, policy.bandwidth: auto}
     zip: [*coarse]
   - set: {policy.kind: flow, policy.bandwidth: auto, difficulty.practice: 1.0}
+    zip: [*coarse]
+  # The flow policy made local: random Fourier features of the object's position, two scales.
+  - set: {policy.kind: flow, policy.bandwidth: auto}
+    axes: {policy.fourier_scale: [4.0, 16.0]}
     zip: [*coarse]
   # The paper's recipe: 20k steps at batch 64 whatever N.
   - set: {policy.kind: flow, policy.bandwidth: auto, train: {stage1_steps: 20000, batch_size: 64}}

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from core.layouts import layout
 from core.workspace import to_world
 from policies import Ensemble
 from policies.knn import (
@@ -23,7 +24,7 @@ from sim.dataset import collect, jitter, practice_counts
 from sim.difficulty import Difficulty
 from sim.env import TabletopEnv
 from sim.evaluate import rollout_policy
-from sim.expert import demonstrators
+from sim.expert import ScriptedExpert, demonstrators
 from sim.tasks import get_task
 from workers import sim_cohort
 from workers.retrieval import fit_retrieval, retrieval_layout
@@ -307,3 +308,31 @@ def test_the_memorisation_index_tells_a_lookup_table_from_a_global_average():
     for r in (table, average):
         m = r.metrics
         assert m["memorisation"] == pytest.approx(1 - m["e_train"] / m["e_heldout"])
+
+
+@pytest.mark.parametrize("name", ["center_rect", "center_circle", "top_left", "spread", "sobol"])
+def test_every_layout_varies_yaw_in_d3(name):
+    for K in (2, 3, 4, 6, 12):
+        yaw = layout(name, K, 3)[:, 2]
+        assert len(np.unique(yaw.round(6))) >= min(K, 2) and np.ptp(yaw) > 0.2, (name, K)
+    assert layout(name, 1, 3).shape == (1, 3)
+    if name in ("center_circle", "top_left"):  # their (x, y) box does not depend on d
+        # The yaw assignment touches the third axis only.
+        np.testing.assert_array_equal(layout(name, 4, 3)[:, :2], layout(name, 4, 2))
+
+
+def test_the_grasp_wrap_moves_the_quarter_turn_jump_into_the_workspace():
+    yaws = np.array([-0.3, -0.05, 0.05, 0.3])
+    env = TabletopEnv("stack", 4)
+    env.reset(np.column_stack([np.full(4, 0.55), np.zeros(4), yaws]))
+    plain = ScriptedExpert(env, 0.0, 0).grip_yaw.numpy()
+    np.testing.assert_allclose(plain, yaws, atol=1e-6)  # no jump inside the yaw range
+    wrapped = ScriptedExpert(env, 0.0, 0, Difficulty(wrap_yaw=0.0)).grip_yaw.numpy()
+    np.testing.assert_allclose(
+        wrapped, [-0.3, -0.05, 0.05 - math.pi / 2, 0.3 - math.pi / 2], atol=1e-6
+    )
+    demos = collect(
+        "stack", np.column_stack([np.full(4, 0.55), np.zeros(4), yaws]), 0.0, 1,
+        difficulty=Difficulty(wrap_yaw=0.0), max_attempts=1,
+    )  # fmt: skip
+    assert demos.success.all()

@@ -28,7 +28,7 @@ LATER_FIELDS = (
     ("train", "matmul"), ("train", "stage1_steps"), ("train", "stage2_steps"),
     ("eval", "success_radius"), ("eval", "accept_radius"), ("eval", "heldout_demos"),
     ("difficulty", "grasp_offset"), ("difficulty", "place_offset"),
-    ("difficulty", "reset_jitter"), ("difficulty", "practice"),
+    ("difficulty", "reset_jitter"), ("difficulty", "practice"), ("difficulty", "wrap_yaw"),
     ("difficulty", None), ("pretrain", None), ("observation", None), ("policy", None),
 )  # fmt: skip
 """(settings group, field) of the fields added after trial ids were first issued; field None:
@@ -199,6 +199,12 @@ class DifficultySettings(_Frozen):
         ge=0,
         le=4,
         description="alpha: a demo's noise times (1 + earlier demos at its condition)^-alpha",
+    )
+    wrap_yaw: float | None = Field(
+        PLAIN.wrap_yaw,
+        ge=-math.pi / 4,
+        le=math.pi / 4,
+        description="object yaw (rad) where the grasp turns a quarter (None: the range's edges)",
     )
     obs_noise: float = Field(
         0.0,
