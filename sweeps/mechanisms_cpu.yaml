@@ -1,7 +1,7 @@
 # The mechanism map at CPU size (the 2-core machine, under an hour; docs/mechanisms.md): the
 # positive control (condition-local retrieval in its pooling window on demonstrations whose
 # uncorrected 12 mm grasp offset decides success at a 1 cm tolerance) on a fine K grid at three
-# budgets, and in the same run its controls: no pooling (bandwidth 0), the leave-one-out
+# budgets with its ACA pilot, and in the same run its controls: no pooling (bandwidth 0), the leave-one-out
 # bandwidth, no offset, and the flow policy on the same demonstrations, alone, with operator
 # practice and with the paper's fixed-step recipe. K = 0 is the diverse baseline; K = N on
 # `spread` is N distinct anchors once each.
@@ -17,6 +17,9 @@ grids:
         N: [12, 12, 12, 12, 12, 12, 12, 24, 24, 24, 24, 24, 24, 24, 24, 24, 48, 48, 48, 48, 48, 48, 48, 48, 48, 48]
         K: [0, 1, 2, 3, 4, 6, 12, 0, 1, 2, 3, 4, 6, 8, 12, 24, 0, 1, 2, 3, 4, 6, 8, 12, 16, 48]
     seeds: 4
+  # The pilot: ACA on the positive control, whose teacher-forced locality fit predicts K*.
+  - set: {method: aca}
+    axes: {N: [12, 24, 48], K: [1, 2, 4, 8]}
   # Controls on a coarser grid: no pooling, the leave-one-out bandwidth, no offset.
   - set: {policy.bandwidth: 0.0}
     zip: [&coarse {N: [12, 12, 12, 12, 12, 24, 24, 24, 24, 24, 24, 48, 48, 48, 48, 48, 48], K: [0, 1, 2, 4, 12, 0, 1, 2, 4, 8, 24, 0, 1, 2, 4, 8, 48]}]
