@@ -27,10 +27,10 @@ from bench.common import RESULTS, write  # noqa: E402
 from orchestrator.bases import get_base  # noqa: E402
 from policies import Ensemble, matmul_precision  # noqa: E402
 from workers.cohort import pick_device  # noqa: E402
+from workers.recipe import policy_config  # noqa: E402
 from workers.sim_cohort import (  # noqa: E402
     collect_stage1,
     evaluate_trials,
-    policy_config,
     start_trials,
     train_stage1,
 )

@@ -54,10 +54,14 @@ PUSH_SPEED = 0.1
 """Nominal speed (m/s) while pushing: slow enough that the object does not slide on."""
 PUSH_Z = 0.013
 """TCP height (m) while pushing: the pads meet the object below its centre, so it does not tip."""
-LATERAL_GAIN = 0.5
-RETRY_DIST = 0.02
-"""A push that stops farther than this (m) from the goal is started over, at most MAX_RETRIES times."""
-MAX_RETRIES = 2
+PUSH_STANDOFF = 0.035
+"""How far (m) behind the object's face the push starts."""
+PUSH_DONE = 0.015
+"""The push has arrived when the object is this close (m) to its goal."""
+PUSH_LINE = 0.012
+"""The TCP is on the push line (or above the way down) within this distance (m) sideways."""
+PUSH_LOW = 0.02
+"""The TCP is down at the table within this height (m) above the push height."""
 AR_RHO = 0.9
 
 
@@ -196,8 +200,6 @@ PICK_PLACE_TIMEOUT = (60, 30, 30, 30, 60, 30, 30, 10**6)
 TRANSIT_PHASE = {"pick_place": 4, "push": 0}
 """The free-space move the strategies' routes bow and a pause holds: to above the place point,
 or to above the push's stand-off point."""
-PUSH_TOL = (0.01, 0.005, 0.0, 0.0, 0.01)
-"""Per push phase: distance (m) to the waypoint that counts as reached."""
 PLACE_LIFT = 0.004
 """Release height (m) above the place height, so the object drops rather than being pressed."""
 
@@ -259,16 +261,13 @@ class ScriptedExpert:
         # wrap: the default window [-pi/4, pi/4), whose edges are those of the yaw range.
         window = torch.remainder(yaw - (wrap - math.pi / 2), math.pi / 2) + (wrap - math.pi / 2)
         self.grip_yaw = torch.where(torch.isnan(wrap), _wrap_quarter(yaw), window)
-        self.push_dir = torch.zeros(w, 2, device=dev)
-        self.backoff = torch.zeros(w, 2, device=dev)
-        self.retries = torch.zeros(w, dtype=torch.long, device=dev)
         # Constants live on the device from here: a torch.tensor(...) built on CUDA inside act()
         # is a host-to-device copy that waits for the GPU, several per control step.
         t = env.task
         f32 = {"device": dev, "dtype": torch.float32}
         self._home = torch.tensor(HOME_DOWN, **f32)
         self._release = torch.tensor([0.0, 0.0, PLACE_LIFT], **f32)
-        self._tol = torch.tensor(PUSH_TOL if t.kind == "push" else PICK_PLACE_TOL, **f32)
+        self._tol = torch.tensor(PICK_PLACE_TOL, **f32)
         self._width = 2 * max(t.object_half[:2])
         self._timeout = torch.tensor(PICK_PLACE_TIMEOUT, device=dev)
         self._transit = TRANSIT_PHASE[t.kind]
@@ -371,53 +370,60 @@ class ScriptedExpert:
         return goal, grip, speed, self.grip_yaw, reached
 
     def _push_waypoint(self):
-        """Phases: 0 above the stand-off point, 1 descend, 2 push along object->goal, 3 retreat;
-        a push that ends short of the goal backs off and lifts (4), then starts over from 0."""
+        """The push as a function of the state alone, so that a policy that sees the state sees
+        the phase: with u the unit direction from the object to the goal, the TCP is `down`
+        within PUSH_LOW of the push height, and `behind` the object when it stands on the line
+        through the object along u (sideways within PUSH_LINE) on the far side from the goal.
+        Phases, by precedence: 3 retreat straight up (the object is within PUSH_DONE of the
+        goal); 2 push along u (down and behind); 4 lift straight up (down, not behind: the push
+        went off line, so start over from above); 1 descend to the stand-off point (above the
+        way from the hover to it); 0 transit to the hover above the stand-off point. The push
+        direction follows the object, nothing is latched, and there is no retry count or
+        time-out: a push that drifts off line lifts and comes again."""
         env, ph = self.env, self.phase
         obj, tcp = self._object_pos(), env.tcp_pos
-        task = env.task
+        half = env.task.object_half[0]
         goal_xy = env.target_pos[:2] + self.place_off
         to_goal = goal_xy - obj[:, :2]
         dist_goal = to_goal.norm(dim=-1)
         direction = to_goal / dist_goal[:, None].clamp_min(1e-6)
-        standoff = obj[:, :2] - direction * (task.object_half[0] + 0.035)
-        # Steer: meet the object off-centre on the side that turns it back onto the push line.
-        normal = torch.stack([-self.push_dir[:, 1], self.push_dir[:, 0]], dim=-1)
-        off_line = ((obj[:, :2] - goal_xy) * normal).sum(-1, keepdim=True)
-        steer = (LATERAL_GAIN * off_line).clamp(-0.01, 0.01) * normal
-        contact = obj[:, :2] - direction * (task.object_half[0] + 0.006) + steer
+        standoff = obj[:, :2] - direction * (half + PUSH_STANDOFF)
+        contact = obj[:, :2] - direction * (half + 0.006)
         push_to = contact + direction * dist_goal[:, None].clamp(max=0.03)
         z_push = torch.full_like(obj[:, 2], PUSH_Z) + self.grasp_off[:, 2]
         z_high = torch.full_like(obj[:, 2], 0.10) + self.approach_dz + self.cruise_dz
-        hover = torch.cat([standoff + self.hover[:, :2], (z_high + self.hover[:, 2])[:, None]], 1)
+        hover = standoff + self.hover[:, :2]
+        rel = tcp[:, :2] - obj[:, :2]
+        along = (rel * direction).sum(-1)
+        side = rel[:, 0] * direction[:, 1] - rel[:, 1] * direction[:, 0]
+        down = tcp[:, 2] < z_push + PUSH_LOW
+        behind = (
+            (along < -half) & (along > -(half + PUSH_STANDOFF + 0.01)) & (side.abs() < PUSH_LINE)
+        )
+        # Above the way down: within PUSH_LINE of the segment from the hover to the stand-off.
+        seg = standoff - hover
+        s = ((tcp[:, :2] - hover) * seg).sum(-1) / (seg * seg).sum(-1).clamp_min(1e-12)
+        nearest = hover + seg * s.clamp(0, 1)[:, None]
+        above = (tcp[:, :2] - nearest).norm(dim=-1) < PUSH_LINE
+        holding = (ph == self._transit) & (self.timer < self.pause)
+        nxt = torch.where(
+            dist_goal < PUSH_DONE, 3,
+            torch.where(down & behind, 2, torch.where(down, 4, torch.where(above & ~holding, 1, 0))),
+        )  # fmt: skip
+        up = torch.cat([tcp[:, :2], z_high[:, None]], 1)
         goal = torch.stack(
             [
-                self._transit_goal(hover),
+                self._transit_goal(torch.cat([hover, (z_high + self.hover[:, 2])[:, None]], 1)),
                 self._line_up(torch.cat([standoff, z_push[:, None]], 1)),
                 torch.cat([push_to, z_push[:, None]], 1),
-                torch.cat([tcp[:, :2] - self.push_dir * 0.05, z_high[:, None]], 1),
-                torch.cat([self.backoff, z_high[:, None]], 1),
+                up,
+                up,
             ],
             dim=1,
-        )[torch.arange(env.nworld, device=env.device), ph]
-        dist = (goal - tcp).norm(dim=-1)
-        tol = self._tol[ph]
-        # Stop pushing near the goal, or once the object has passed it along the push line.
-        passed = (to_goal * self.push_dir).sum(-1) < 0.005
-        holding = (ph == self._transit) & (self.timer < self.pause)
-        reached = (torch.where(ph == 2, (dist_goal < 0.015) | passed, dist < tol) & ~holding) | (
-            self.timer >= 120 + self.pause
-        )
-        entering = (ph == 1) & reached
-        self.push_dir.copy_(torch.where(entering[:, None], direction, self.push_dir))
-        reached &= ph != 3
-        retry = (ph == 2) & reached & (dist_goal > RETRY_DIST) & (self.retries < MAX_RETRIES)
-        self.retries += retry.long()
-        self.backoff.copy_(
-            torch.where(retry[:, None], tcp[:, :2] - self.push_dir * 0.04, self.backoff)
-        )
-        nxt = torch.where(retry, 4, torch.where(ph == 4, 0, ph + 1))
+        )[torch.arange(env.nworld, device=env.device), nxt]
+        # The timer counts the steps spent in one phase (a pause holds the transit's first ones).
+        reached = nxt != ph
         # The jaw's wide face (along the finger slide axis) must face the push direction.
         yaw = _wrap_quarter(torch.atan2(-direction[:, 0], direction[:, 1]))
-        speed = torch.where(ph == 2, PUSH_SPEED, SPEED)
-        return goal, torch.ones_like(dist), speed, yaw, reached, nxt
+        speed = torch.where(nxt == 2, PUSH_SPEED, SPEED)
+        return goal, torch.ones_like(dist_goal), speed, yaw, reached, nxt

@@ -12,7 +12,7 @@ from sim.env import OBS_LAYOUT, TabletopEnv
 from sim.evaluate import rollout_policy
 from sim.expert import PLAIN, Difficulty, demonstrators
 from sim.tasks import get_task
-from workers import sim_cohort
+from workers import recipe, sim_cohort
 from workers.spec import TrialSpec
 
 
@@ -33,7 +33,7 @@ def test_difficulty_fields_are_spec_fields_hashed_only_when_set():
     assert noisy.flat_params()["difficulty.obs_noise"] == 0.02
     with pytest.raises(ValueError, match="modes"):
         TrialSpec(task="stack", method="anchor", N=20, K=4, difficulty={"modes": 0})
-    assert sim_cohort.expert_difficulty(plain) == PLAIN
+    assert recipe.expert_difficulty(plain) == PLAIN
 
 
 def test_strategy_choice_is_the_seeds_alone_at_the_stated_odds():
@@ -146,7 +146,7 @@ def test_perception_noise_reaches_the_evaluated_policy(monkeypatch):
 
     class _Ensemble:
         device = torch.device("cpu")
-        cfg = sim_cohort.policy_config(spec)
+        cfg = recipe.policy_config(spec)
 
         def chunk_sampler(self):
             return None
@@ -173,5 +173,5 @@ def test_the_gates_expert_sees_what_the_policy_sees():
     trials = sim_cohort.start_trials([spec, plain])
     sim_cohort.collect_stage1(trials, "cpu", None)
     ref = sim_cohort.expert_reference(trials, 8, "cpu", None)
-    assert ref[1] == sim_cohort._success_rate(trials[1].anchor_demos.attempts)
+    assert ref[1] == recipe.success_rate(trials[1].anchor_demos.attempts)
     assert ref[0] < 0.9

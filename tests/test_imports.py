@@ -85,3 +85,102 @@ def test_the_driver_imports_no_torch():
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False"
+
+
+def _module_name(root: Path, path: Path) -> str:
+    parts = path.relative_to(root).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _imports(root: Path) -> dict[str, list[tuple[int, str, list[str]]]]:
+    """Module -> (line, imported project module, names taken) for every absolute import in the
+    library packages, function-level ones included. `from pkg import mod` names the module."""
+    found: dict[str, list[tuple[int, str, list[str]]]] = {}
+    for package in ALLOWED:
+        for path in sorted((root / package).rglob("*.py")):
+            edges = found.setdefault(_module_name(root, path), [])
+            for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+                if isinstance(node, ast.Import):
+                    edges += [
+                        (node.lineno, a.name, [])
+                        for a in node.names
+                        if a.name.split(".")[0] in ALLOWED
+                    ]
+                elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                    if node.module.split(".")[0] not in ALLOWED:
+                        continue
+                    for a in node.names:
+                        sub = f"{node.module}.{a.name}"
+                        is_module = (root / Path(*sub.split("."))).with_suffix(".py").is_file()
+                        edges.append(
+                            (
+                                node.lineno,
+                                sub if is_module else node.module,
+                                [] if is_module else [a.name],
+                            )
+                        )
+    return found
+
+
+def import_cycles(root: Path = ROOT) -> list[str]:
+    """'a -> b -> a' for every cycle of imports among the library's modules (package __init__
+    files, which re-export their modules, left out)."""
+    graph = {
+        m: sorted({t for _, t, _ in edges if t != m and t in _imports_cache(root)})
+        for m, edges in _imports_cache(root).items()
+        if not (root / Path(*m.split("."), "__init__.py")).is_file()
+    }
+    cycles, state = [], {}
+
+    def visit(m: str, stack: list[str]) -> None:
+        state[m] = "open"
+        for t in graph.get(m, []):
+            if t not in graph:
+                continue
+            if state.get(t) == "open":
+                cycles.append(" -> ".join([*stack[stack.index(t) :], t]))
+            elif t not in state:
+                visit(t, [*stack, t])
+        state[m] = "done"
+
+    for m in graph:
+        if m not in state:
+            visit(m, [m])
+    return cycles
+
+
+_CACHE: dict[Path, dict] = {}
+
+
+def _imports_cache(root: Path) -> dict:
+    if root not in _CACHE:
+        _CACHE[root] = _imports(root)
+    return _CACHE[root]
+
+
+def private_imports(root: Path = ROOT) -> list[str]:
+    """'module:line: _name from other' for every private name one library module takes from
+    another: what two modules share belongs in a public home."""
+    return [
+        f"{m}:{line}: {name} from {target}"
+        for m, edges in _imports_cache(root).items()
+        for line, target, names in edges
+        for name in names
+        if name.startswith("_") and not name.startswith("__") and target != m
+    ]
+
+
+def test_no_module_imports_itself_through_others():
+    assert import_cycles() == []
+
+
+def test_no_private_name_crosses_a_module():
+    assert private_imports() == []
+
+
+def test_the_checks_catch_a_cycle_and_a_private_import(tmp_path):
+    (tmp_path / "workers").mkdir()
+    (tmp_path / "workers" / "a.py").write_text("from workers.b import _helper\n")
+    (tmp_path / "workers" / "b.py").write_text("def f():\n    from workers import a\n")
+    assert import_cycles(tmp_path) == ["workers.a -> workers.b -> workers.a"]
+    assert private_imports(tmp_path) == ["workers.a:1: _helper from workers.b"]

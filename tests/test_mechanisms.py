@@ -26,7 +26,7 @@ from sim.env import TabletopEnv
 from sim.evaluate import rollout_policy
 from sim.expert import ScriptedExpert, demonstrators
 from sim.tasks import get_task
-from workers import sim_cohort
+from workers import recipe, sim_cohort
 from workers.retrieval import fit_retrieval, retrieval_layout
 from workers.spec import TrialSpec
 
@@ -157,12 +157,12 @@ def test_practice_tightens_later_repeats_and_leaves_first_attempts_alone():
 def test_fixed_steps_override_epochs_whatever_the_data():
     spec = TrialSpec(N=20, K=4, method="aca", train={"stage1_steps": 321, "stage2_steps": 77})
     for windows in (10, 10_000):
-        assert sim_cohort._stage_config(spec, 1, windows).steps == 321
-        assert sim_cohort._stage_config(spec, 2, windows).steps == 77
+        assert recipe.stage_config(spec, 1, windows).steps == 321
+        assert recipe.stage_config(spec, 2, windows).steps == 77
     by_epochs = TrialSpec(N=20, K=4, method="aca")
     assert (
-        sim_cohort._stage_config(by_epochs, 1, 10_000).steps
-        != sim_cohort._stage_config(by_epochs, 1, 100_000).steps
+        recipe.stage_config(by_epochs, 1, 10_000).steps
+        != recipe.stage_config(by_epochs, 1, 100_000).steps
     )
 
 
@@ -177,7 +177,7 @@ def test_the_expert_reference_is_scored_at_the_scoring_tolerance():
 
 
 def _knn(spec: TrialSpec, demos):
-    cfg = sim_cohort.policy_config(spec)
+    cfg = recipe.policy_config(spec)
     episodes = [(torch.from_numpy(o), torch.from_numpy(a)) for o, a in demos.episodes()]
     return fit_retrieval(spec, cfg, episodes), episodes
 
@@ -269,10 +269,10 @@ def test_a_knn_trial_runs_through_the_worker_with_its_bandwidth_logged():
 
 def test_fourier_features_read_the_objects_unit_position_at_the_stated_frequencies():
     spec = TrialSpec(N=8, K=2, method="anchor", policy={"fourier_scale": 3.0})
-    cfg = sim_cohort.policy_config(spec)
+    cfg = recipe.policy_config(spec)
     assert cfg.cond_dim == cfg.obs_dim + 64
     demos = collect("stack", CONDITIONS[:2], 0.5, 2)
-    ds = sim_cohort._dataset([demos], cfg.horizon, spec.observation)
+    ds = recipe.dataset([demos], cfg.horizon, spec.observation)
     ens = Ensemble.initialise(cfg, [0, 1], [ds, ds])
     obs = ds.obs[None, :5].expand(2, -1, -1)
     cond = ens.condition(ens.obs_norm.normalize(obs))
@@ -336,3 +336,19 @@ def test_the_grasp_wrap_moves_the_quarter_turn_jump_into_the_workspace():
         difficulty=Difficulty(wrap_yaw=0.0), max_attempts=1,
     )  # fmt: skip
     assert demos.success.all()
+
+
+def test_the_push_expert_acts_on_the_state_alone():
+    """Its phase is a function of what a policy observes: at every step of a push, a fresh
+    expert that has seen none of the episode acts exactly as the one that has."""
+    env = TabletopEnv("push", 3)
+    env.reset(to_world(np.array([[0.2, 0.2], [0.8, 0.5], [0.5, 0.9]])))
+    running = ScriptedExpert(env, 0.0, 0)
+    phases = set()
+    for t in range(env.max_steps):
+        a = running.act()
+        phases |= set(running.phase.tolist())
+        if t % 10 == 0:
+            torch.testing.assert_close(ScriptedExpert(env, 0.0, 0).act(), a)
+        env.step(a)
+    assert {0, 1, 2, 3} <= phases and bool(env.success.all())

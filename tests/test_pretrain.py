@@ -16,7 +16,8 @@ from sim.dataset import collect
 from sim.env import OBS_DIM, OBS_LAYOUT
 from workers import pretrain
 from workers.pretrain import CACHE_ENV, base_key, load_or_train_base
-from workers.sim_cohort import collect_stage1, policy_config, start_trials, train_stage1
+from workers.recipe import policy_config
+from workers.sim_cohort import collect_stage1, start_trials, train_stage1
 from workers.spec import (
     DecodeSettings,
     DifficultySettings,

@@ -6,7 +6,7 @@ import pytest
 
 from sim.env import ROTATION_ACTIONS
 from workers.cohort import run_cohort
-from workers.sim_cohort import policy_config
+from workers.recipe import policy_config
 from workers.spec import DecodeSettings, EvalSettings, TrainSettings, TrialSpec
 
 TINY = {
@@ -121,16 +121,16 @@ def test_stage2_of_a_pixel_policy_adapts_the_encoder_only_when_asked(monkeypatch
 def test_a_pixel_trial_learns_from_its_state_twins_demonstrations(monkeypatch):
     """The same allocation, demonstrations and evaluation conditions whatever the policy sees:
     the state-vs-pixels comparison is on the same data."""
-    from workers import sim_cohort
+    from workers import recipe, sim_cohort
 
     collected = []
-    real = sim_cohort.collect
+    real = recipe.collect
 
     def spy(task, conditions, sigma, seed, **kwargs):
         collected.append((np.asarray(conditions).copy(), np.asarray(seed).copy()))
         return real(task, conditions, sigma, seed, **kwargs)
 
-    monkeypatch.setattr(sim_cohort, "collect", spy)
+    monkeypatch.setattr(recipe, "collect", spy)
     state, pixels = _spec("anchor"), _pixels("anchor")
     assert state.trial_id != pixels.trial_id and pixels.data_id == state.trial_id
     a, b = (sim_cohort.start_trials([s])[0] for s in (state, pixels))

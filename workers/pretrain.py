@@ -34,14 +34,14 @@ from policies import (
 )
 from sim.dataset import collect
 from workers.observation import cameras
-from workers.sim_cohort import (
-    _dataset,
-    _perception,
-    _seed,
-    _stage_config,
-    _success_rate,
+from workers.recipe import (
+    dataset,
     expert_difficulty,
+    perception,
     policy_config,
+    seed,
+    stage_config,
+    success_rate,
 )
 from workers.spec import TrialSpec, base_key
 
@@ -58,7 +58,7 @@ def cache_dir() -> Path:
 def base_conditions(spec: TrialSpec) -> np.ndarray:
     """(pretrain.demos, d) unit coordinates, uniform over P as the diverse baseline draws its
     own (workers.allocate), from a seed of the base key, so the base's data is its key's."""
-    rng = np.random.default_rng(_seed(base_key(spec), "conditions"))
+    rng = np.random.default_rng(seed(base_key(spec), "conditions"))
     return rng.random((spec.pretrain.demos, spec.d))
 
 
@@ -67,7 +67,7 @@ def _train_config(spec: TrialSpec, windows: int) -> TrainConfig:
     train_settings = spec.train.model_copy(
         update={"stage1_epochs": spec.pretrain.epochs, "stage1_steps": None}
     )
-    return _stage_config(spec.model_copy(update={"train": train_settings}), 1, windows)
+    return stage_config(spec.model_copy(update={"train": train_settings}), 1, windows)
 
 
 def train_base(spec: TrialSpec, device: str) -> tuple[FlowPolicy, dict[str, float]]:
@@ -78,18 +78,18 @@ def train_base(spec: TrialSpec, device: str) -> tuple[FlowPolicy, dict[str, floa
         raise ValueError("pretrain.demos: a base needs at least one demonstration")
     start, key, p, n = time.perf_counter(), base_key(spec), spec.pretrain, spec.pretrain.demos
     demos = collect(
-        spec.task, to_world(base_conditions(spec)), spec.sigma, _seed(key, "demos"),
-        device=device, difficulty=expert_difficulty(spec), **_perception([spec], [n]),
+        spec.task, to_world(base_conditions(spec)), spec.sigma, seed(key, "demos"),
+        device=device, difficulty=expert_difficulty(spec), **perception([spec], [n]),
         embodiment={"tcp_offset": p.tcp_offset, "action_gain": p.action_gain},
         **cameras(spec.observation),
     )  # fmt: skip
     cfg = policy_config(spec)
-    data = _dataset([demos], cfg.horizon, spec.observation)
+    data = dataset([demos], cfg.horizon, spec.observation)
     tc = _train_config(spec, len(data))
     with matmul_precision(spec.train.matmul):
-        res = train(cfg, tc, data, _seed(key, "train"), device=device)
+        res = train(cfg, tc, data, seed(key, "train"), device=device)
     info = {
-        "demo_success": _success_rate(demos.attempts),
+        "demo_success": success_rate(demos.attempts),
         "final_loss": res.losses[-1],
         "windows": float(len(data)),
         "steps": float(tc.steps),

@@ -9,54 +9,52 @@ demonstrations and metrics do not depend on which trials share its cohort.
 
 from __future__ import annotations
 
-import hashlib
 import time
 from collections import defaultdict
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
 from core.regions import REGION_KEYS
 from core.stats import wilson_interval
-from core.workspace import extent, to_world
+from core.workspace import to_world
 from policies import (
-    STAGE1,
-    STAGE2,
-    ChunkDataset,
     Ensemble,
     FlowPolicy,
-    FourierSpec,
     LoraSpec,
     PolicyConfig,
-    TrainConfig,
     deviation,
     expansion_sampler,
     matmul_precision,
-    steps_for_epochs,
     top_k,
     train_ensemble,
 )
 from policies.knn import RetrievalPolicy
-from sim.dataset import Demos, collect
-from sim.difficulty import Difficulty
-from sim.env import ACTION_UNITS, OBS_DIM, OBS_LAYOUT, ROTATION_ACTIONS, TabletopEnv
+from sim.dataset import Demos
+from sim.env import OBS_DIM, TabletopEnv
 from sim.evaluate import region_conditions, rollout_policy
 from sim.tasks import get_task
 from workers.allocate import Allocation, allocate
 from workers.observation import (
     cameras,
-    episode_inputs,
     input_columns,
-    state_dims,
-    state_units,
-    vision_spec,
+)
+from workers.pretrain import load_or_train_base
+from workers.recipe import (
+    collect_demos,
+    dataset,
+    episodes,
+    perception,
+    policy_config,
+    seed,
+    stage_config,
+    success_rate,
 )
 from workers.retrieval import fit_retrieval
 from workers.spec import (
-    ObservationSettings,
     TrialResult,
     TrialSpec,
     base_key,
@@ -68,55 +66,6 @@ CPU_EPISODES, GPU_EPISODES = 16, 200
 """Evaluation episodes per region when the spec leaves it open."""
 CURVE_POINTS = 200
 """Training curves are thinned to this many points for tracking."""
-
-
-def _seed(*parts) -> int:
-    return int.from_bytes(hashlib.sha256(repr(parts).encode()).digest()[:4], "little")
-
-
-def policy_config(spec: TrialSpec) -> PolicyConfig:
-    t, dec, seen = spec.train, spec.decode, spec.observation
-    return PolicyConfig(
-        obs_dim=len(state_dims(seen)), horizon=t.horizon, hidden=t.hidden, depth=t.depth,
-        n_action_steps=min(spec.eval.actions_per_chunk, t.horizon),
-        flow_steps=dec.flow_steps, noise_scale=dec.noise_scale,
-        obs_units=state_units(seen), action_units=ACTION_UNITS, vision=vision_spec(seen),
-        fourier=fourier_spec(spec),
-        # Without yaw among the conditions the expert never turns the hand: its rotation
-        # deltas are pure noise, which a policy would only learn to replay.
-        held_actions=ROTATION_ACTIONS if spec.d == 2 else (),
-    )  # fmt: skip
-
-
-def fourier_spec(spec: TrialSpec) -> FourierSpec | None:
-    """The Fourier features of the object's (x, y) in unit workspace coordinates, at the spec's
-    scale; None at scale 0."""
-    if not spec.policy.fourier_scale:
-        return None
-    start = sum(n for _, n in OBS_LAYOUT[: [name for name, _ in OBS_LAYOUT].index("object_pos")])
-    dims = [int(np.nonzero(state_dims(spec.observation) == start + i)[0][0]) for i in range(2)]
-    low, high = extent(2)
-    return FourierSpec(
-        tuple(dims), tuple(low.tolist()), tuple(high.tolist()), spec.policy.fourier_scale
-    )
-
-
-def _stage_config(spec: TrialSpec, stage: int, windows: int) -> TrainConfig:
-    """The TrainConfig of one trial's stage 1 or 2 (STAGE1 or STAGE2 with the spec's settings),
-    its length sized by its `windows`, or a fixed number of steps whatever the data where the
-    spec sets one (the paper's recipe)."""
-    t = spec.train
-    base, epochs, fixed, lr = (
-        (STAGE1, t.stage1_epochs, t.stage1_steps, t.stage1_lr)
-        if stage == 1
-        else (STAGE2, t.stage2_epochs, t.stage2_steps, t.stage2_lr)
-    )
-    steps = fixed or steps_for_epochs(epochs, windows, t.batch_size, t.min_steps)
-    warmup = t.warmup_steps if stage == 1 else base.warmup_steps
-    return replace(
-        base, steps=steps, lr=lr, warmup_steps=min(warmup, steps), batch_size=t.batch_size,
-        weight_decay=t.weight_decay, ema_decay=t.ema_decay,
-    )  # fmt: skip
 
 
 def _interval_metrics(key: str, s: np.ndarray) -> dict[str, float]:
@@ -135,7 +84,7 @@ def _evaluate(
             c
             for s, train in zip(specs, train_conditions, strict=True)
             for c in (
-                *(region_conditions(r, n, d, _seed(s.data_id, "eval", r)) for r in (1, 2, 3)),
+                *(region_conditions(r, n, d, seed(s.data_id, "eval", r)) for r in (1, 2, 3)),
                 to_world(train[np.arange(n) % len(train)]),
             )
         ]
@@ -143,8 +92,8 @@ def _evaluate(
     m, per = len(specs), 4 * n
     # Perception noise is drawn per evaluation episode, from the trial's id and the episode.
     ids = [s.data_id for s in specs]  # a content hash: once per trial, not once per episode
-    seeds = np.array([_seed(i, "eval-perception", j) for i in ids for j in range(per)])
-    perception = _perception(specs, [per] * m)
+    seeds = np.array([seed(i, "eval-perception", j) for i in ids for j in range(per)])
+    noise = perception(specs, [per] * m)
     size = min(len(conds), max_worlds or len(conds))
     seen = specs[0].observation
     env = TabletopEnv(
@@ -161,7 +110,7 @@ def _evaluate(
     decode = ensemble.chunk_sampler()
     for start in range(0, len(conds), size):
         gen = torch.Generator(device=ensemble.device).manual_seed(
-            _seed("policy-noise", start // size)
+            seed("policy-noise", start // size)
         )
         rows = np.arange(start, start + size) % len(conds)
 
@@ -172,7 +121,7 @@ def _evaluate(
 
         ok = rollout_policy(
             env, policy, conds[rows], specs[0].eval.actions_per_chunk, seeds=seeds[rows],
-            **{key: std[rows] for key, std in perception.items()},
+            **{key: std[rows] for key, std in noise.items()},
         )  # fmt: skip
         success[rows] = ok
     out = []
@@ -195,63 +144,6 @@ def _gate(metrics: dict[str, float], expert: float, tolerance: float) -> dict[st
     more than `tolerance` is under-trained, whatever its held-out success says."""
     flag = metrics["S_train"] < expert - tolerance
     return {"expert_train": expert, "under_trained": float(flag)}
-
-
-def expert_difficulty(spec: TrialSpec) -> Difficulty:
-    """The spec's difficulty as the expert and the collection take it (the perception fields go
-    to the env)."""
-    return Difficulty(**spec.difficulty.model_dump(exclude={"obs_noise", "obs_jitter"}))
-
-
-def _perception(specs: Sequence[TrialSpec], counts: Sequence[int]) -> dict[str, np.ndarray]:
-    """Per-episode perception noise stds of `counts[i]` episodes of each spec i."""
-    return {
-        key: np.repeat([getattr(s.difficulty, key) for s in specs], counts)
-        for key in ("obs_noise", "obs_jitter")
-    }
-
-
-def _collect(
-    specs, conditions_unit, tag, device, max_worlds, frames: bool = True, **options
-) -> list[Demos | None]:
-    """One batched collection of every trial's conditions; returns one Demos per trial, with
-    the camera frames a pixel policy needs unless `frames` is false. options: more of
-    sim.dataset.collect's (max_attempts, perceives, success_radius: by default the specs'
-    acceptance tolerance)."""
-    counts = [len(c) for c in conditions_unit]
-    if not sum(counts):
-        return [None] * len(specs)
-    conds = np.concatenate([to_world(c) for c in conditions_unit if len(c)])
-    sigma = np.repeat([s.sigma for s in specs], counts)
-    seeds = np.repeat([_seed(s.data_id, tag) for s in specs], counts)
-    difficulty = [
-        expert_difficulty(s) for s, n in zip(specs, counts, strict=True) for _ in range(n)
-    ]
-    options.setdefault("success_radius", specs[0].eval.accept_radius)
-    demos = collect(
-        specs[0].task, conds, sigma, seeds, device=device, max_worlds=max_worlds,
-        difficulty=difficulty, **_perception(specs, counts),
-        **(cameras(specs[0].observation) if frames else {}), **options,
-    )  # fmt: skip
-    bounds = np.cumsum([0, *counts])
-    return [
-        demos.subset(np.arange(a, b)) if b > a else None for a, b in zip(bounds[:-1], bounds[1:])
-    ]
-
-
-def _episodes(demos: Demos, seen: ObservationSettings) -> list[tuple[torch.Tensor, torch.Tensor]]:
-    """Each episode as the policy learns from it: its inputs (observation.episode_inputs) and
-    its actions."""
-    inputs = episode_inputs(demos, seen)
-    return [(x, torch.from_numpy(a)) for x, (_, a) in zip(inputs, demos.episodes(), strict=True)]
-
-
-def _dataset(
-    demos_list: Sequence[Demos | None], horizon: int, seen: ObservationSettings
-) -> ChunkDataset:
-    pairs = [p for demos in demos_list if demos is not None for p in _episodes(demos, seen)]
-    obs, acts = [x for x, _ in pairs], [a for _, a in pairs]
-    return ChunkDataset.from_episodes(obs, acts, horizon=horizon)
 
 
 def _thin(curve: torch.Tensor) -> list[float]:
@@ -289,7 +181,7 @@ def start_trials(specs: Sequence[TrialSpec]) -> list[Trial]:
     """Allocates every trial; anchors and repeats become its first artifacts."""
     trials = []
     for s in specs:
-        alloc = allocate(s, np.random.default_rng(_seed(s.data_id, "allocate")))
+        alloc = allocate(s, np.random.default_rng(seed(s.data_id, "allocate")))
         # Artifacts are in unit coordinates, like the surrogate's, so one map drawer serves both.
         trials.append(
             Trial(s, alloc, artifacts={"anchors": alloc.anchors, "repeats": alloc.repeats})
@@ -299,7 +191,7 @@ def start_trials(specs: Sequence[TrialSpec]) -> list[Trial]:
 
 def collect_stage1(trials: Sequence[Trial], device: str, max_worlds: int | None) -> None:
     specs = [t.spec for t in trials]
-    found = _collect(
+    found = collect_demos(
         specs, [t.alloc.anchor_conditions for t in trials], "anchor", device, max_worlds
     )
     for t, demos in zip(trials, found, strict=True):
@@ -318,7 +210,7 @@ def train_stage1(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -> Non
 def fit_retrieval_stage1(trials: Sequence[Trial], cfg: PolicyConfig) -> None:
     """Every trial's retrieval policy over its own anchor demonstrations (nothing trains)."""
     for t in trials:
-        t.policy, b = fit_retrieval(t.spec, cfg, _episodes(t.anchor_demos, t.spec.observation))
+        t.policy, b = fit_retrieval(t.spec, cfg, episodes(t.anchor_demos, t.spec.observation))
         t.fitted["knn_bandwidth"] = b
 
 
@@ -327,12 +219,9 @@ def train_flow_stage1(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -
     or, when the spec has a pretrained base (workers.pretrain), every weight fine-tuned from it,
     its normalisers kept. pretrain is part of the cohort key: all of a cohort's trials or none
     have a base, though trials of other noise or difficulty have other bases."""
-    # Here, not at the top: workers.pretrain builds the base from this module's parts.
-    from workers.pretrain import load_or_train_base
-
-    data = [_dataset([t.anchor_demos], cfg.horizon, t.spec.observation) for t in trials]
-    tcs = [_stage_config(t.spec, 1, len(ds)) for t, ds in zip(trials, data, strict=True)]
-    seeds = [_seed(t.spec.data_id, "stage1") for t in trials]
+    data = [dataset([t.anchor_demos], cfg.horizon, t.spec.observation) for t in trials]
+    tcs = [stage_config(t.spec, 1, len(ds)) for t, ds in zip(trials, data, strict=True)]
+    seeds = [seed(t.spec.data_id, "stage1") for t in trials]
     init = None
     if needs_base(trials[0].spec):
         specs = {base_key(t.spec): t.spec for t in trials}
@@ -347,7 +236,7 @@ def train_flow_stage1(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -
 def _mine(spec: TrialSpec, e: np.ndarray) -> np.ndarray:
     """Indices of the k boundary probes: the top-k deviation, or k at random."""
     if spec.method_record.mining == "random":
-        return np.random.default_rng(_seed(spec.data_id, "random-k")).choice(
+        return np.random.default_rng(seed(spec.data_id, "random-k")).choice(
             spec.N_probe, spec.k, replace=False
         )
     return top_k(torch.as_tensor(e), spec.k).numpy()
@@ -355,7 +244,9 @@ def _mine(spec: TrialSpec, e: np.ndarray) -> np.ndarray:
 
 def collect_probes(trials: Sequence[Trial], device: str, max_worlds: int | None) -> None:
     specs = [t.spec for t in trials]
-    found = _collect(specs, [t.alloc.probe_conditions for t in trials], "probe", device, max_worlds)
+    found = collect_demos(
+        specs, [t.alloc.probe_conditions for t in trials], "probe", device, max_worlds
+    )
     for t, demos in zip(trials, found, strict=True):
         t.probes = demos
 
@@ -369,7 +260,7 @@ def mine_boundary(trials: Sequence[Trial]) -> None:
         t.picked = _mine(s, e)
         centres = t.alloc.probe_conditions[t.picked]
         expansion = (
-            expansion_sampler(centres, s.N_bd, s.radius, np.zeros(s.d), np.ones(s.d), _seed(s.data_id, "expand"))
+            expansion_sampler(centres, s.N_bd, s.radius, np.zeros(s.d), np.ones(s.d), seed(s.data_id, "expand"))
             if s.N_bd else np.zeros((0, s.d))
         )  # fmt: skip
         t.artifacts.update(
@@ -395,7 +286,7 @@ def _deviations(trials: Sequence[Trial], demos: Sequence[Demos]) -> list[torch.T
     """Teacher-forced e(p) of each trial's `demos` under its current policy (policies.scoring's
     definition, the same for both policy kinds): one (n_i,) tensor per trial."""
     ens = _stack([t.policy for t in trials])
-    eps = [_episodes(d, t.spec.observation) for t, d in zip(trials, demos, strict=True)]
+    eps = [episodes(d, t.spec.observation) for t, d in zip(trials, demos, strict=True)]
     return ens.deviation(eps) if isinstance(ens, RetrievalPolicy) else deviation(ens, eps, seed=0)
 
 
@@ -414,10 +305,10 @@ def memorisation(
         return out
     group = [trials[i] for i in asked]
     conds = [
-        np.random.default_rng(_seed(t.spec.data_id, "heldout")).random((t.spec.eval.heldout_demos, t.spec.d))
+        np.random.default_rng(seed(t.spec.data_id, "heldout")).random((t.spec.eval.heldout_demos, t.spec.d))
         for t in group
     ]  # fmt: skip
-    heldout = _collect([t.spec for t in group], conds, "heldout", device, max_worlds)
+    heldout = collect_demos([t.spec for t in group], conds, "heldout", device, max_worlds)
     own = [
         t.anchor_demos.subset(np.arange(min(len(c), len(t.anchor_demos))))
         for t, c in zip(group, conds, strict=True)
@@ -437,7 +328,7 @@ def collect_boundary(trials: Sequence[Trial], device: str, max_worlds: int | Non
     specs = [t.spec for t in trials]
     points = [t.artifacts["expansion_points"] for t in trials]
     for t, demos in zip(
-        trials, _collect(specs, points, "boundary", device, max_worlds), strict=True
+        trials, collect_demos(specs, points, "boundary", device, max_worlds), strict=True
     ):
         t.boundary_demos = demos
 
@@ -458,8 +349,8 @@ def train_stage2(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -> Non
     if trials[0].spec.policy.kind == "knn":
         for t in trials:
             demos = [t.anchor_demos, t.probes.subset(t.picked), t.boundary_demos]
-            episodes = [p for d in demos if d is not None for p in _episodes(d, t.spec.observation)]
-            t.policy, b = fit_retrieval(t.spec, cfg, episodes)
+            pairs = [p for d in demos if d is not None for p in episodes(d, t.spec.observation)]
+            t.policy, b = fit_retrieval(t.spec, cfg, pairs)
             t.fitted["knn_bandwidth_stage2"] = b
         return
     seen = trials[0].spec.observation
@@ -468,11 +359,11 @@ def train_stage2(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -> Non
         group = [t for t in trials if t.spec.method_record.stage2 == stage2]
         if not group:
             continue
-        data = [_dataset(_stage2_demos(t), cfg.horizon, seen) for t in group]
-        tcs = [_stage_config(t.spec, 2, len(ds)) for t, ds in zip(group, data, strict=True)]
+        data = [dataset(_stage2_demos(t), cfg.horizon, seen) for t in group]
+        tcs = [stage_config(t.spec, 2, len(ds)) for t, ds in zip(group, data, strict=True)]
         first = group[0].spec.lora
         res = train_ensemble(
-            cfg, tcs, data, [_seed(t.spec.data_id, "stage2") for t in group],
+            cfg, tcs, data, [seed(t.spec.data_id, "stage2") for t in group],
             init=Ensemble.stack([t.policy for t in group]), trainable=trainable,
             lora=LoraSpec(first.rank, first.alpha) if stage2 == "lora" else None,
             device=device,
@@ -530,7 +421,7 @@ def expert_reference(
     seen = [i for i, t in enumerate(trials) if _perceived(t.spec)]
     if seen:
         conds = [trials[i].training_conditions for i in seen]
-        found = _collect(
+        found = collect_demos(
             [trials[i].spec for i in seen], [c[np.arange(n) % len(c)] for c in conds],
             "expert-reference", device, max_worlds, frames=False, max_attempts=1, perceives=True,
             success_radius=trials[seen[0]].spec.eval.success_radius,
@@ -546,18 +437,13 @@ def episodes_per_region(spec: TrialSpec, device: str) -> int:
     )
 
 
-def _success_rate(attempts: np.ndarray) -> float:
-    """The expert's success per attempt: demonstrations over the collections they took."""
-    return float(len(attempts) / attempts.sum())
-
-
 def _scored_rate(demos: Demos, spec: TrialSpec) -> float:
     """The expert's success per attempt at the scoring tolerance (eval.success_radius): the
     accepted demonstrations whose object ended that close to the target, over the collections
     they took. A scoring tolerance wider than the acceptance one counts a rejected attempt as a
     failure even where it would have scored, so it is a lower bound there."""
     if spec.eval.success_radius is None:
-        return _success_rate(demos.attempts)
+        return success_rate(demos.attempts)
     target = np.asarray(get_task(spec.task).target)
     near = np.linalg.norm(demos.final[:, :2] - target, axis=1) < spec.eval.success_radius
     return float((near & demos.success).sum() / demos.attempts.sum())
@@ -566,7 +452,7 @@ def _scored_rate(demos: Demos, spec: TrialSpec) -> float:
 def _demo_stats(t: Trial) -> dict[str, float]:
     parts = [d for d in (t.anchor_demos, t.probes, t.boundary_demos) if d is not None]
     attempts = np.concatenate([d.attempts for d in parts])
-    return {"demo_attempts": float(attempts.sum()), "expert_success": _success_rate(attempts)}
+    return {"demo_attempts": float(attempts.sum()), "expert_success": success_rate(attempts)}
 
 
 PHASE_LISTENERS: list[Callable[[str, float, float], None]] = []
