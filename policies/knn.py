@@ -126,7 +126,7 @@ class Memory:
     """(n, T, H, 3) the chunk's commanded TCP positions relative to the frame's anchor (m)."""
     grip: Tensor
     """(n, T, H) the chunk's gripper commands."""
-    other: Tensor
+    rotation: Tensor
     """(n, T, H, 3) the chunk's rotation deltas."""
 
     @property
@@ -149,7 +149,7 @@ def build_memory(
     on_target = torch.zeros(n, t_max, dtype=torch.bool)
     path = torch.zeros(n, t_max, horizon, 3)
     grip = torch.zeros(n, t_max, horizon)
-    other = torch.zeros(n, t_max, horizon, 3)
+    rotation = torch.zeros(n, t_max, horizon, 3)
     for i, (o, a) in enumerate(episodes):
         o, a = torch.as_tensor(o).float(), torch.as_tensor(a).float()
         if len(o) == 0:
@@ -168,8 +168,8 @@ def build_memory(
         path[i, :t] = cmd[:, None] + torch.cumsum(windows[..., :3], dim=1) - anchor[:, None]
         last_grip = torch.cat([a[:, 6], a[-1:, 6].expand(horizon)])
         grip[i, :t] = last_grip.unfold(0, horizon, 1)[:t]
-        other[i, :t] = windows[..., 3:6]
-    return Memory(conds, feats, valid, on_target, path, grip, other)
+        rotation[i, :t] = windows[..., 3:6]
+    return Memory(conds, feats, valid, on_target, path, grip, rotation)
 
 
 def kernel_weights(dist: Tensor, bandwidth: float) -> Tensor:
@@ -199,7 +199,7 @@ def _paths(
     i = torch.arange(mem.size)[None].expand_as(frames)
     on_target = mem.on_target[i, frames]  # (B, n)
     anchor = torch.where(on_target[..., None], target[:, None], obj[:, None])  # (B, n, 3)
-    return anchor[:, :, None] + mem.path[i, frames], mem.grip[i, frames], mem.other[i, frames]
+    return anchor[:, :, None] + mem.path[i, frames], mem.grip[i, frames], mem.rotation[i, frames]
 
 
 class RetrievalPolicy:
