@@ -202,7 +202,7 @@ def _kstar_row(cell: dict, ks: KStar, first: Record, fitted: float) -> dict:
 
 def kstar_section(sweep: Sweep, rs: Sequence[Record], folder: Path) -> tuple[list[dict], str]:
     """K* per budget for every cell of the keys swept besides N and K, with plots."""
-    if ("K",) not in sweep.groups or len({r["K"] for r in rs if int(r["K"]) > 0}) < 3:
+    if "K" not in sweep.swept_keys or len({r["K"] for r in rs if int(r["K"]) > 0}) < 3:
         return [], ""
     keys = [k for k in sweep.swept_keys if k not in ("N", "K")]
     rows, text = [], []

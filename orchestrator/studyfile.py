@@ -105,7 +105,7 @@ def _methods(s: Sweep) -> set[str]:
 
 
 def _anchor_counts(s: Sweep) -> int:
-    return len({t.spec.K for t in s.trials if t.spec.K > 0}) if ("K",) in s.groups else 0
+    return len({t.spec.K for t in s.trials if t.spec.K > 0}) if "K" in s.swept_keys else 0
 
 
 _NEEDS = {

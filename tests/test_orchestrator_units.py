@@ -349,6 +349,30 @@ def test_report_tables_cover_regions_methods_ablations_and_k_star(tmp_path):
     assert any(f.startswith("success_vs_K_") for f in files)
 
 
+def test_k_star_per_budget_reads_k_from_a_zip_group_and_mechanism_rows_get_their_section(tmp_path):
+    """K zipped with N (a K grid per budget, as grids and mechanism sweeps write it) still gives
+    K* per budget; a sweep setting mechanism fields gets the Mechanisms section with a line on
+    each field it sets."""
+    path = tmp_path / "z.yaml"
+    path.write_text(
+        "base: franka_debug\nset: {method: anchor, policy.kind: knn}\n"
+        "grids:\n  - zip: [{N: [12, 12, 12, 12, 24, 24, 24, 24], K: [0, 1, 2, 4, 0, 1, 2, 4]}]\n"
+        "  - set: {policy.bandwidth: 0.0}\n    zip: [{N: [12, 12, 24, 24], K: [0, 2, 0, 2]}]\n"
+        "seeds: 2\n"
+    )
+    sweep = load_sweep(path)
+    rows = []
+    for spec in sweep.specs:
+        s = 0.9 - 0.1 * abs(spec.K - 2) if spec.K else 0.5
+        rows.append(record(spec, {"S_1": s, "S_2": s, "S_3": s, "S_mean": s}))
+    md = write_report(sweep, rows, tmp_path / "out").markdown
+    assert "## K* per budget" in md and "## Mechanisms" in md and "## Regime map" not in md
+    mech = md.split("## Mechanisms")[1]
+    assert "- `policy.kind`:" in mech and "- `policy.bandwidth`:" in mech
+    assert "- `difficulty.grasp_offset`" not in mech  # a field no record sets has no line
+    assert "| kind=knn | 12 | anchor |" in mech and "anchors win" in mech
+
+
 def test_report_shows_the_gate_and_marks_k_star_built_on_flagged_trials(tmp_path):
     path = tmp_path / "g.yaml"
     path.write_text("base: surrogate\naxes:\n  N: [40, 80]\n  K: [2, 4, 8]\nseeds: 2\n")
