@@ -44,6 +44,12 @@ def test_new_fields_enter_the_trial_id_only_when_set():
     plain = TrialSpec(task="stack", method="anchor", N=20, K=4)
     assert plain.trial_id == "37d8e6f8a849"  # the id pinned in test_difficulty
     # A group set before its new fields existed keeps its id.
+    # A knn trial's id as first issued, before the policy group grew fourier_scale.
+    knn = TrialSpec(
+        N=24, K=2, method="anchor", layout="spread", policy={"kind": "knn", "bandwidth": 0.06},
+        difficulty={"grasp_offset": 0.012}, eval={"success_radius": 0.01, "episodes_per_region": 32},
+    )  # fmt: skip
+    assert knn.trial_id == "f4f2933047f8"
     old = TrialSpec(task="stack", method="anchor", N=20, K=4, difficulty={"operator_noise": 0.01})
     assert old.trial_id == "d5dc8590d0ff"  # its id before the offsets and practice existed
     for update in (

@@ -29,6 +29,7 @@ LATER_FIELDS = (
     ("eval", "success_radius"), ("eval", "accept_radius"), ("eval", "heldout_demos"),
     ("difficulty", "grasp_offset"), ("difficulty", "place_offset"),
     ("difficulty", "reset_jitter"), ("difficulty", "practice"), ("difficulty", "wrap_yaw"),
+    ("policy", "fourier_scale"),
     ("difficulty", None), ("pretrain", None), ("observation", None), ("policy", None),
 )  # fmt: skip
 """(settings group, field) of the fields added after trial ids were first issued; field None:
