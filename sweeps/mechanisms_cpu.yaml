@@ -1,4 +1,4 @@
-# The mechanism map at CPU size (the 2-core machine, under an hour; docs/mechanisms.md): the
+# The mechanism map at CPU size (the 2-core machine, about 90 minutes; docs/mechanisms.md): the
 # positive control (condition-local retrieval in its pooling window on demonstrations whose
 # uncorrected 12 mm grasp offset decides success at a 1 cm tolerance) on a fine K grid at three
 # budgets with its ACA pilot, and in the same run its controls: no pooling (bandwidth 0), the leave-one-out
