@@ -183,9 +183,16 @@ def test_demos_without_frames_save_the_old_members(tmp_path):
     assert demos.images is None and demos.subset([0]).images is None
     demos.save(tmp_path / "d.npz")
     with np.load(tmp_path / "d.npz") as f:
-        assert set(f) == {"obs", "actions", "lengths", "conditions", "placed", "success",
-                          "attempts", "meta"}  # fmt: skip
-    assert Demos.load(tmp_path / "d.npz").images is None
+        members = {k: f[k] for k in f}
+    assert set(members) == {"obs", "actions", "lengths", "conditions", "placed", "success",
+                            "attempts", "meta", "final"}  # fmt: skip
+    loaded = Demos.load(tmp_path / "d.npz")
+    assert loaded.images is None
+    np.testing.assert_array_equal(loaded.final, demos.final)
+    # A file written before the final positions were recorded still loads, without them.
+    del members["final"]
+    np.savez_compressed(tmp_path / "old.npz", **members)
+    assert Demos.load(tmp_path / "old.npz").final is None
 
 
 def test_policy_sees_obs_then_flattened_frames():
