@@ -144,7 +144,7 @@ def build_memory(
     a_dim = episodes[0][1].shape[1]
     f_dim = layout.features(episodes[0][0][:1].float()).shape[1]
     conds = torch.zeros(n, layout.d)
-    feats = torch.full((n, t_max, f_dim), 0.0)
+    feats = torch.zeros(n, t_max, f_dim)
     valid = torch.zeros(n, t_max, dtype=torch.bool)
     on_target = torch.zeros(n, t_max, dtype=torch.bool)
     path = torch.zeros(n, t_max, horizon, 3)
@@ -257,18 +257,19 @@ class RetrievalPolicy:
         """obs (M, B, D) and the episodes' conditions (M, B, d) -> chunks (M, B, H, A)."""
         check_tensor(obs, "obs", (self.size, None, self.cfg.input_dim))
         obs = obs.float().cpu()
-        chunks = [
-            torch.cat(
-                [
-                    self._decode_one(m, obs[m, s : s + QUERY_BLOCK], conditions[m, s : s + QUERY_BLOCK])
-                    for s in range(0, obs.shape[1], QUERY_BLOCK)
-                ]
-            )
-            for m in range(self.size)
-        ]  # fmt: skip
-        return torch.stack(chunks)
+        return torch.stack([self._decode_rows(m, obs[m], conditions[m]) for m in range(self.size)])
 
-    def _decode_one(self, m: int, obs: Tensor, cond: Tensor) -> Tensor:
+    def _decode_rows(self, m: int, obs: Tensor, cond: Tensor) -> Tensor:
+        """Member m's chunks (B, H, A) for obs (B, D) and conditions (B, d), QUERY_BLOCK rows
+        at a time."""
+        return torch.cat(
+            [
+                self._decode_block(m, obs[s : s + QUERY_BLOCK], cond[s : s + QUERY_BLOCK])
+                for s in range(0, len(obs), QUERY_BLOCK)
+            ]
+        )
+
+    def _decode_block(self, m: int, obs: Tensor, cond: Tensor) -> Tensor:
         mem, lay = self.memories[m], self.layout
         frames = _retrieve(mem, lay.features(obs))
         w = kernel_weights(torch.cdist(cond.float(), mem.conditions), self.bandwidths[m])
@@ -302,13 +303,7 @@ class RetrievalPolicy:
             e = []
             for o, a in demos:
                 o, a = torch.as_tensor(o).float(), torch.as_tensor(a).float()
-                cond = self.latched(o)
-                chunks = torch.cat(
-                    [
-                        self._decode_one(m, o[s : s + QUERY_BLOCK], cond[s : s + QUERY_BLOCK])
-                        for s in range(0, len(o), QUERY_BLOCK)
-                    ]
-                )
+                chunks = self._decode_rows(m, o, self.latched(o))
                 e.append((chunks - chunk_windows(a, self.cfg.horizon)).abs().mean())
             out.append(torch.stack(e) if e else torch.zeros(0))
         return out

@@ -35,7 +35,7 @@ The Difficulty record itself is sim.difficulty's.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 import torch
@@ -139,21 +139,7 @@ def demonstrators(difficulty, seeds: np.ndarray) -> Demonstrator:
     diffs = [difficulty] * w if isinstance(difficulty, Difficulty) else list(difficulty)
     if len(diffs) != w:
         raise ValueError(f"difficulty: {len(diffs)} given for {w} world(s)")
-    out = {
-        k: []
-        for k in (
-            "route",
-            "hover",
-            "place_hover",
-            "cruise",
-            "speed",
-            "pause",
-            "grasp",
-            "place",
-            "operator",
-            "wrap",
-        )
-    }
+    out = {f.name: [] for f in fields(Demonstrator)}
     # One team per distinct difficulty, not one per world: a batch shares a handful.
     teams = {
         key: _operator_styles(*key) for key in {(d.operators, d.operator_noise) for d in diffs}

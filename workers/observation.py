@@ -24,17 +24,20 @@ PROPRIOCEPTION = (
 estimator (no object or target pose)."""
 
 
+_STARTS = dict(
+    zip((name for name, _ in OBS_LAYOUT), np.cumsum([0, *(n for _, n in OBS_LAYOUT)]).tolist())
+)
+
+
+def columns(name: str) -> tuple[int, ...]:
+    """The columns of field `name` in the env's observation (OBS_LAYOUT)."""
+    return tuple(range(_STARTS[name], _STARTS[name] + dict(OBS_LAYOUT)[name]))
+
+
 def state_dims(obs: ObservationSettings) -> np.ndarray:
     """Indices into the env's observation (OBS_LAYOUT) of the state the policy takes."""
     keep = [name for name, _ in OBS_LAYOUT if obs.mode != "rgb" or name in PROPRIOCEPTION]
-    starts = np.cumsum([0, *(n for _, n in OBS_LAYOUT)])
-    return np.concatenate(
-        [
-            np.arange(a, a + n)
-            for (name, n), a in zip(OBS_LAYOUT, starts, strict=False)
-            if name in keep
-        ]
-    )
+    return np.array([c for name in keep for c in columns(name)])
 
 
 def state_units(obs: ObservationSettings) -> tuple[str, ...]:

@@ -24,8 +24,15 @@ from policies import (
 )
 from sim.dataset import Demos, collect
 from sim.difficulty import Difficulty
-from sim.env import ACTION_UNITS, OBS_LAYOUT, ROTATION_ACTIONS
-from workers.observation import cameras, episode_inputs, state_dims, state_units, vision_spec
+from sim.env import ACTION_UNITS, ROTATION_ACTIONS
+from workers.observation import (
+    cameras,
+    columns,
+    episode_inputs,
+    state_dims,
+    state_units,
+    vision_spec,
+)
 from workers.spec import ObservationSettings, TrialSpec
 
 
@@ -52,8 +59,8 @@ def fourier_spec(spec: TrialSpec) -> FourierSpec | None:
     scale; None at scale 0."""
     if not spec.policy.fourier_scale:
         return None
-    start = sum(n for _, n in OBS_LAYOUT[: [name for name, _ in OBS_LAYOUT].index("object_pos")])
-    dims = [int(np.nonzero(state_dims(spec.observation) == start + i)[0][0]) for i in range(2)]
+    kept = state_dims(spec.observation).tolist()
+    dims = [kept.index(c) for c in columns("object_pos")[:2]]
     low, high = extent(2)
     return FourierSpec(
         tuple(dims), tuple(low.tolist()), tuple(high.tolist()), spec.policy.fourier_scale
@@ -127,10 +134,17 @@ def episodes(demos: Demos, seen: ObservationSettings) -> list[tuple[torch.Tensor
     return [(x, torch.from_numpy(a)) for x, (_, a) in zip(inputs, demos.episodes(), strict=True)]
 
 
+def all_episodes(
+    demos_list: Sequence[Demos | None], seen: ObservationSettings
+) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """`episodes` of every Demos in the list, None entries skipped."""
+    return [p for demos in demos_list if demos is not None for p in episodes(demos, seen)]
+
+
 def dataset(
     demos_list: Sequence[Demos | None], horizon: int, seen: ObservationSettings
 ) -> ChunkDataset:
-    pairs = [p for demos in demos_list if demos is not None for p in episodes(demos, seen)]
+    pairs = all_episodes(demos_list, seen)
     obs, acts = [x for x, _ in pairs], [a for _, a in pairs]
     return ChunkDataset.from_episodes(obs, acts, horizon=horizon)
 

@@ -6,22 +6,12 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-import numpy as np
-
 from core.workspace import extent
 from policies import PolicyConfig
 from policies.knn import RetrievalLayout, RetrievalPolicy, build_memory, fit_bandwidth
-from sim.env import OBS_LAYOUT
 from sim.tasks import get_task
+from workers.observation import columns
 from workers.spec import TrialSpec
-
-_START = dict(
-    zip((name for name, _ in OBS_LAYOUT), np.cumsum([0, *(n for _, n in OBS_LAYOUT)]).tolist())
-)
-
-
-def _columns(name: str, n: int) -> tuple[int, ...]:
-    return tuple(range(_START[name], _START[name] + n))
 
 
 def retrieval_layout(spec: TrialSpec) -> RetrievalLayout:
@@ -29,10 +19,10 @@ def retrieval_layout(spec: TrialSpec) -> RetrievalLayout:
     trial's task and condition space."""
     low, high = extent(spec.d)
     return RetrievalLayout(
-        object_pos=_columns("object_pos", 3), object_rot6d=_columns("object_rot6d", 6),
-        target_pos=_columns("target_pos", 3), tcp_pos=_columns("tcp_pos", 3),
-        tcp_cmd=_columns("tcp_pos_cmd", 3), finger=_START["finger_opening"],
-        gripper=_START["gripper_cmd"], rest_z=get_task(spec.task).object_half[2],
+        object_pos=columns("object_pos"), object_rot6d=columns("object_rot6d"),
+        target_pos=columns("target_pos"), tcp_pos=columns("tcp_pos"),
+        tcp_cmd=columns("tcp_pos_cmd"), finger=columns("finger_opening")[0],
+        gripper=columns("gripper_cmd")[0], rest_z=get_task(spec.task).object_half[2],
         low=tuple(low.tolist()), high=tuple(high.tolist()),
     )  # fmt: skip
 

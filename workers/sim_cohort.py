@@ -44,6 +44,7 @@ from workers.observation import (
 )
 from workers.pretrain import load_or_train_base
 from workers.recipe import (
+    all_episodes,
     collect_demos,
     dataset,
     episodes,
@@ -210,7 +211,7 @@ def train_stage1(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -> Non
 def fit_retrieval_stage1(trials: Sequence[Trial], cfg: PolicyConfig) -> None:
     """Every trial's retrieval policy over its own anchor demonstrations (nothing trains)."""
     for t in trials:
-        t.policy, b = fit_retrieval(t.spec, cfg, episodes(t.anchor_demos, t.spec.observation))
+        t.policy, b = fit_retrieval(t.spec, cfg, all_episodes([t.anchor_demos], t.spec.observation))
         t.fitted["knn_bandwidth"] = b
 
 
@@ -349,8 +350,7 @@ def train_stage2(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -> Non
     if trials[0].spec.policy.kind == "knn":
         for t in trials:
             demos = [t.anchor_demos, t.probes.subset(t.picked), t.boundary_demos]
-            pairs = [p for d in demos if d is not None for p in episodes(d, t.spec.observation)]
-            t.policy, b = fit_retrieval(t.spec, cfg, pairs)
+            t.policy, b = fit_retrieval(t.spec, cfg, all_episodes(demos, t.spec.observation))
             t.fitted["knn_bandwidth_stage2"] = b
         return
     seen = trials[0].spec.observation
