@@ -47,6 +47,13 @@ GRID_KEYS = ("set", "axes", "zip", "seeds")
 MAX_TRIALS = 100_000
 """The most trials one sweep file may expand to: a bigger grid is counted and refused before a
 single spec is built (expanding 10^9 would take hours and grow without bound)."""
+MAX_SEEDS = 1000
+"""The most seeds a count may ask for (the list is built before the grid is counted)."""
+MAX_ALIASED_NODES = 10_000
+"""The most YAML nodes a file's aliases may add once expanded. An alias repeats a node without
+copying it, so nine short lines of aliases of aliases (a "billion laughs") stand for 10^9
+values, which anything that walks them (str(), a spec per value) builds in memory; a file's
+own size bounds everything else."""
 
 
 class _DuplicateKey(Exception):
@@ -54,9 +61,51 @@ class _DuplicateKey(Exception):
         self.key, self.first, self.again = key, first, again
 
 
+class _AliasBomb(Exception):
+    def __init__(self, problem: str) -> None:
+        self.problem = problem
+
+
+def _expanded_size(root: yaml.Node) -> tuple[int, int]:
+    """(nodes, nodes with every alias expanded) of a composed document, counted without
+    expanding anything: a node's expanded size is computed once, however often it is aliased."""
+    sizes: dict[int, int] = {}
+    open_: set[int] = set()
+
+    def size(node: yaml.Node) -> int:
+        key = id(node)
+        if key in sizes:
+            return sizes[key]
+        if key in open_:
+            raise _AliasBomb("an alias inside the very node it names expands without end")
+        open_.add(key)
+        if isinstance(node, yaml.MappingNode):
+            children = [n for pair in node.value for n in pair]
+        else:
+            children = node.value if isinstance(node, yaml.SequenceNode) else []
+        sizes[key] = 1 + sum(size(child) for child in children)
+        open_.discard(key)
+        return sizes[key]
+
+    total = size(root)
+    return len(sizes), total
+
+
 class _UniqueKeyLoader(yaml.SafeLoader):
     """YAML's safe loader, refusing a key given twice in one mapping (YAML keeps the last one
-    silently, so a sweep would run what its author did not write)."""
+    silently, so a sweep would run what its author did not write) and aliases that expand past
+    MAX_ALIASED_NODES."""
+
+    def compose_document(self):
+        node = super().compose_document()
+        if node is not None:
+            own, expanded = _expanded_size(node)
+            if expanded - own > MAX_ALIASED_NODES:
+                raise _AliasBomb(
+                    f"its aliases expand to {expanded - own:,} more values, over the limit "
+                    f"of {MAX_ALIASED_NODES:,}"
+                )
+        return node
 
     def construct_mapping(self, node, deep=False):
         seen: dict[object, int] = {}
@@ -206,7 +255,7 @@ class _Reader:
     def seeds(self, value: Any) -> list[int]:
         if value is None:
             return [0]
-        if isinstance(value, int) and not isinstance(value, bool) and value >= 1:
+        if isinstance(value, int) and not isinstance(value, bool) and 1 <= value <= MAX_SEEDS:
             return list(range(value))
         ok = (
             isinstance(value, list)
@@ -214,9 +263,10 @@ class _Reader:
             and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in value)
         )
         if not ok or len(set(value)) != len(value):
+            shown = value if len(repr(value)) <= 80 else f"{repr(value)[:80]}..."
             raise self.fail(
                 "seeds",
-                f"{value!r} is not a count >= 1 or a list of distinct seeds >= 0",
+                f"{shown} is not a count in 1..{MAX_SEEDS} or a list of distinct seeds >= 0",
                 "write 'seeds: 3' or 'seeds: [0, 1, 2]'",
             )
         return value
@@ -259,6 +309,10 @@ def read_yaml(path: Path, kind: YamlFile = SWEEP_FILE) -> tuple[str, dict[str, A
             where, str(e.key), f"given twice in one mapping (lines {e.first} and {e.again})",
             "keep one",
         ) from None  # fmt: skip
+    except _AliasBomb as e:
+        raise BadInput(where, "", e.problem, "write the values out, or alias less") from None
+    except RecursionError:  # PyYAML composes nested collections recursively
+        raise BadInput(where, "", "nested too deeply", "flatten the file") from None
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         line = f" at line {mark.line + 1}" if mark else ""
@@ -321,18 +375,43 @@ _TYPE_FIX = {
     "float_parsing": "write a number",
     "int_type": "write a whole number",
     "float_type": "write a number",
+    "string_type": "quote it as one string",
 }
 """The fix to suggest for pydantic's type errors, by error type."""
+_BOUNDS = {
+    "less_than_equal": ("le", "over the limit of", "use at most"),
+    "less_than": ("lt", "not below the limit of", "use less than"),
+    "greater_than_equal": ("ge", "below the least value,", "use at least"),
+    "greater_than": ("gt", "not above the least value,", "use more than"),
+}
+"""pydantic's bound errors, by type: (its context key, the problem, the fix)."""
+_UNION_MEMBER = re.compile(r"int|float|str|bool|literal\[.*\]")
+"""Where pydantic names the member of a union (`policy.bandwidth`'s float) in an error's loc."""
+
+
+def _shown(value: Any) -> str:
+    text = str(value)
+    return text if len(text) <= 40 else f"{text[:20]}...({len(text)} characters)"
 
 
 def validation_problem(e: ValidationError) -> tuple[str, str]:
-    """(key, problem) from pydantic's first error; TrialSpec's own checks start with 'key: '."""
-    err = e.errors()[0]
+    """(key, problem) from pydantic's first error that is not a missing field (a field left
+    out is mostly one TrialSpec could not derive from a bad one); TrialSpec's own checks start
+    with 'key: '."""
+    errors = e.errors()
+    err = next((x for x in errors if x["type"] != "missing"), errors[0])
     msg = str(err["msg"]).removeprefix("Value error, ")
     if err["type"] in _TYPE_FIX:
         msg = f"{msg}, got {err['input']!r}; {_TYPE_FIX[err['type']]}"
-    if err["loc"]:
-        return ".".join(str(p) for p in err["loc"]), msg
+    elif err["type"] == "finite_number":
+        msg = f"{_shown(err['input'])} is not a finite number; give a finite value"
+    elif err["type"] in _BOUNDS:
+        key, problem, fix = _BOUNDS[err["type"]]
+        bound = err["ctx"][key]
+        msg = f"{_shown(err['input'])} is {problem} {bound}; {fix} {bound}"
+    loc = [str(p) for p in err["loc"] if not _UNION_MEMBER.fullmatch(str(p))]
+    if loc:
+        return ".".join(loc), msg
     head, sep, rest = msg.partition(": ")
     if sep and re.fullmatch(r"[\w./]+", head):
         return head, rest
@@ -392,6 +471,11 @@ def load_sweep(path: str | Path) -> Sweep:
     name = data.get("name", path.stem)
     if not isinstance(name, str) or not NAME.match(name):
         raise r.fail("name", f"{name!r} is not a plain name", "use letters, digits, '_', '-', '.'")
+    desc = data.get("description")  # None where 'description:' has nothing after it
+    if desc is not None and not isinstance(desc, str):
+        raise r.fail(
+            "description", f"expected text, got a {type(desc).__name__}", "quote it as one string"
+        )
     base, base_fields, overrides = _resolve(data, r)
     top = _groups(data, r)
     top_seeds = r.seeds(data.get("seeds"))
@@ -422,8 +506,7 @@ def load_sweep(path: str | Path) -> Sweep:
         all_groups.update(dict.fromkeys(keys for keys, _ in groups))
         # A key that grids set to different values is swept too: the report's rows tell it.
         all_groups.update(dict.fromkeys((k,) for k in extra if len(grids) > 1))
-    desc = str(data.get("description") or "")
-    return Sweep(name, path, base, desc, text, tuple(trials.values()), tuple(all_groups))
+    return Sweep(name, path, base, desc or "", text, tuple(trials.values()), tuple(all_groups))
 
 
 def _grids(data: dict[str, Any], r: _Reader) -> list[tuple[str, dict[str, Any]]]:

@@ -276,6 +276,8 @@ BAD = {
     "the wrong sweep for the experiment": ("sweeps:\n  ablation: a.yaml\n", "sweeps.ablation", "aca_random"),
     "one sweep twice": ("sweeps:\n  anchor_count: a.yaml\n  theory_check: a.yaml\n", "sweeps.theory_check", "its own 'name:'"),
     "a word for a flag": ("low_power: maybe\nsweeps:\n  anchor_count: a.yaml\n", "low_power", "boolean"),
+    "a mapping for a description": ("description: {a: 1}\nsweeps:\n  anchor_count: a.yaml\n", "'description'", "quote it as one string"),
+    "an alias bomb": ("a: &a [x, x, x, x, x, x, x, x, x, x]\nb: &b [*a, *a, *a, *a, *a, *a, *a, *a, *a, *a]\nc: &c [*b, *b, *b, *b, *b, *b, *b, *b, *b, *b]\nd: [*c, *c, *c, *c, *c, *c, *c, *c, *c, *c]\n", "aliases expand to", "alias less"),
 }  # fmt: skip
 
 

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import json
+import math
 from operator import attrgetter
 from pathlib import Path
+from typing import get_args
 
 import pytest
+from pydantic import BaseModel, ValidationError
 
 from orchestrator import sweepfile
 from orchestrator.bases import BASE_NAMES, get_base
@@ -135,7 +138,30 @@ BAD = {
     "boolean on an axis": ("base: surrogate\naxes: {sigma: [0.5, no]}\n", "axes.sigma", "quote"),
     "word for a number": ("base: surrogate\naxes: {N: [forty]}\n", "'N'", "write a whole number"),
     "not a mapping": ("- base\n", "", "YAML mapping"),
-}
+    "nan": ("base: surrogate\nset: {sigma: .nan}\n", "'sigma'", "nan is not a finite number; give"),
+    "inf on an axis": ("base: surrogate\naxes: {sigma: [0.1, .inf]}\n", "'sigma'", "inf is not a finite"),
+    "nan as a word": ("base: surrogate\nset: {difficulty.mode_prob: nan}\n", "'difficulty.mode_prob'", "not a finite"),
+    "nan bandwidth": ("base: surrogate\nset: {policy.bandwidth: .nan}\n", "'policy.bandwidth'", "not a finite"),
+    "a 32-digit N": (
+        "base: surrogate\naxes: {N: [12345678901234567890123456789012]}\n", "'N'",
+        "over the limit of 100000; use at most 100000",
+    ),
+    "a 400-digit N": (f"base: surrogate\nset: {{N: 1{'0' * 400}}}\n", "'N'", "(401 characters) is over the limit"),
+    "an evaluation count of 10^12": (
+        "base: franka_stack\nset: {eval.episodes_per_region: 1000000000000}\n",
+        "'eval.episodes_per_region'", "use at most 100000",
+    ),
+    "a seed count of 10^12": ("base: surrogate\nseeds: 1000000000000\n", "'seeds'", "count in 1..1000"),
+    "a seed past 32 bits": ("base: surrogate\nseeds: [0, 4294967296]\n", "'seed'", "use at most 4294967295"),
+    "a mapping for a description": ("base: surrogate\ndescription: {a: 1}\n", "'description'", "got a dict"),
+    "an alias bomb": (
+        "description: &a [lol, lol, lol, lol, lol, lol, lol, lol, lol]\n"
+        + "".join(f"{x}: &{x} [{', '.join([f'*{p}'] * 9)}]\n" for p, x in zip("abcdefgh", "bcdefghi"))
+        + "base: surrogate\n",
+        "", "more values, over the limit of 10,000",
+    ),
+    "an alias inside itself": ("base: surrogate\ndescription: &a [*a]\n", "", "expands without end"),
+}  # fmt: skip
 
 
 @pytest.mark.parametrize("case", BAD, ids=list(BAD))
@@ -221,3 +247,47 @@ def test_a_grids_set_overrides_the_top_level_set(tmp_path):
         "grids:\n  - {}\n  - {set: {sigma: 0.1}}\n",
     )
     assert sorted(s.sigma for s in load_sweep(path).specs) == [0.1, 0.3]
+
+
+def _numeric_fields():
+    """(dotted key, int or float) of every numeric field of TrialSpec and its settings."""
+    for name, info in TrialSpec.model_fields.items():
+        nested = info.annotation if isinstance(info.annotation, type) else None
+        if nested is not None and issubclass(nested, BaseModel):
+            fields = [(f"{name}.{sub}", f) for sub, f in nested.model_fields.items()]
+        else:
+            fields = [(name, info)]
+        for key, f in fields:
+            types = {f.annotation, *get_args(f.annotation)}
+            yield from ((key, t) for t in (int, float) if t in types)
+
+
+def test_every_numeric_field_refuses_non_finite_floats_and_integers_past_its_cap():
+    """A field added without a cap (or given a float without the finite check) fails here."""
+    keys = dict(_numeric_fields())
+    assert {"N", "seed", "sigma", "train.stage1_steps", "policy.bandwidth"} <= keys.keys()
+    base = get_base("franka_debug")
+    for key, kind in keys.items():
+        bad = [10**32] if kind is int else [math.nan, -math.inf]
+        for value in bad:
+            head, _, sub = key.partition(".")
+            spec = (
+                {**base, head: {**base.get(head, {}), sub: value}} if sub else {**base, key: value}
+            )
+            with pytest.raises(ValidationError) as e:
+                TrialSpec.model_validate(spec)
+            where, problem = sweepfile.validation_problem(e.value)
+            assert where == key, (key, problem)
+            expected = "is over the limit of" if kind is int else "is not a finite number"
+            assert expected in problem, (key, problem)
+
+
+def test_an_infinite_bandwidth_still_means_every_demo(tmp_path):
+    """policy.bandwidth is the one float field where inf is a value (pool every demo): YAML's
+    .inf and the word inf are one trial."""
+    specs = [
+        expand(_write(tmp_path, f"base: knn_positive_cpu\nset: {{policy.bandwidth: {v}}}\n"))[0]
+        for v in (".inf", "inf")
+    ]
+    assert [s.policy.bandwidth for s in specs] == ["inf", "inf"]
+    assert specs[0].trial_id == specs[1].trial_id

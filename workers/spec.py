@@ -37,8 +37,24 @@ the whole group. Single fields are dropped first, so a group that was set before
 fields was added keeps its id."""
 
 
+MAX_N = 100_000
+"""The largest count of demonstrations (N, its split, K, k, pretrain.demos): far past any real
+collection, and small enough that every count derived from it is an exact float and an array
+that fits in memory (a 32-digit N would pass as a Python int and overflow inside a trial)."""
+MAX_STEPS = 10_000_000
+"""The most optimizer steps of a training stage, its warm-up or its floor."""
+MAX_EPOCHS = 100_000
+"""The longest training stage in epochs: epochs times windows over the batch is a step count."""
+MAX_EPISODES = 100_000
+"""The most evaluation episodes per region (the GPU default is 200)."""
+MAX_SEED = 2**32 - 1
+"""The largest seed: every library seed (numpy, torch, MuJoCo's) takes an unsigned 32-bit one."""
+
+
 class _Frozen(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    # Finite floats only: NaN and inf pass every bound check (inf >= 0) and a trial would run and
+    # record NaN errors; pydantic refuses them in one message before any bound is looked at.
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
 
 class TrainSettings(_Frozen):
@@ -50,28 +66,47 @@ class TrainSettings(_Frozen):
     tiny dataset's run long enough for its schedule.
     """
 
-    horizon: int = Field(PolicyConfig.horizon, ge=1, description="H: actions per predicted chunk")
-    hidden: int = Field(PolicyConfig.hidden, ge=8, description="width of the MLP velocity field")
-    depth: int = Field(PolicyConfig.depth, ge=1, description="hidden layers of the velocity field")
-    stage1_epochs: float = Field(200, gt=0, description="Stage-1 length, in epochs of its data")
+    horizon: int = Field(
+        PolicyConfig.horizon, ge=1, le=256, description="H: actions per predicted chunk"
+    )
+    hidden: int = Field(
+        PolicyConfig.hidden, ge=8, le=8192, description="width of the MLP velocity field"
+    )
+    depth: int = Field(
+        PolicyConfig.depth, ge=1, le=64, description="hidden layers of the velocity field"
+    )
+    stage1_epochs: float = Field(
+        200, gt=0, le=MAX_EPOCHS, description="Stage-1 length, in epochs of its data"
+    )
     stage1_lr: float = Field(STAGE1.lr, gt=0, description="Stage-1 peak learning rate")
     warmup_steps: int = Field(
-        STAGE1.warmup_steps, ge=0, description="Stage-1 linear warm-up steps (Stage 2 has none)"
+        STAGE1.warmup_steps,
+        ge=0,
+        le=MAX_STEPS,
+        description="Stage-1 linear warm-up steps (Stage 2 has none)",
     )
     stage1_steps: int | None = Field(
-        None, ge=1, description="Stage-1 length in optimizer steps, whatever N (None: epochs)"
+        None,
+        ge=1,
+        le=MAX_STEPS,
+        description="Stage-1 length in optimizer steps, whatever N (None: epochs)",
     )
-    stage2_epochs: float = Field(100, gt=0, description="Stage-2 length, in epochs of its data")
+    stage2_epochs: float = Field(
+        100, gt=0, le=MAX_EPOCHS, description="Stage-2 length, in epochs of its data"
+    )
     stage2_steps: int | None = Field(
-        None, ge=1, description="Stage-2 length in optimizer steps, whatever N (None: epochs)"
+        None,
+        ge=1,
+        le=MAX_STEPS,
+        description="Stage-2 length in optimizer steps, whatever N (None: epochs)",
     )
     stage2_lr: float = Field(STAGE2.lr, gt=0, description="Stage-2 peak learning rate")
     stage2_replay: bool = Field(
         True,
         description="Stage 2 also trains on the anchor demonstrations (else on the boundary's alone)",
     )
-    min_steps: int = Field(500, ge=1, description="fewest optimizer steps of a stage")
-    batch_size: int = Field(STAGE1.batch_size, ge=1)
+    min_steps: int = Field(500, ge=1, le=MAX_STEPS, description="fewest optimizer steps of a stage")
+    batch_size: int = Field(STAGE1.batch_size, ge=1, le=65_536)
     weight_decay: float = Field(
         STAGE1.weight_decay, ge=0, description="AdamW decoupled weight decay"
     )
@@ -95,21 +130,27 @@ class DecodeSettings(_Frozen):
         description="std of the initial noise (0: deterministic; 1: as trained)",
     )
     flow_steps: int = Field(
-        PolicyConfig.flow_steps, ge=1, description="Euler steps from noise to a chunk"
+        PolicyConfig.flow_steps, ge=1, le=1000, description="Euler steps from noise to a chunk"
     )
 
 
 class LoraSettings(_Frozen):
-    rank: int = Field(LoraSpec.rank, ge=1)
+    rank: int = Field(LoraSpec.rank, ge=1, le=1024)
     alpha: float = Field(LoraSpec.alpha, gt=0)
 
 
 class EvalSettings(_Frozen):
     episodes_per_region: int | None = Field(
-        None, ge=1, description="None: 200 on a GPU, 16 on a CPU (stated in the result)"
+        None,
+        ge=1,
+        le=MAX_EPISODES,
+        description="None: 200 on a GPU, 16 on a CPU (stated in the result)",
     )
     actions_per_chunk: int = Field(
-        PolicyConfig.n_action_steps, ge=1, description="actions executed per predicted chunk"
+        PolicyConfig.n_action_steps,
+        ge=1,
+        le=256,
+        description="actions executed per predicted chunk",
     )
     gate_tolerance: float = Field(
         0.1,
@@ -223,8 +264,10 @@ class PretrainSettings(_Frozen):
     Stage 1 from scratch. The base is content-hashed, trained once and shared by every trial
     whose task, condition dimension, network, noise, difficulty and these settings match."""
 
-    demos: int = Field(0, ge=0, description="diverse source demonstrations (0: no base)")
-    epochs: float = Field(100, gt=0, description="pretraining length, in epochs of its data")
+    demos: int = Field(0, ge=0, le=MAX_N, description="diverse source demonstrations (0: no base)")
+    epochs: float = Field(
+        100, gt=0, le=MAX_EPOCHS, description="pretraining length, in epochs of its data"
+    )
     tcp_offset: float = Field(
         0.02, ge=-0.05, le=0.05, description="source TCP calibration offset along x (m)"
     )
@@ -247,7 +290,7 @@ class ObservationSettings(_Frozen):
     cameras: tuple[Literal[CAMERAS], ...] = Field(CAMERAS, min_length=1)
     image_size: int = Field(64, ge=8, le=256, description="frame side, pixels")
     crop: int = Field(
-        0, ge=0, description="random crops this many pixels smaller in training (0: none)"
+        0, ge=0, le=64, description="random crops this many pixels smaller in training (0: none)"
     )
     stage2_encoder: Literal["frozen", "adapted"] = Field(
         "frozen", description="Stage 2 of a pixel policy: the image encoder frozen, or adapted"
@@ -296,7 +339,7 @@ class PolicySettings(_Frozen):
     @model_validator(mode="after")
     def _check(self) -> PolicySettings:
         b = self.bandwidth
-        if isinstance(b, float) and not (math.isfinite(b) and b >= 0):
+        if isinstance(b, float) and b < 0:
             raise ValueError(f"bandwidth: {b} must be >= 0, 'inf' or 'auto'")
         if b != "auto" and not policy_kind(self.kind).bandwidth:
             raise ValueError(
@@ -317,11 +360,12 @@ class SurrogateSettings(_Frozen):
     threshold: float = Field(
         0.25, gt=0, description="error below which a point counts as a success"
     )
-    n_eval: int = Field(2048, ge=16, description="dense evaluation points")
+    n_eval: int = Field(2048, ge=16, le=1_000_000, description="dense evaluation points")
 
 
-def _whole(x: Any) -> bool:
-    return isinstance(x, int) and not isinstance(x, bool)
+def _count(x: Any, least: int = 0) -> bool:
+    """Whether x is a whole number a count field takes (least..MAX_N)."""
+    return isinstance(x, int) and not isinstance(x, bool) and least <= x <= MAX_N
 
 
 class TrialSpec(_Frozen):
@@ -330,18 +374,18 @@ class TrialSpec(_Frozen):
     kind: Literal["sim", "surrogate"] = "sim"
     task: str = "stack"
     method: MethodName = "aca"
-    N: int = Field(..., ge=1, description="total demonstration budget")
-    K: int = Field(..., ge=0, description="distinct anchor conditions (0: diverse)")
+    N: int = Field(..., ge=1, le=MAX_N, description="total demonstration budget")
+    K: int = Field(..., ge=0, le=MAX_N, description="distinct anchor conditions (0: diverse)")
     layout: str = "center_rect"
-    N_A: int = Field(..., ge=0)
-    N_probe: int = Field(..., ge=0)
-    N_bd: int = Field(..., ge=0)
-    k: int = Field(..., ge=0, description="mined boundary conditions")
+    N_A: int = Field(..., ge=0, le=MAX_N)
+    N_probe: int = Field(..., ge=0, le=MAX_N)
+    N_bd: int = Field(..., ge=0, le=MAX_N)
+    k: int = Field(..., ge=0, le=MAX_N, description="mined boundary conditions")
     d: int = Field(2, ge=1, le=3, description="condition dimension (2: x, y; 3 adds yaw)")
     allocation: Literal["uniform", "noise_aware"] = "uniform"
     radius: float = Field(0.1, gt=0, le=1, description="expansion radius, in units of P's side")
     sigma: float = Field(0.5, ge=0, description="expert noise scale (surrogate: noise std)")
-    seed: int = Field(0, ge=0)
+    seed: int = Field(0, ge=0, le=MAX_SEED)
     train: TrainSettings = TrainSettings()
     decode: DecodeSettings = DecodeSettings()
     lora: LoraSettings = LoraSettings()
@@ -357,10 +401,14 @@ class TrialSpec(_Frozen):
     def _fill_budget(cls, values: Any) -> Any:
         """Derives the split when omitted: Stage-1 methods spend all N on anchors; ACA keeps
         20 % for probes and 10 % for boundary expansion, and mines k = N_probe // 3."""
-        if not isinstance(values, dict) or not _whole(values.get("N")):
-            return values  # no N, or not a number: the field's own check says which
+        if not isinstance(values, dict) or not _count(values.get("N"), least=1):
+            return values  # no N, or not a count in range: the field's own check says which
+        if not all(_count(values[key]) for key in ("N_A", "N_probe", "N_bd", "k") if key in values):
+            # A given part is no count in range: its own check names it (deriving from 10^32
+            # probes would blame N_A, and 20 % of a 400-digit N overflows a float).
+            return values
         v = dict(values)
-        n, name = int(v["N"]), v.get("method", "aca")
+        n, name = v["N"], v.get("method", "aca")
         m = METHODS.get(name) if isinstance(name, str) else None
         if m is None:
             return v  # the method field's own check names the known methods

@@ -10,6 +10,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from pydantic import ValidationError
+
 from core.layouts import LAYOUTS
 from core.methods import method as method_record
 from orchestrator.bases import BASE_NAMES, get_base
@@ -23,7 +25,7 @@ from orchestrator.search_space import (
     SearchSpace,
     merge,
 )
-from orchestrator.sweepfile import SPEC_KEYS
+from orchestrator.sweepfile import SPEC_KEYS, validation_problem
 from workers.spec import TASK_NAMES
 
 
@@ -102,12 +104,10 @@ def _ranks(text: str | None, fixed_keys: set[str], kind: str, stage2: bool) -> t
 
 
 def _spec_error(e: Exception) -> str:
-    errors = getattr(e, "errors", None)
-    if errors is None:
+    if not isinstance(e, ValidationError):
         return str(e)
-    err = e.errors()[0]
-    loc = ".".join(str(p) for p in err["loc"])
-    return (f"{loc}: " if loc else "") + str(err["msg"]).removeprefix("Value error, ")
+    key, problem = validation_problem(e)
+    return f"{key}: {problem}" if key else problem
 
 
 def build_plan(
@@ -122,7 +122,6 @@ def build_plan(
 ) -> SearchPlan:
     """The plan a study searches: the base's fields, the task and --set values held fixed."""
     from optuna.trial import FixedTrial
-    from pydantic import ValidationError
 
     fields = {k: v for k, v in get_base(base).items() if k not in SEARCHED}
     fields["task"] = task
