@@ -16,6 +16,7 @@ from orchestrator import plan
 from orchestrator.cluster import COHORTS_PER_GPU
 from orchestrator.driver import orderly_stop
 from orchestrator.errors import BadInput
+from orchestrator.preflight import preflight
 from orchestrator.search import add_search_commands
 from orchestrator.search.storage import redact
 from orchestrator.study import run_study
@@ -157,9 +158,12 @@ def _print_summary(summary, uri: str) -> None:
     print(_dashboard(uri, summary.name, summary.experiment_id))
 
 
-def _options(args) -> SweepOptions:
+def _options(args, reports: list[str], trials: int) -> SweepOptions:
+    """The run's options, once its store and its reports folders (`reports`, by name, under
+    --reports-dir) passed the preflight."""
     uri = resolve_uri(args.tracking_uri)
     check_uri(uri)
+    preflight(uri, [args.reports_dir / name for name in reports], trials)
     return SweepOptions(
         uri, args.cohort_size, args.max_in_flight, args.num_cpus, args.reports_dir,
         args.cohorts_per_gpu,
@@ -169,7 +173,7 @@ def _options(args) -> SweepOptions:
 def _cmd_sweep(args) -> int:
     """An interrupt, Ctrl-C or SIGTERM, releases the claims and ends the run KILLED."""
     sweep = load_sweep(args.sweep)  # first: a bad file stops here, before any store or Ray
-    opts = _options(args)
+    opts = _options(args, [sweep.name], len(sweep.trials))
     with orderly_stop():
         summary = run_sweep(sweep, opts)
     _print_summary(summary, opts.tracking_uri)
@@ -226,7 +230,8 @@ def _cmd_study(args) -> int:
     if args.dry_run:
         _print_study_trials(study)
         return 0
-    opts = _options(args)
+    reports = [study.experiment, *study.sweep_names]
+    opts = _options(args, reports, len(study.trials()))
     with orderly_stop():
         summary = run_study(study, opts)
     _print_study(summary, opts.tracking_uri, study.experiment)

@@ -124,12 +124,24 @@ class TrialRun:
 
 def resolve_uri(flag: str | None) -> str:
     """--tracking-uri, else MLFLOW_TRACKING_URI, else the local SQLite default (a plain
-    postgresql:// URL gets the installed driver)."""
-    return with_installed_driver(flag or os.environ.get("MLFLOW_TRACKING_URI") or DEFAULT_URI)
+    postgresql:// URL gets the installed driver). A flag given empty stays empty, for check_uri
+    to refuse: falling back would write to a store the command line did not name."""
+    chosen = flag if flag is not None else os.environ.get("MLFLOW_TRACKING_URI") or DEFAULT_URI
+    return with_installed_driver(chosen)
+
+
+def sqlite_path(uri: str) -> Path | None:
+    """The file of a SQLite store ('sqlite:///m.db' is relative, 'sqlite:////m.db' absolute)."""
+    return Path(uri.removeprefix("sqlite:///")) if uri.startswith("sqlite:///") else None
 
 
 def check_uri(uri: str) -> None:
     """Rejects a tracking URI that cannot work, before anything is written or started."""
+    if not uri.strip():
+        raise BadInput(
+            "--tracking-uri", "", "is empty",
+            f"give a store's URI, or leave the flag out for $MLFLOW_TRACKING_URI or {DEFAULT_URI}",
+        )  # fmt: skip
     scheme = uri.split(":", 1)[0].split("+", 1)[0] if ":" in uri else ""
     if scheme not in _SCHEMES:
         raise BadInput(
@@ -139,7 +151,7 @@ def check_uri(uri: str) -> None:
             f"use one of {', '.join(s + '://' for s in _SCHEMES)}",
         )
     if scheme == "sqlite":
-        folder = Path(uri.removeprefix("sqlite:///")).parent
+        folder = (sqlite_path(uri) or Path(uri)).parent
         if not folder.is_dir():
             raise BadInput(
                 "--tracking-uri",
@@ -189,8 +201,8 @@ def artifact_root(uri: str) -> Path | None:
     folder, so the dashboard finds its artifacts wherever it is started."""
     if is_server(uri):
         return None
-    if uri.startswith("sqlite:///"):
-        return Path(uri.removeprefix("sqlite:///")).resolve().parent / ARTIFACT_DIR
+    if (db := sqlite_path(uri)) is not None:
+        return db.resolve().parent / ARTIFACT_DIR
     return Path(ARTIFACT_DIR).resolve()
 
 

@@ -34,11 +34,13 @@ from orchestrator.ledger import (
     invocation,
     read_ledger,
 )
+from orchestrator.preflight import preflight
 from orchestrator.report import record, write_report
 from orchestrator.sweep import sweep_view
 from orchestrator.sweepfile import load_sweep
 from orchestrator.tracking import (
     COMPUTE_S,
+    DEFAULT_URI,
     TAG_ERROR,
     TAG_KIND,
     TAG_NOTE,
@@ -567,3 +569,95 @@ def test_a_stop_at_any_store_statement_of_a_claim_leaves_nothing_running(sqlite_
         parent = MlflowClient(uri).get_run(inv.run_id).info.status
         assert parent == ("KILLED" if interrupted else "FINISHED"), n
     assert n > 10  # the claim's statements were all visited
+
+
+# --- preflight: every place a run writes, checked before anything is --------------------------
+
+
+def _read_only(monkeypatch, folder: Path) -> None:
+    """Makes `folder` read-only as a read-only mount would: by its mode and, where the tests run
+    as root (whom modes do not bind), as os.access reports such a mount."""
+    folder.chmod(0o555)
+    if os.geteuid() == 0:
+        real = os.access
+
+        def access(path, mode, **kw):
+            inside = Path(path).absolute().is_relative_to(folder)
+            return False if inside and mode & os.W_OK else real(path, mode, **kw)
+
+        monkeypatch.setattr(os, "access", access)
+
+
+def _full_disk(monkeypatch, _tmp: Path) -> None:
+    """1 MiB free on every disk."""
+    real = shutil.disk_usage
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: real(p)._replace(free=2**20))
+
+
+PREFLIGHT = {
+    # case: (flags, with {tmp} for the test's folder, what to set up, what the error says)
+    "an empty tracking URI": (["--tracking-uri", ""], None, "--tracking-uri: is empty; give"),
+    "a reports dir that is a file": (
+        ["--reports-dir", "{tmp}/taken"], lambda mp, t: (t / "taken").write_text(""),
+        "'{tmp}/taken' is a file; point it at a folder",
+    ),
+    "a reports dir under a file": (
+        ["--reports-dir", "{tmp}/taken/reports"], lambda mp, t: (t / "taken").write_text(""),
+        "'{tmp}/taken' is a file",
+    ),
+    "a read-only reports dir": (
+        ["--reports-dir", "{tmp}/ro/reports"],
+        lambda mp, t: (t / "ro").mkdir() or _read_only(mp, t / "ro"),
+        "--reports-dir: the reports folder '{tmp}/ro/reports/pf' cannot be written: '{tmp}/ro' is read-only",
+    ),
+    "a store in a read-only folder": (
+        ["--tracking-uri", "sqlite:///{tmp}/ro/m.db"],
+        lambda mp, t: (t / "ro").mkdir() or _read_only(mp, t / "ro"),
+        "--tracking-uri: the store's folder '{tmp}/ro' cannot be written",
+    ),
+    "a read-only store": (
+        ["--tracking-uri", "sqlite:///{tmp}/m.db"],
+        lambda mp, t: (t / "m.db").write_bytes(b"") or _read_only(mp, t / "m.db"),
+        "the store '{tmp}/m.db' is read-only",
+    ),
+    "a folder for a store": (
+        ["--tracking-uri", "sqlite:///{tmp}/m.db"], lambda mp, t: (t / "m.db").mkdir(),
+        "'{tmp}/m.db' is a folder, not a SQLite file",
+    ),
+    "a full disk": (
+        [], _full_disk, "1 MiB free at '{tmp}/work', and the artifacts of 3 trials need about 65 MiB",
+    ),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", PREFLIGHT, ids=list(PREFLIGHT))
+def test_the_preflight_refuses_what_a_run_cannot_write_in_one_line_writing_nothing(
+    tmp_path, capsys, monkeypatch, case
+):
+    flags, setup, expected = PREFLIGHT[case]
+    sweep = tmp_path / "pf.yaml"
+    sweep.write_text("base: surrogate\naxes: {K: [2, 4, 8]}\n")
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)  # where the default store and reports would land
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    if setup is not None:
+        setup(monkeypatch, tmp_path)
+    before = sorted(tmp_path.rglob("*"))
+    flags = [f.format(tmp=tmp_path) for f in flags]
+    try:
+        assert expected.format(tmp=tmp_path) in _one_line_error(
+            capsys, ["sweep", str(sweep), *flags]
+        )
+        assert sorted(tmp_path.rglob("*")) == before
+    finally:
+        for p in tmp_path.rglob("*"):
+            p.chmod(0o755)
+
+
+def test_the_preflight_passes_a_run_it_can_write_and_writes_nothing(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "reports").mkdir()
+    for uri in (DEFAULT_URI, f"sqlite:///{tmp_path}/m.db", "http://127.0.0.1:5000"):
+        preflight(uri, [tmp_path / "reports" / "a", tmp_path / "new" / "b"], 1000)
+    assert [p.name for p in tmp_path.iterdir()] == ["reports"]

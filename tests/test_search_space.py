@@ -211,6 +211,8 @@ def test_space_rejects_unknown_layouts_and_bad_ranges():
         (["--objective", "median"], "--objective", "unknown objective"),
         (["--ranks", "8,16"], "--ranks", "Stage-2 rank"),
         (["--tracking-uri", "ftp://x"], "--tracking-uri", "no known scheme"),
+        (["--tracking-uri", ""], "--tracking-uri", "is empty"),
+        (["--reports-dir", __file__], "--reports-dir", "is a file; point it at a folder"),
     ],
 )
 def test_bad_input_is_one_line_naming_the_flag_and_writes_nothing(

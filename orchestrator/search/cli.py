@@ -11,9 +11,10 @@ from pathlib import Path
 
 from orchestrator.driver import orderly_stop, with_installed_driver
 from orchestrator.errors import BadInput
+from orchestrator.preflight import preflight
 from orchestrator.search.loop import SearchSummary, run_search
 from orchestrator.search.options import SearchOptions, base_name, build_plan, study_name
-from orchestrator.search.report import kstar_table
+from orchestrator.search.report import kstar_table, report_folder
 from orchestrator.search.storage import SAMPLERS, check_sampler, check_storage, redact
 from orchestrator.tracking import check_uri, resolve_uri
 
@@ -39,6 +40,7 @@ def options_from_args(args: argparse.Namespace) -> SearchOptions:
     uri = resolve_uri(args.tracking_uri)
     check_uri(uri)
     name = args.study or study_name(base, args.task, args.N)
+    preflight(uri, [report_folder(args.reports_dir, name)], args.trials * args.seeds)
     return SearchOptions(
         plan=plan,
         study=name,

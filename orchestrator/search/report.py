@@ -244,9 +244,14 @@ def _write_trials_csv(study, path: Path) -> None:
             )
 
 
+def report_folder(reports_dir: Path, study: str) -> Path:
+    """reports/search_<study>/, the folder of a search's report."""
+    return reports_dir / f"search_{study}"
+
+
 def write_search_report(study, opts: SearchOptions, storage) -> tuple[Path, list[BudgetRow]]:
     """reports/search_<study>/: summary.md (K* per budget, best trial), kstar.png, trials.csv."""
-    folder = opts.reports_dir / f"search_{opts.study}"
+    folder = report_folder(opts.reports_dir, opts.study)
     folder.mkdir(parents=True, exist_ok=True)
     rows = _family_rows(study, opts, storage)
     plan = opts.plan
