@@ -32,21 +32,43 @@ from orchestrator.tracking import (
 from workers.spec import TrialSpec
 
 TAG_HOST, TAG_PID, TAG_BEAT = "anchorsweep.host", "anchorsweep.pid", "anchorsweep.heartbeat"
+SWEEP_ROLE = "sweep"
+"""The role of a sweep invocation's parent run."""
 
 
-def owner_alive(store: Store, run_id: str, now: float) -> bool:
-    from mlflow.exceptions import MlflowException
-
-    try:
-        run = store.client.get_run(run_id)
-    except MlflowException:
-        return False
+def _alive(run, now: float) -> bool:
+    """Whether the driver of a parent run lives: RUNNING, a fresh heartbeat, and where it ran
+    on this host, its process."""
     tags = run.data.tags
     if run.info.status != "RUNNING" or run.info.lifecycle_stage != "active":
         return False
     if now - float(tags.get(TAG_BEAT, 0)) > STALE_S:
         return False
     return process_alive(tags.get(TAG_HOST), int(tags.get(TAG_PID, -1))) is not False
+
+
+def owner_alive(store: Store, run_id: str, now: float) -> bool:
+    from mlflow.exceptions import MlflowException
+
+    try:
+        return _alive(store.client.get_run(run_id), now)
+    except MlflowException:
+        return False
+
+
+def end_lost_parents(store: Store, role: str) -> None:
+    """Ends the RUNNING parent runs of `role` in the store's experiment whose drivers are gone.
+    `clean` ends those that left claims behind; this ends the rest, whose drivers died with no
+    claim open (killed after releasing them, or before the first), which no trial run names."""
+    runs = store.client.search_runs(
+        [store.experiment_id],
+        f"tags.`{TAG_ROLE}` = '{role}' and attributes.status = 'RUNNING'",
+        max_results=1000,
+    )
+    now = time.time()
+    for run in runs:
+        if not _alive(run, now):
+            end_lost_run(store.client, run.info.run_id)
 
 
 @dataclass
@@ -66,7 +88,7 @@ class Invocation:
 
     @classmethod
     def start(
-        cls, store: Store, run_name: str, tags: dict[str, str], role: str = "sweep"
+        cls, store: Store, run_name: str, tags: dict[str, str], role: str = SWEEP_ROLE
     ) -> Invocation:
         own = {TAG_ROLE: role, TAG_HOST: socket.gethostname(), TAG_PID: str(os.getpid())}
         own |= {TAG_BEAT: str(time.time()), "git_commit": git_commit()}
@@ -94,7 +116,7 @@ class Invocation:
 
 @contextmanager
 def invocation(
-    store: Store, run_name: str, tags: dict[str, str], role: str = "sweep"
+    store: Store, run_name: str, tags: dict[str, str], role: str = SWEEP_ROLE
 ) -> Iterator[Invocation]:
     """Starts an invocation and ends its run however the body ends: with the body's `outcome`,
     FAILED on an error, KILLED on an interrupt (Ctrl-C, or SIGTERM as the driver takes it)."""

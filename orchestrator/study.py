@@ -17,13 +17,13 @@ from dataclasses import dataclass, replace
 
 from orchestrator.cluster import ray_cluster
 from orchestrator.dispatch import TrialFailure
-from orchestrator.driver import end_lost_run, stamp
-from orchestrator.ledger import invocation, owner_alive
+from orchestrator.driver import stamp
+from orchestrator.ledger import end_lost_parents, invocation
 from orchestrator.progress import StudyProgress
 from orchestrator.study_report import StudyIndex, write_index
 from orchestrator.studyfile import Study
 from orchestrator.sweep import SweepOptions, SweepSummary, run_sweep
-from orchestrator.tracking import TAG_ROLE, Store, open_store, trial_runs
+from orchestrator.tracking import Store, open_store, trial_runs
 
 ROLE = "study"
 TAG_EXPERIMENT, TAG_RUN = "study.{}.experiment_id", "study.{}.run_id"
@@ -49,20 +49,6 @@ class StudySummary:
         return sum(s.ran for s in self.sweeps)
 
 
-def _end_lost_studies(store: Store) -> None:
-    """Ends the parent runs that killed study drivers left RUNNING (their sweeps' own runs are
-    the sweeps' ledgers' to clean)."""
-    runs = store.client.search_runs(
-        [store.experiment_id],
-        f"tags.`{TAG_ROLE}` = '{ROLE}' and attributes.status = 'RUNNING'",
-        max_results=1000,
-    )
-    now = time.time()
-    for run in runs:
-        if not owner_alive(store, run.info.run_id, now):
-            end_lost_run(store.client, run.info.run_id)
-
-
 def _finished(ledger: Store) -> set[str]:
     return {r.trial_id for r in trial_runs(ledger) if r.status == "FINISHED"}
 
@@ -71,7 +57,7 @@ def run_study(study: Study, opts: SweepOptions) -> StudySummary:
     """Runs every sweep of the study (each resuming), then writes and logs the index."""
     start = time.time()
     store = open_store(opts.tracking_uri, study.experiment)
-    _end_lost_studies(store)
+    end_lost_parents(store, ROLE)  # the sweeps' own runs are the sweeps' to end
     names = study.sweep_names
     ledger = open_store(opts.tracking_uri, names[0], shared=names)  # every sweep's trial runs
     by_name = dict(zip(names, ledger.ledger_ids, strict=True))

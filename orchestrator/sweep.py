@@ -15,7 +15,15 @@ from orchestrator.cluster import COHORTS_PER_GPU, Cluster, ray_cluster
 from orchestrator.cohorts import plan_cohorts
 from orchestrator.dispatch import Outcome, TrialFailure, run_bases, run_cohorts
 from orchestrator.driver import POLL_S, checkpoint, log_specs, pause, stamp
-from orchestrator.ledger import Invocation, claim, clean, invocation, read_ledger
+from orchestrator.ledger import (
+    SWEEP_ROLE,
+    Invocation,
+    claim,
+    clean,
+    end_lost_parents,
+    invocation,
+    read_ledger,
+)
 from orchestrator.progress import StudyProgress, SweepProgress
 from orchestrator.report import METRICS, Report, record, write_report
 from orchestrator.sweepfile import Sweep
@@ -204,6 +212,7 @@ def run_sweep(sweep: Sweep, opts: SweepOptions, study: StudyProgress | None = No
     store = open_store(
         opts.tracking_uri, sweep.name, sweep_view(sweep).tags(), opts.shared_experiments
     )
+    end_lost_parents(store, SWEEP_ROLE)
     tags = {"sweep_file": str(sweep.path), "sweep_base": sweep.base}
     with invocation(store, f"{sweep.name} {stamp()}", tags) as inv:
         _log_inputs(inv, sweep)

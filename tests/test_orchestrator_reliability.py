@@ -155,6 +155,8 @@ def test_runs_left_running_by_lost_drivers_are_cleaned_up_and_redone(
     for spec, tags in zip(specs, lost.values(), strict=True):
         owner = store.client.create_run(store.experiment_id, tags={TAG_ROLE: "sweep", **tags})
         left.append((owner.info.run_id, create_trial_run(store, spec, owner.info.run_id)))
+    # Killed after it released its claims: a RUNNING parent that no trial run names.
+    orphan = store.client.create_run(store.experiment_id, tags={TAG_ROLE: "sweep", **lost["here"]})
     summary = run_sweep(load_sweep(sweep), SweepOptions(tracking_uri, reports_dir=tmp_path))
     assert summary.ran == 2
     assert_each_trial_exactly_once(tracking_uri, sweep)
@@ -162,6 +164,7 @@ def test_runs_left_running_by_lost_drivers_are_cleaned_up_and_redone(
         info = store.client.get_run(run_id).info
         assert (info.status, info.lifecycle_stage) == ("FAILED", "deleted")
         assert store.client.get_run(owner).info.status == "FAILED"
+    assert store.client.get_run(orphan.info.run_id).info.status == "FAILED"
 
 
 def _ray_workers_running_trials(cluster_raylet: int) -> list[int]:

@@ -23,7 +23,14 @@ from orchestrator import progress
 from orchestrator.cli import main
 from orchestrator.cluster import Cluster
 from orchestrator.cohorts import plan_cohorts
-from orchestrator.driver import WAIT_S, checkpoint, orderly_stop, pause, with_installed_driver
+from orchestrator.driver import (
+    TAG_ENDED,
+    WAIT_S,
+    checkpoint,
+    orderly_stop,
+    pause,
+    with_installed_driver,
+)
 from orchestrator.ledger import (
     TAG_BEAT,
     TAG_HOST,
@@ -31,6 +38,7 @@ from orchestrator.ledger import (
     Invocation,
     claim,
     clean,
+    end_lost_parents,
     invocation,
     read_ledger,
 )
@@ -289,6 +297,26 @@ def test_the_ledger_tells_finished_busy_and_stale_apart(sqlite_uri):
     assert store.client.get_run(owners["dead_pid_here"]).info.status == "FAILED"
     assert store.client.get_run(owners["live_elsewhere"]).info.status == "RUNNING"
     me.end("FINISHED")
+
+
+def test_a_lost_drivers_parent_run_ends_with_no_trial_runs_left(sqlite_uri):
+    """A driver killed after it released its claims (or before its first) leaves a RUNNING
+    parent that no trial run names: it ends FAILED all the same, a live one runs on."""
+    store = open_store(sqlite_uri, "orphans")
+    here, now = socket.gethostname(), time.time()
+    lost = [_parent(store, here, _dead_pid(), now), _parent(store, "elsewhere", 1, now - 3600)]
+    live = [_parent(store, "elsewhere", 1, now), _parent(store, here, os.getpid(), now)]
+    done = _parent(store, here, _dead_pid(), now)
+    store.client.set_terminated(done, "FINISHED")
+    study = _parent(store, here, _dead_pid(), now)
+    store.client.set_tag(study, TAG_ROLE, "study")  # a study's parent: not a sweep's to end
+    end_lost_parents(store, "sweep")
+    assert store.client.get_run(study).info.status == "RUNNING"
+    for run_id in lost:
+        run = store.client.get_run(run_id)
+        assert (run.info.status, run.data.tags[TAG_ENDED]) == ("FAILED", "driver lost")
+    assert [store.client.get_run(r).info.status for r in live] == ["RUNNING", "RUNNING"]
+    assert store.client.get_run(done).info.status == "FINISHED"
 
 
 def test_claims_never_let_two_invocations_hold_one_trial(sqlite_uri):
