@@ -147,7 +147,8 @@ class Sweep:
 
     @property
     def swept_keys(self) -> tuple[str, ...]:
-        return tuple(k for group in self.groups for k in group)
+        # Once each: several grids may sweep the same keys.
+        return tuple(dict.fromkeys(k for group in self.groups for k in group))
 
 
 def _spec_keys() -> dict[str, type[BaseModel] | None]:

@@ -220,6 +220,7 @@ def test_grids_are_unions_of_their_own_grids_crossed_with_the_top_level(tmp_path
     assert len(cells) == len(sweep.specs) == 2 * 3 * 3 + 2 * 2 * 2
     assert ("knn", 24, 12, 2) in cells and ("flow", 24, 2, 2) not in cells
     assert {"N", "K", "policy.kind"} <= set(sweep.swept_keys)
+    assert len(set(sweep.swept_keys)) == len(sweep.swept_keys)  # one report column each
 
 
 @pytest.mark.parametrize(
