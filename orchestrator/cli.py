@@ -1,14 +1,18 @@
 """`python -m orchestrator <command>`: sweep, study, expand, ui, plan, search, optuna-ui.
 
 Exit codes: 0 done; 1 some trials failed (rerun to retry them); 2 bad input (one line on stderr:
-where, key, fix; nothing written, nothing started); 130 interrupted.
+where, key, fix; nothing written, nothing started); 3 a fault of the store during the run (one
+line: the fault and what was kept; the traceback in a log file, or on stderr with --debug); 130
+interrupted.
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import sys
+import traceback
 from collections import Counter
 from pathlib import Path
 
@@ -16,6 +20,7 @@ from orchestrator import plan
 from orchestrator.cluster import COHORTS_PER_GPU
 from orchestrator.driver import orderly_stop
 from orchestrator.errors import BadInput
+from orchestrator.faults import StoreFault, write_log
 from orchestrator.preflight import preflight
 from orchestrator.search import add_search_commands
 from orchestrator.search.storage import redact
@@ -34,6 +39,8 @@ from orchestrator.tracking import (
 )
 
 DEFAULT_PORT = 5000
+FAULT_EXIT = 3
+"""The exit code of a run that a fault of its store ended."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -70,6 +77,9 @@ def _run_flags(p: argparse.ArgumentParser, uri_help: str) -> None:
         type=positive_int,
         default=COHORTS_PER_GPU,
         help=f"cohort tasks sharing each GPU (default: {COHORTS_PER_GPU})",
+    )
+    p.add_argument(
+        "--debug", action="store_true", help="print the traceback of a store's fault on stderr"
     )
 
 
@@ -275,12 +285,23 @@ COMMANDS = {
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    debug = getattr(args, "debug", False)
+    if not debug:
+        # MLflow logs a traceback for every store call that fails: thousands of lines once a
+        # store turns read-only. The fault's own traceback, with its causes, goes to a log file.
+        logging.getLogger("mlflow.store.db.utils").setLevel(logging.CRITICAL)
     try:
         handler = COMMANDS.get(args.command) or args.func
         return handler(args)
     except BadInput as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except StoreFault as e:
+        if debug:
+            traceback.print_exception(e)
+        where = "" if debug else f" ({write_log(e)})"
+        print(f"error: the store failed: {e}{where}", file=sys.stderr)
+        return FAULT_EXIT
     except KeyboardInterrupt:
         print("interrupted: rerun the same command to resume", file=sys.stderr)
         return 130

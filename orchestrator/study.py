@@ -18,6 +18,7 @@ from dataclasses import dataclass, replace
 from orchestrator.cluster import ray_cluster
 from orchestrator.dispatch import TrialFailure
 from orchestrator.driver import stamp
+from orchestrator.faults import kept, store_faults
 from orchestrator.ledger import end_lost_parents, invocation
 from orchestrator.progress import StudyProgress
 from orchestrator.study_report import StudyIndex, write_index
@@ -54,12 +55,21 @@ def _finished(ledger: Store) -> set[str]:
 
 
 def run_study(study: Study, opts: SweepOptions) -> StudySummary:
-    """Runs every sweep of the study (each resuming), then writes and logs the index."""
-    start = time.time()
-    store = open_store(opts.tracking_uri, study.experiment)
+    """Runs every sweep of the study (each resuming), then writes and logs the index. A fault
+    of the store ends it as a StoreFault (orchestrator.faults), a sweep's as that sweep's."""
+    start, ledger, names = time.time(), None, study.sweep_names
+    with store_faults(lambda: kept(ledger, set(study.trials()))):
+        store = open_store(opts.tracking_uri, study.experiment)
+        ledger = open_store(opts.tracking_uri, names[0], shared=names)  # every sweep's trial runs
+        return _run(study, opts, store, ledger, start)
+
+
+def _run(
+    study: Study, opts: SweepOptions, store: Store, ledger: Store, start: float
+) -> StudySummary:
+    """run_study, with `store` the study's experiment and `ledger` every sweep's trial runs."""
     end_lost_parents(store, ROLE)  # the sweeps' own runs are the sweeps' to end
     names = study.sweep_names
-    ledger = open_store(opts.tracking_uri, names[0], shared=names)  # every sweep's trial runs
     by_name = dict(zip(names, ledger.ledger_ids, strict=True))
     tags = {"study_file": str(study.path)}
     tags |= {TAG_EXPERIMENT.format(n): eid for n, eid in by_name.items()}

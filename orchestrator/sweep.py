@@ -15,6 +15,7 @@ from orchestrator.cluster import COHORTS_PER_GPU, Cluster, ray_cluster
 from orchestrator.cohorts import plan_cohorts
 from orchestrator.dispatch import Outcome, TrialFailure, run_bases, run_cohorts
 from orchestrator.driver import POLL_S, checkpoint, log_specs, pause, stamp
+from orchestrator.faults import kept, store_faults
 from orchestrator.ledger import (
     SWEEP_ROLE,
     Invocation,
@@ -125,11 +126,11 @@ def _round(inv, todo, cluster: Cluster, opts: SweepOptions, bar, outcomes: dict)
         bar.advance(failed=isinstance(outcome, TrialFailure))
 
 
-def _run_rounds(inv: Invocation, sweep: Sweep, cluster, opts, bar) -> dict[str, Outcome]:
-    """Rounds until every trial is finished somewhere or was attempted here: a trial that
-    failed here is not retried by this invocation (the next one retries it)."""
+def _run_rounds(inv: Invocation, sweep: Sweep, cluster, opts, bar, outcomes: dict) -> None:
+    """Rounds until every trial is finished somewhere or was attempted here, each logged trial
+    added to `outcomes`: a trial that failed here is not retried by this invocation (the next
+    one retries it)."""
     ids = {s.trial_id for s in sweep.specs}
-    outcomes: dict[str, Outcome] = {}
     while True:
         checkpoint()
         ledger = read_ledger(inv.store, inv.run_id)
@@ -146,7 +147,7 @@ def _run_rounds(inv: Invocation, sweep: Sweep, cluster, opts, bar) -> dict[str, 
         elif busy:
             pause(random.uniform(0.5, 1.5) * POLL_S)
         else:
-            return outcomes
+            return
 
 
 def _log_reused(inv: Invocation, sweep: Sweep, finished: dict[str, TrialRun]) -> int:
@@ -207,11 +208,24 @@ clear the filter to see them); the report is under their artifacts, `report/summ
 
 def run_sweep(sweep: Sweep, opts: SweepOptions, study: StudyProgress | None = None) -> SweepSummary:
     """Runs every trial of the sweep not yet finished in the store (or in a shared experiment),
-    then writes the report; `study` is the view of the study this sweep is part of."""
+    then writes the report; `study` is the view of the study this sweep is part of. A fault of
+    the store (orchestrator.faults) ends it as a StoreFault, which says what the store kept."""
     start = time.time()
-    store = open_store(
-        opts.tracking_uri, sweep.name, sweep_view(sweep).tags(), opts.shared_experiments
-    )
+    store, outcomes = None, {}
+
+    def kept_here() -> str:
+        finished = sum(not isinstance(o, TrialFailure) for o in outcomes.values())
+        return kept(store, {s.trial_id for s in sweep.specs}, finished)
+
+    with store_faults(kept_here):
+        store = open_store(
+            opts.tracking_uri, sweep.name, sweep_view(sweep).tags(), opts.shared_experiments
+        )
+        return _invoke(store, sweep, opts, study, outcomes, start)
+
+
+def _invoke(store: Store, sweep: Sweep, opts, study, outcomes: dict, start: float) -> SweepSummary:
+    """run_sweep, once the store is open: `outcomes` holds every trial logged here."""
     end_lost_parents(store, SWEEP_ROLE)
     tags = {"sweep_file": str(sweep.path), "sweep_base": sweep.base}
     with invocation(store, f"{sweep.name} {stamp()}", tags) as inv:
@@ -219,7 +233,7 @@ def run_sweep(sweep: Sweep, opts: SweepOptions, study: StudyProgress | None = No
         with ray_cluster(opts.num_cpus, opts.cohorts_per_gpu) as cluster:
             with SweepProgress(sweep.name, len(sweep.trials), study=study) as bar:
                 _prepare_bases(inv, sweep, cluster, bar)
-                outcomes = _run_rounds(inv, sweep, cluster, opts, bar)
+                _run_rounds(inv, sweep, cluster, opts, bar, outcomes)
         report, reused = _report(store, inv, sweep, outcomes, opts)
         failures = tuple(o for o in outcomes.values() if isinstance(o, TrialFailure))
         ran = len(outcomes) - len(failures)

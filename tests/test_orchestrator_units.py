@@ -9,8 +9,10 @@ import os
 import shutil
 import signal
 import socket
+import sqlite3
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -19,7 +21,7 @@ import numpy as np
 import pytest
 from rich.console import Console
 
-from orchestrator import progress
+from orchestrator import cli, progress
 from orchestrator.cli import main
 from orchestrator.cluster import Cluster
 from orchestrator.cohorts import plan_cohorts
@@ -31,6 +33,7 @@ from orchestrator.driver import (
     pause,
     with_installed_driver,
 )
+from orchestrator.faults import store_fault, store_faults
 from orchestrator.ledger import (
     TAG_BEAT,
     TAG_HOST,
@@ -689,3 +692,61 @@ def test_the_preflight_passes_a_run_it_can_write_and_writes_nothing(tmp_path, mo
     for uri in (DEFAULT_URI, f"sqlite:///{tmp_path}/m.db", "http://127.0.0.1:5000"):
         preflight(uri, [tmp_path / "reports" / "a", tmp_path / "new" / "b"], 1000)
     assert [p.name for p in tmp_path.iterdir()] == ["reports"]
+
+
+# --- faults of the store during a run --------------------------------------------------------
+
+
+def _raised(outer: Exception, cause: BaseException) -> Exception:
+    try:
+        try:
+            raise cause
+        except BaseException as e:
+            raise outer from e
+    except Exception as e:
+        return e
+
+
+@pytest.mark.parametrize(
+    ("error", "fault"),
+    [
+        (OSError(28, "No space left on device"), "the disk is full ([Errno 28] No space"),
+        (_raised(RuntimeError("log failed"), OSError(30, "Read-only file system")), "read-only"),
+        (_raised(ValueError("wrapped"), sqlite3.OperationalError("attempt to write a readonly database")), "the store turned read-only"),
+        (sqlite3.OperationalError("unable to open database file"), "the database is gone"),
+        (ValueError("a bug"), None),
+        (OSError(2, "No such file or directory"), None),
+    ],
+)  # fmt: skip
+def test_a_fault_of_the_store_is_told_apart_from_a_bug(error, fault):
+    found = store_fault(error)
+    assert found == fault if fault is None else fault in found
+
+
+def test_a_fault_ends_the_run_in_one_line_exit_3_and_its_traceback_in_a_log(
+    tmp_path, capsys, monkeypatch
+):
+    def run_sweep(sweep, opts):
+        with store_faults(lambda: "174 trials FINISHED and kept"):
+            raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(cli, "run_sweep", run_sweep)
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
+    tempfile.tempdir = None  # read TMPDIR again
+    sweep = tmp_path / "f.yaml"
+    sweep.write_text("base: surrogate\n")
+    argv = ["sweep", str(sweep), "--tracking-uri", f"sqlite:///{tmp_path}/m.db"]
+    try:
+        assert main(argv) == 3
+        (line,) = capsys.readouterr().err.strip().splitlines()
+        assert line.startswith("error: the store failed: the disk is full ([Errno 28] No space")
+        assert (
+            "; 174 trials FINISHED and kept; rerun to resume once it is fixed (traceback in" in line
+        )
+        (log,) = tmp_path.glob("anchorsweep-fault-*.log")
+        assert "OSError: [Errno 28]" in log.read_text() and str(log) in line
+        assert main([*argv, "--debug"]) == 3
+        err = capsys.readouterr().err
+        assert "Traceback" in err and err.strip().splitlines()[-1].endswith("it is fixed")
+    finally:
+        tempfile.tempdir = None
