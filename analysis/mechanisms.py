@@ -40,6 +40,12 @@ MECHANISMS: dict[str, str] = {
         "a behaviour that changes abruptly across the workspace (the grasp's quarter-turn jump, "
         "d = 3): a fit that averages neighbours across the jump is wrong on both sides (C3)"
     ),
+    "difficulty.calibration_yaw": (
+        "an arm whose position frame is off by a small yaw against the world the cameras see "
+        "(a kinematic calibration error): the operator corrects it by sight, so the correction "
+        "a demonstration carries depends on where the object is, and a learner that copies "
+        "neighbouring conditions misses by the yaw times its distance to them (C3)"
+    ),
     "eval.success_radius": (
         "the precision the task demands: a tolerance tighter than the demonstrations' own "
         "scatter makes their per-demonstration error decide success (C1)"

@@ -229,8 +229,8 @@ def collect(
     or one per episode (M,); episode j's noise, reset jitter, strategy, operator and perception
     noise depend on (seed[j], j-th occurrence of that seed) only. Failed demonstrations are
     recollected, each attempt with a fresh placement and expert noise, up to `max_attempts` in
-    all. embodiment: TabletopEnv's tcp_offset and action_gain (default: the target robot);
-    perceives: the expert reads the object position as observed (sim.expert). cameras,
+    all. embodiment: TabletopEnv's tcp_offset, action_gain and calibration_yaw (default: the
+    target robot); perceives: the expert reads the object position as observed (sim.expert). cameras,
     image_size: record these cameras' frames with the observations (Demos.images; TabletopEnv).
     success_radius: the tolerance (m) a demonstration is accepted at (None: the task's own).
     The difficulty's reset jitter sets the re-placement and its practice shrinks the noise of a

@@ -38,6 +38,10 @@ PRACTICE_RADIUS = 0.005
 the same condition for practice: inside the reset jitter of the default expert, far below the
 spacing of any design the sweeps run."""
 
+MAX_CALIBRATION_YAW = 0.2
+"""The largest yaw (rad, about 11 degrees) an arm's position frame may be off by against the
+world (sim.env's calibration_yaw: a property of the robot, so not a field of the record below)."""
+
 
 @dataclass(frozen=True)
 class Difficulty:

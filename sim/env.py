@@ -36,10 +36,11 @@ import torch
 from core import graphs
 from core.graphs import Replayed
 from core.workspace import check_conditions
+from sim.difficulty import MAX_CALIBRATION_YAW
 from sim.model import ARM_JOINTS, FINGER_OPEN, HOME_QPOS, TIMESTEP, compile_xml, scene_xml
 from sim.physics import make_physics
 from sim.render import check_cameras
-from sim.rotations import exp_map, log_map, mat_to_rot6d, quat_to_mat, yaw_quat
+from sim.rotations import exp_map, log_map, mat_to_rot6d, quat_to_mat, rot_z, yaw_quat
 from sim.tasks import Task, get_task
 
 OBS_LAYOUT = (
@@ -125,6 +126,7 @@ class TabletopEnv:
         cameras: tuple[str, ...] = (),
         image_size: int = 64,
         success_radius: float | None = None,
+        calibration_yaw: float = 0.0,
     ):
         """sync_every: control steps between host reads of the device (see `finished`);
         None: SYNC_EVERY_CUDA on CUDA, 1 (every step) on the CPU, where a read costs nothing.
@@ -134,7 +136,14 @@ class TabletopEnv:
         robot differs. cameras, image_size: the MJCF cameras rendered after every reset and step
         at image_size x image_size pixels (sim.render.IMAGE_SIZES bounds it); none by default,
         which renders nothing. success_radius: the largest xy distance (m) of the object from the
-        target that the success test accepts (None: the task's own tolerance)."""
+        target that the success test accepts (None: the task's own tolerance).
+        calibration_yaw: the arm's position frame is turned by this yaw (rad) about its base,
+        the world origin, against the world the object and target are perceived in, an error
+        its own kinematics cannot see: a commanded delta d moves the TCP by R(yaw) d, and the
+        TCP and its command are reported at R(-yaw) of where they are. A teleoperator corrects
+        it by sight (sim.expert emits `robot_delta`s); a learner has to learn it as a function
+        of where the object is, and copying a neighbouring condition's relative path misses by
+        about yaw times the distance to that condition."""
         self.task = get_task(task) if isinstance(task, str) else task
         if nworld < 1:
             raise ValueError(f"nworld: {nworld} must be >= 1")
@@ -146,6 +155,10 @@ class TabletopEnv:
             math.isfinite(success_radius) and success_radius > 0
         ):
             raise ValueError(f"success_radius: {success_radius} must be a finite number > 0 (m)")
+        if not (math.isfinite(calibration_yaw) and abs(calibration_yaw) <= MAX_CALIBRATION_YAW):
+            raise ValueError(
+                f"calibration_yaw: {calibration_yaw} must be within +-{MAX_CALIBRATION_YAW} rad"
+            )
         self.nworld, self.control_hz, self.action_gain = nworld, control_hz, action_gain
         self.success_radius = self.task.success_radius if success_radius is None else success_radius
         self.mjm = make_model(self.task)
@@ -168,6 +181,10 @@ class TabletopEnv:
         self.steps, self.hold = z.long(), z.long()
         self.success = z.bool()
         self._tcp_shift = torch.tensor([tcp_offset, 0.0, 0.0], device=self.device)
+        # None when calibrated, so the calibrated robot's numerics are untouched by it.
+        self._calibration = (
+            rot_z(torch.tensor(calibration_yaw, device=self.device)) if calibration_yaw else None
+        )
         self._obs_offset = torch.zeros(nworld, 3, device=self.device)
         self._obs_jitter = torch.zeros(nworld, self.max_steps, 3, device=self.device)
         self._world = torch.arange(nworld, device=self.device)
@@ -309,16 +326,24 @@ class TabletopEnv:
             [
                 self.arm_q,
                 self.finger_opening[:, None],
-                self.tcp_pos + self._tcp_shift,
+                self._robot_frame(self.tcp_pos) + self._tcp_shift,
                 mat_to_rot6d(self.tcp_mat),
                 self.perceived_object_pos,
                 mat_to_rot6d(self.object_mat),
                 self.target_pos.expand(w, 3),
-                self.tcp_pos_des + self._tcp_shift,
+                self._robot_frame(self.tcp_pos_des) + self._tcp_shift,
                 self.gripper_cmd[:, None],
             ],
             dim=1,
         )
+
+    def _robot_frame(self, p: torch.Tensor) -> torch.Tensor:
+        """(W, 3) world positions as the arm's own kinematics report them (calibration_yaw)."""
+        return p if self._calibration is None else p @ self._calibration
+
+    def robot_delta(self, d: torch.Tensor) -> torch.Tensor:
+        """(W, 3) the commanded position delta that moves the TCP by the world delta d."""
+        return self._robot_frame(d)
 
     def _perceived_jitter(self) -> torch.Tensor:
         """(W, 3) this step's jitter, indexed on the device so a captured step replays it."""
@@ -365,6 +390,8 @@ class TabletopEnv:
         pose is fed back. Feeding back the whole gap each period oscillates: the servos lag by
         about one period (their kv / kp is ~60 ms)."""
         dpos = (self.action_gain * a[:, :3]).clamp(-MAX_DPOS, MAX_DPOS)
+        if self._calibration is not None:
+            dpos = dpos @ self._calibration.T
         drot = a[:, 3:6]
         drot = drot * (MAX_DROT / drot.norm(dim=-1, keepdim=True).clamp_min(MAX_DROT))
         pos = self.tcp_pos

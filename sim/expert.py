@@ -312,6 +312,8 @@ class ScriptedExpert:
         delta = goal - env.tcp_pos_des
         limit = (speed * self.speed / env.control_hz)[:, None]
         dpos = delta * (limit / delta.norm(dim=-1, keepdim=True).clamp_min(1e-9)).clamp(max=1.0)
+        # The operator watches the world, so a miscalibrated arm's frame is corrected by sight.
+        dpos = env.robot_delta(dpos)
         drot = log_map(_down_mat(yaw, self._home) @ env.tcp_mat_des.transpose(1, 2))
         act = torch.cat([dpos, drot], dim=1) + self._noise()
         return torch.cat([act, grip[:, None]], dim=1)

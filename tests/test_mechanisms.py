@@ -28,7 +28,7 @@ from sim.expert import ScriptedExpert, demonstrators
 from sim.tasks import get_task
 from workers import recipe, sim_cohort
 from workers.retrieval import fit_retrieval, retrieval_layout
-from workers.spec import TrialSpec
+from workers.spec import TrialSpec, cohort_key
 
 CONDITIONS = to_world(np.random.default_rng(0).random((6, 2)))
 TARGET = np.array(get_task("stack").target)
@@ -58,6 +58,7 @@ def test_new_fields_enter_the_trial_id_only_when_set():
         {"eval": {"success_radius": 0.01}},
         {"train": {"stage1_steps": 500}},
         {"policy": {"kind": "knn"}},
+        {"difficulty": {"calibration_yaw": 0.05}},
     ):
         spec = TrialSpec(task="stack", method="anchor", N=20, K=4, **update)
         assert spec.trial_id != plain.trial_id
@@ -358,3 +359,43 @@ def test_the_push_expert_acts_on_the_state_alone():
             torch.testing.assert_close(ScriptedExpert(env, 0.0, 0).act(), a)
         env.step(a)
     assert {0, 1, 2, 3} <= phases and bool(env.success.all())
+
+
+def test_a_miscalibrated_arm_reports_and_moves_in_its_own_frame():
+    yaw = 0.1
+    env = TabletopEnv("stack", 2, calibration_yaw=yaw)
+    rot = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
+    obs = env.observe().numpy()
+    tcp = env.tcp_pos.numpy()
+    np.testing.assert_allclose(obs[:, 8:10], tcp[:, :2] @ rot, atol=1e-6)  # R^T p, row-wise
+    before = env.tcp_pos_des.clone()
+    env.step(torch.tensor([[0.01, 0.0, 0.0, 0, 0, 0, 0]] * 2))
+    moved = (env.tcp_pos_des - before).numpy()[:, :2]
+    np.testing.assert_allclose(moved, np.tile(rot @ [0.01, 0.0], (2, 1)), atol=1e-6)
+    with pytest.raises(ValueError, match="calibration_yaw"):
+        TabletopEnv("stack", 1, calibration_yaw=0.5)
+
+
+def test_trials_on_differently_calibrated_robots_never_share_a_cohort():
+    a = TrialSpec(N=12, K=2, difficulty={"calibration_yaw": 0.05, "grasp_offset": 0.01})
+    same_robot = TrialSpec(N=24, K=4, difficulty={"calibration_yaw": 0.05})
+    other = TrialSpec(N=12, K=2, difficulty={"calibration_yaw": 0.1, "grasp_offset": 0.01})
+    assert cohort_key(a) == cohort_key(same_robot) != cohort_key(other)
+
+
+def test_the_expert_corrects_the_calibration_and_a_copied_path_misses_by_yaw_times_distance():
+    """The teleoperator corrects the arm's frame by sight, so its demonstrations land where the
+    calibrated robot's do; a retrieval policy that re-anchors a demonstration 12 cm away replays
+    its robot-frame correction, which is off by about the yaw times that distance (12 mm)."""
+    here, away = to_world(np.array([[0.2, 0.5]])), to_world(np.array([[0.8, 0.5]]))
+    spec = TrialSpec(N=1, K=1, method="anchor", policy={"kind": "knn", "bandwidth": 0.0})
+    misses = {}
+    for yaw in (0.0, 0.1):
+        embodiment = {"calibration_yaw": yaw} if yaw else None
+        demos = collect("stack", here, 0.0, 5, embodiment=embodiment)
+        assert demos.success.all()
+        (policy, _), _ = _knn(spec, demos)
+        env = TabletopEnv("stack", 1, calibration_yaw=yaw)
+        rollout_policy(env, policy_of_all(policy, 1), away, 8)
+        misses[yaw] = np.linalg.norm(env.object_pos.numpy()[0, :2] - demos.final[0, :2])
+    assert misses[0.0] < 0.003 and 0.007 < misses[0.1] < 0.02, misses

@@ -85,10 +85,13 @@ def stage_config(spec: TrialSpec, stage: int, windows: int) -> TrainConfig:
     )  # fmt: skip
 
 
+ENV_DIFFICULTY = ("obs_noise", "obs_jitter", "calibration_yaw")
+"""Difficulty fields the env takes (perception and the robot's calibration), not the expert."""
+
+
 def expert_difficulty(spec: TrialSpec) -> Difficulty:
-    """The spec's difficulty as the expert and the collection take it (the perception fields go
-    to the env)."""
-    return Difficulty(**spec.difficulty.model_dump(exclude={"obs_noise", "obs_jitter"}))
+    """The spec's difficulty as the expert and the collection take it."""
+    return Difficulty(**spec.difficulty.model_dump(exclude=set(ENV_DIFFICULTY)))
 
 
 def perception(specs: Sequence[TrialSpec], counts: Sequence[int]) -> dict[str, np.ndarray]:
@@ -116,6 +119,8 @@ def collect_demos(
         expert_difficulty(s) for s, n in zip(specs, counts, strict=True) for _ in range(n)
     ]
     options.setdefault("success_radius", specs[0].eval.accept_radius)
+    if yaw := specs[0].difficulty.calibration_yaw:  # a cohort shares its robot (cohort_key)
+        options.setdefault("embodiment", {"calibration_yaw": yaw})
     demos = collect(
         specs[0].task, conds, sigma, seeds, device=device, max_worlds=max_worlds,
         difficulty=difficulty, **perception(specs, counts),

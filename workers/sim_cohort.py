@@ -99,7 +99,7 @@ def _evaluate(
     seen = specs[0].observation
     env = TabletopEnv(
         specs[0].task, size, device=device, success_radius=specs[0].eval.success_radius,
-        **cameras(seen),
+        calibration_yaw=specs[0].difficulty.calibration_yaw, **cameras(seen),
     )  # fmt: skip
     cfg = ensemble.cfg
     columns = input_columns(seen, OBS_DIM, cfg.vision.pixels if cfg.vision else 0).to(env.device)

@@ -21,7 +21,7 @@ from core.layouts import LAYOUTS
 from core.methods import METHODS, Method, MethodName, method
 from policies.config import STAGE1, STAGE2, LoraSpec, MatmulPrecision, PolicyConfig
 from policies.kinds import PolicyKindName, policy_kind
-from sim.difficulty import PLAIN
+from sim.difficulty import MAX_CALIBRATION_YAW, PLAIN
 from sim.tasks import TASK_NAMES
 
 LATER_FIELDS = (
@@ -29,7 +29,7 @@ LATER_FIELDS = (
     ("eval", "success_radius"), ("eval", "accept_radius"), ("eval", "heldout_demos"),
     ("difficulty", "grasp_offset"), ("difficulty", "place_offset"),
     ("difficulty", "reset_jitter"), ("difficulty", "practice"), ("difficulty", "wrap_yaw"),
-    ("policy", "fourier_scale"),
+    ("policy", "fourier_scale"), ("difficulty", "calibration_yaw"),
     ("difficulty", None), ("pretrain", None), ("observation", None), ("policy", None),
 )  # fmt: skip
 """(settings group, field) of the fields added after trial ids were first issued; field None:
@@ -256,6 +256,13 @@ class DifficultySettings(_Frozen):
     )
     obs_jitter: float = Field(
         0.0, ge=0, le=0.05, description="std (m) of the perceived object position's per-step jitter"
+    )
+    calibration_yaw: float = Field(
+        0.0,
+        ge=-MAX_CALIBRATION_YAW,
+        le=MAX_CALIBRATION_YAW,
+        description="yaw (rad) of the arm's position frame against the world: the expert "
+        "corrects it by sight, a learner must learn it where the object is (sim.env)",
     )
 
 
@@ -565,25 +572,32 @@ PER_MEMBER_TRAIN = frozenset(
 """Training settings each member of a stacked ensemble follows on its own schedule."""
 
 
+COHORT_SHARED = (
+    "train",
+    "decode",
+    "lora",
+    "eval",
+    "pretrain",
+    "observation",
+    "policy",
+    "surrogate",
+)
+"""Settings groups a cohort's trials share whole (less PER_MEMBER_TRAIN and the bandwidth)."""
+
+
 def cohort_key(spec: TrialSpec) -> tuple:
     """Trials that may share a cohort: same kind, task and condition dimension, and the same
     network shape, batch size, weight decay, matmul precision, decoding, LoRA, evaluation and
-    pretraining settings, so that one MuJoCo batch and one stacked ensemble can hold them all.
-    Budgets, K, layout, method, noise, difficulty, seed and each stage's length, learning rate
-    and averaging may differ: members train in lockstep, each on its own schedule, and every
+    pretraining settings and the same robot (difficulty.calibration_yaw), so that one MuJoCo
+    batch and one stacked ensemble can hold them all. Budgets, K, layout, method, noise, the
+    other difficulty fields, seed and each stage's length, learning rate and averaging may differ: members train in lockstep, each on its own schedule, and every
     episode carries its own noise and difficulty."""
     shared = spec.model_dump(
         mode="json",
         include={
-            "train",
-            "decode",
-            "lora",
-            "eval",
-            "pretrain",
-            "observation",
-            "policy",
-            "surrogate",
-        },  # fmt: skip
+            **dict.fromkeys(COHORT_SHARED, True),
+            "difficulty": {"calibration_yaw"},  # a property of the robot the batch simulates
+        },
         exclude={"train": set(PER_MEMBER_TRAIN), "policy": {"bandwidth"}},
     )
     return spec.kind, spec.task, spec.d, json.dumps(shared, sort_keys=True)
