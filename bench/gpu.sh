@@ -7,7 +7,7 @@
 #      report under bench/results/<sweep>_gpu/), each timed into bench/results/steps_gpu.txt;
 #      arguments follow the name with ':' for spaces (sweeps/anchor_count.yaml:--cohorts-per-gpu:2).
 # GPU utilisation and memory are sampled every 2 s into bench/results/gpu_util_gpu.log, and
-# everything lands in bench/results/gpu_campaign.tgz (and in $OUT when that is set).
+# everything lands in bench/results/gpu_campaign.tgz (and is copied into ARCHIVE_DIR when that is set).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-python3}
@@ -54,5 +54,5 @@ kill $mon 2>/dev/null; wait $mon 2>/dev/null
 # grows in the folder it archives (the sampler is stopped first for the same reason).
 tmp=$(mktemp)
 tar czf "$tmp" -C "$R" --exclude gpu_campaign.tgz . && chmod 644 "$tmp" && mv "$tmp" "$R/gpu_campaign.tgz"
-[ -n "${OUT:-}" ] && cp "$R/gpu_campaign.tgz" "$OUT"/
+[ -n "${ARCHIVE_DIR:-}" ] && cp "$R/gpu_campaign.tgz" "$ARCHIVE_DIR"/
 exit 0

@@ -1,6 +1,6 @@
 # The fixed sweep of `python -m bench.bench_sweep --kind sim` on a GPU: one full cohort of 64
 # trials at the default training. Evaluation is 20 episodes per region (not 200) so that
-# the naive path (every episode alone) fits a GPU session; both paths run the same trials.
+# the naive path (every episode alone) takes minutes, not hours; both paths run the same trials.
 description: Sweep benchmark, sim - ACA at 2 budgets x 8 K x 4 seeds, 20 episodes per region.
 base: franka_stack
 set:
