@@ -1,4 +1,6 @@
-"""`python -m orchestrator <command>`: sweep, study, expand, ui, plan, search, optuna-ui.
+"""`anchorsweep <command>`: sweep, study, expand, ui, plan, search, optuna-ui.
+
+The same as `python -m orchestrator <command>`; `anchorsweep` is installed with the package.
 
 Exit codes: 0 done; 1 some trials failed (rerun to retry them); 2 bad input (one line on stderr:
 where, key, fix; nothing written, nothing started); 3 a fault of the store during the run (one
@@ -84,7 +86,9 @@ def _run_flags(p: argparse.ArgumentParser, uri_help: str) -> None:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="python -m orchestrator", description=__doc__.splitlines()[0])
+    # Usage lines name the command as it was typed: the installed script or the module.
+    prog = "anchorsweep" if Path(sys.argv[0]).name == "anchorsweep" else "python -m orchestrator"
+    p = _Parser(prog=prog, description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     uri_help = "MLflow tracking URI (default: $MLFLOW_TRACKING_URI, else sqlite:///mlflow.db)"
 

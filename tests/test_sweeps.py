@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
+import sys
+from importlib.metadata import entry_points
 from operator import attrgetter
 from pathlib import Path
 from typing import get_args
@@ -11,7 +14,7 @@ from typing import get_args
 import pytest
 from pydantic import BaseModel, ValidationError
 
-from orchestrator import sweepfile
+from orchestrator import cli, sweepfile
 from orchestrator.bases import BASE_NAMES, get_base
 from orchestrator.errors import BadInput
 from orchestrator.sweepfile import expand, load_sweep
@@ -292,3 +295,19 @@ def test_an_infinite_bandwidth_still_means_every_demo(tmp_path):
     ]
     assert [s.policy.bandwidth for s in specs] == ["inf", "inf"]
     assert specs[0].trial_id == specs[1].trial_id
+
+
+def test_the_installed_command_is_the_cli_and_lists_a_sweeps_trials(monkeypatch, capsys):
+    (script,) = entry_points(group="console_scripts", name="anchorsweep")
+    assert script.value == "orchestrator.cli:main"
+    root = Path(__file__).resolve().parents[1]
+    exe = Path(sys.executable).with_name("anchorsweep")
+    out = subprocess.run([exe, "expand", "sweeps/default.yaml"], cwd=root, capture_output=True, text=True)  # fmt: skip
+    ids = [line.split()[0] for line in out.stdout.splitlines()]
+    assert out.returncode == 0
+    assert ids == [t.spec.trial_id for t in load_sweep(root / "sweeps/default.yaml").trials]
+    # Its errors name the command as typed.
+    monkeypatch.setattr(sys, "argv", [str(exe)])
+    with pytest.raises(SystemExit, match="2"):
+        cli.main(["sweep"])
+    assert capsys.readouterr().err.startswith("error: anchorsweep sweep:")
