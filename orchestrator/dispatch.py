@@ -13,7 +13,7 @@ from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 
 from orchestrator.cluster import Cluster
-from orchestrator.driver import wait_one
+from orchestrator.driver import LOG_GRACE_S, checkpoint, stopping, wait_one
 from workers.cohort import run_base, run_cohort
 from workers.spec import TrialResult, TrialSpec
 
@@ -128,8 +128,10 @@ def run_cohorts(
 
     `cohorts` is pulled lazily, only while fewer than `max_in_flight` tasks run (default: one per
     slot and one queued, so a slot never idles while the driver logs), so a generator can claim
-    or ask for trials just in time; empty cohorts are skipped. Tasks still in flight when the
-    consumer stops (done, error, interrupt) are cancelled.
+    or ask for trials just in time; empty cohorts are skipped. Once a stop is asked no cohort is
+    pulled or submitted, and outcomes already finished are yielded for LOG_GRACE_S more, then
+    KeyboardInterrupt. Tasks still in flight when the consumer stops (done, error, interrupt)
+    are cancelled.
     """
     import ray
 
@@ -140,15 +142,19 @@ def run_cohorts(
     exhausted = False
     try:
         while True:
-            while not exhausted and len(pending) < limit:
+            while not exhausted and len(pending) < limit and not stopping():
                 cohort = next(source, None)
                 exhausted = cohort is None
                 if cohort:
+                    checkpoint()  # the stop may have come while the cohort was claimed
                     pending[task.remote(list(cohort))] = list(cohort)
             if not pending:
+                checkpoint()
                 return
-            ref = wait_one(ray, list(pending))
-            yield from _outcomes(ray, ref, pending.pop(ref))
+            ref = wait_one(ray, list(pending), LOG_GRACE_S)
+            for outcome in _outcomes(ray, ref, pending.pop(ref)):
+                checkpoint(LOG_GRACE_S)  # between two results: the consumer logged the last
+                yield outcome
     finally:
         for ref in pending:
             ray.cancel(ref, force=True)

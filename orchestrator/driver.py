@@ -147,25 +147,37 @@ def end_lost_run(client, run_id: str) -> None:
 
 WAIT_S = 0.5
 """Longest a driver waits on Ray, or sleeps, before it looks whether a stop was asked."""
+LOG_GRACE_S = 2.0
+"""How long after a stop a driver goes on logging results it already has (a cohort that just
+ended): each one logged is kept, and logging a cohort takes longer than a container's grace
+period leaves (`docker stop` kills at 10 s) only under heavy load."""
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 class _Stop:
-    """The stop asked of this process by a signal, if any (set on the main thread only)."""
+    """The stop asked of this process by a signal, if any, and when (set on the main thread
+    only)."""
 
     asked: int | None = None
+    at: float = 0.0
+    """time.monotonic() of the first signal."""
 
 
 def _ask_stop(signum, frame) -> None:
     if _Stop.asked is not None:  # asked twice: stop now, wherever the driver is
         raise KeyboardInterrupt
-    _Stop.asked = signum
+    _Stop.asked, _Stop.at = signum, time.monotonic()
 
 
-def checkpoint() -> None:
-    """Raises KeyboardInterrupt if a stop was asked: drivers call this between steps, so an
-    interrupt never lands inside a store write or a claim."""
-    if _Stop.asked is not None:
+def stopping() -> bool:
+    """Whether a stop was asked: nothing new (a claim, a cohort, a run) starts once it was."""
+    return _Stop.asked is not None
+
+
+def checkpoint(grace_s: float = 0.0) -> None:
+    """Raises KeyboardInterrupt if a stop was asked (more than grace_s ago): drivers call this
+    between steps, so an interrupt never lands inside a store write or a claim."""
+    if stopping() and time.monotonic() - _Stop.at >= grace_s:
         raise KeyboardInterrupt
 
 
@@ -178,11 +190,13 @@ def pause(seconds: float) -> None:
     checkpoint()
 
 
-def wait_one(ray, refs: list):
-    """The first of `refs` to finish (ray.wait), looking every WAIT_S whether a stop was asked."""
+def wait_one(ray, refs: list, grace_s: float = 0.0):
+    """The first of `refs` to finish (ray.wait), looking every WAIT_S whether a stop was asked.
+    Once one was, it waits no more: a task already finished is still returned within grace_s
+    of the stop, for its results to be logged."""
     while True:
-        ready, _ = ray.wait(refs, num_returns=1, timeout=WAIT_S)
-        checkpoint()
+        ready, _ = ray.wait(refs, num_returns=1, timeout=0 if stopping() else WAIT_S)
+        checkpoint(grace_s if ready else 0.0)
         if ready:
             return ready[0]
 

@@ -19,7 +19,14 @@ from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 
-from orchestrator.driver import STALE_S, Heartbeat, end_lost_run, process_alive, release_unwound
+from orchestrator.driver import (
+    STALE_S,
+    Heartbeat,
+    checkpoint,
+    end_lost_run,
+    process_alive,
+    release_unwound,
+)
 from orchestrator.tracking import (
     TAG_ROLE,
     Store,
@@ -27,6 +34,7 @@ from orchestrator.tracking import (
     create_trial_run,
     discard_run,
     git_commit,
+    release_claims,
     trial_runs,
 )
 from workers.spec import TrialSpec
@@ -99,17 +107,12 @@ class Invocation:
         self.store.client.set_tag(run_id, TAG_BEAT, str(time.time()))
 
     def end(self, status: str) -> None:
-        """Ends the heartbeat; claims still open (an interrupt) are discarded, then the run ends.
-        The store is asked too: an interrupt inside claim() can land after a run was created and
-        before this invocation knew its id."""
+        """Ends the heartbeat; claims still open (an interrupt) are discarded KILLED, all at once
+        (release_claims), then the run ends. They are found by their owner in the store, not by
+        `claims`: a second signal inside claim() can land after a run was created and before
+        this invocation knew its id."""
         self._heartbeat.stop()
-        mine = {
-            r.run_id
-            for r in trial_runs(self.store)
-            if r.owner == self.run_id and r.status == "RUNNING"
-        }
-        for run_id in mine | set(self.claims.values()):
-            discard_run(self.store, run_id, "KILLED")
+        release_claims(self.store, self.run_id, "KILLED")
         self.claims.clear()
         self.store.client.set_terminated(self.run_id, status)
 
@@ -169,9 +172,10 @@ def clean(store: Store, ledger: Ledger, rerun: Iterable[str] = ()) -> None:
     `rerun`, also discards earlier failed attempts (kept until then, for inspection)."""
     rerun = set(rerun)
     for r in ledger.stale:
-        if r.status == "RUNNING" or r.trial_id in rerun:
+        if r.status != "RUNNING" and r.trial_id in rerun:
             discard_run(store, r.run_id)
-    for owner in ledger.dead_owners:
+    for owner in ledger.dead_owners:  # the owners of every stale RUNNING run
+        release_claims(store, owner, "FAILED")
         run = store.client.get_run(owner)
         if run.info.status == "RUNNING":
             end_lost_run(store.client, owner)
@@ -183,7 +187,10 @@ def claim(inv: Invocation, cohort: list[TrialSpec]) -> list[TrialSpec]:
     # Looking first spares creating (and then dropping) runs for trials plainly taken.
     taken = before.finished.keys() | before.busy
     cohort = [s for s in cohort if s.trial_id not in taken]
-    made = {s.trial_id: create_trial_run(inv.store, s, inv.run_id) for s in cohort}
+    made = {}
+    for spec in cohort:
+        checkpoint()  # no new run once a stop was asked
+        made[spec.trial_id] = create_trial_run(inv.store, spec, inv.run_id)
     after = read_ledger(inv.store, inv.run_id)
     clean(inv.store, after, made)
     held = []

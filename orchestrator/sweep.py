@@ -228,12 +228,16 @@ def _invoke(store: Store, sweep: Sweep, opts, study, outcomes: dict, start: floa
     """run_sweep, once the store is open: `outcomes` holds every trial logged here."""
     end_lost_parents(store, SWEEP_ROLE)
     tags = {"sweep_file": str(sweep.path), "sweep_base": sweep.base}
-    with invocation(store, f"{sweep.name} {stamp()}", tags) as inv:
+    # Ray outside the invocation: a stop releases the claims and ends the parent run before
+    # a local cluster shuts down (seconds), so a container killed meanwhile leaves none RUNNING.
+    with (
+        ray_cluster(opts.num_cpus, opts.cohorts_per_gpu) as cluster,
+        invocation(store, f"{sweep.name} {stamp()}", tags) as inv,
+    ):
         _log_inputs(inv, sweep)
-        with ray_cluster(opts.num_cpus, opts.cohorts_per_gpu) as cluster:
-            with SweepProgress(sweep.name, len(sweep.trials), study=study) as bar:
-                _prepare_bases(inv, sweep, cluster, bar)
-                _run_rounds(inv, sweep, cluster, opts, bar, outcomes)
+        with SweepProgress(sweep.name, len(sweep.trials), study=study) as bar:
+            _prepare_bases(inv, sweep, cluster, bar)
+            _run_rounds(inv, sweep, cluster, opts, bar, outcomes)
         report, reused = _report(store, inv, sweep, outcomes, opts)
         failures = tuple(o for o in outcomes.values() if isinstance(o, TrialFailure))
         ran = len(outcomes) - len(failures)

@@ -21,6 +21,7 @@ import tempfile
 import time
 import urllib.request
 from collections.abc import Iterator, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -288,15 +289,17 @@ def git_commit() -> str:
     return head + ("+dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
 
 
-def trial_runs(store: Store) -> Iterator[TrialRun]:
-    """Every active trial run of the ledger's experiments, paged."""
+def trial_runs(store: Store, where: str = "") -> Iterator[TrialRun]:
+    """Every active trial run of the ledger's experiments (that matches the filter `where`),
+    paged."""
     from mlflow.entities import ViewType
 
+    query = f"tags.`{TAG_ROLE}` = 'trial'" + (f" and {where}" if where else "")
     token = None
     while True:
         page = store.client.search_runs(
             store.ledger_ids,
-            filter_string=f"tags.`{TAG_ROLE}` = 'trial'",
+            filter_string=query,
             run_view_type=ViewType.ACTIVE_ONLY,
             max_results=1000,
             page_token=token,
@@ -444,3 +447,48 @@ def discard_run(store: Store, run_id: str, status: str = "FAILED") -> None:
         store.client.delete_run(run_id)
     except MlflowException:
         pass
+
+
+RELEASE_THREADS = 16
+"""Concurrent requests that release_claims makes of a tracking server (which has no batch call)."""
+
+
+def release_claims(store: Store, owner: str, status: str) -> None:
+    """Ends `status` and deletes every RUNNING trial run of parent run `owner`, as discard_run
+    does one run: in one UPDATE statement on a database store, where a stop's hundreds of
+    claims would otherwise take three calls each (seconds under load, past a container's grace
+    period), and in concurrent requests to a server."""
+    from mlflow.store.tracking.sqlalchemy_store import SqlAlchemyStore
+
+    backend = store.client._tracking_client.store
+    if isinstance(backend, SqlAlchemyStore):
+        _release_in_database(backend, owner, status)
+        return
+    query = f"tags.`{TAG_OWNER}` = '{owner}' and attributes.status = 'RUNNING'"
+    runs = [r.run_id for r in trial_runs(store, query)]
+    with ThreadPoolExecutor(RELEASE_THREADS) as pool:
+        list(pool.map(lambda run_id: discard_run(store, run_id, status), runs))
+
+
+def _release_in_database(backend, owner: str, status: str) -> None:
+    """release_claims on MLflow's own tables: a run's status, end and deletion are columns of
+    `runs`, which is all that set_terminated and delete_run change for a run with no GenAI
+    assessments (whose rows delete_run also removes), as trial runs are."""
+    from mlflow.entities import LifecycleStage
+    from mlflow.store.tracking.dbmodels.models import SqlRun, SqlTag
+    from sqlalchemy import select
+
+    now = int(time.time() * 1000)
+    owned = select(SqlTag.run_uuid).where(SqlTag.key == TAG_OWNER, SqlTag.value == owner)
+    ended = {
+        SqlRun.status: status,
+        SqlRun.end_time: now,
+        SqlRun.lifecycle_stage: LifecycleStage.DELETED,
+        SqlRun.deleted_time: now,
+    }
+    with backend.ManagedSessionMaker(read_only=False) as session:
+        session.query(SqlRun).filter(
+            SqlRun.run_uuid.in_(owned),
+            SqlRun.status == "RUNNING",
+            SqlRun.lifecycle_stage == LifecycleStage.ACTIVE,
+        ).update(ended, synchronize_session=False)

@@ -21,6 +21,7 @@ from pathlib import Path
 import pytest
 
 from orchestrator.dispatch import TrialFailure, run_cohorts
+from orchestrator.driver import orderly_stop
 from orchestrator.faults import StoreFault
 from orchestrator.ledger import TAG_BEAT, TAG_HOST, TAG_PID
 from orchestrator.sweep import SweepOptions, run_sweep
@@ -110,6 +111,32 @@ def test_run_cohorts_yields_every_outcome_and_a_raising_cohort_fails_only_its_tr
     assert {o.trial_id for o in failed} == {s.trial_id for s in mixed}
     assert all("kind" in o.error and "\n" not in o.error for o in failed)
     assert [o.trial_id for o in outcomes if isinstance(o, TrialResult)] == [specs[1].trial_id]
+
+
+@pytest.mark.parametrize("grace", [True, False], ids=["within_grace", "past_grace"])
+def test_a_stop_submits_no_cohort_and_yields_finished_results_only_within_the_grace(
+    ray_cluster, monkeypatch, grace
+):
+    """A stop while the first result of a cohort is logged: the cohort's other result is
+    yielded while the grace lasts, never once it is over, and no further cohort is pulled."""
+    if not grace:
+        monkeypatch.setattr("orchestrator.dispatch.LOG_GRACE_S", 0.0)
+    specs = [
+        TrialSpec(kind="surrogate", task="surrogate", method="anchor", N=40, K=k) for k in range(6)
+    ]
+    pulled, got = [], []
+
+    def cohorts():
+        for i in range(0, 6, 2):
+            pulled.append(i)
+            yield specs[i : i + 2]
+
+    with orderly_stop(), pytest.raises(KeyboardInterrupt):
+        for outcome in run_cohorts(cohorts(), ray_cluster, max_in_flight=1):
+            if not got:  # once: a second signal stops at once
+                os.kill(os.getpid(), signal.SIGTERM)
+            got.append(outcome)
+    assert pulled == [0] and len(got) == (2 if grace else 1)
 
 
 def test_a_sweep_logs_every_trial_reports_and_a_rerun_does_nothing(

@@ -343,6 +343,43 @@ def test_claims_never_let_two_invocations_hold_one_trial(sqlite_uri):
     b.end("KILLED")
 
 
+def test_a_stop_makes_no_claim_and_the_end_releases_every_claim_in_one_statement(sqlite_uri):
+    from mlflow.entities import ViewType
+    from sqlalchemy import event
+    from sqlalchemy.engine import Engine
+
+    store = open_store(sqlite_uri, "release")
+    a, b = Invocation.start(store, "a", {}), Invocation.start(store, "b", {})
+    specs = [_spec(seed=s) for s in range(6)]
+    claim(a, specs[:4])
+    finish_trial_run(store, a.claims.pop(specs[0].trial_id), _result(specs[0]))
+    claim(b, specs[4:5])
+    with orderly_stop(), pytest.raises(KeyboardInterrupt):
+        os.kill(os.getpid(), signal.SIGTERM)
+        claim(a, specs[5:])
+    updates = []
+
+    def count(conn, cursor, statement, *args):
+        updates.extend([statement] if statement.startswith("UPDATE runs") else [])
+
+    event.listen(Engine, "after_cursor_execute", count)
+    try:
+        a.end("KILLED")
+    finally:
+        event.remove(Engine, "after_cursor_execute", count)
+    assert len(updates) == 2, updates  # the three open claims at once, then the parent run
+    runs = store.client.search_runs([store.experiment_id], "", run_view_type=ViewType.ALL)
+    killed = ("KILLED", "deleted")
+    assert {r.info.run_name: (r.info.status, r.info.lifecycle_stage) for r in runs} == {
+        specs[0].trial_id: ("FINISHED", "active"),
+        **{s.trial_id: killed for s in specs[1:4]},
+        specs[4].trial_id: ("RUNNING", "active"),  # another invocation's claim
+        "a": ("KILLED", "active"),
+        "b": ("RUNNING", "active"),
+    }  # and none for specs[5], asked after the stop
+    b.end("KILLED")
+
+
 def test_report_tables_cover_regions_methods_ablations_and_k_star(tmp_path):
     path = tmp_path / "r.yaml"
     path.write_text(
@@ -583,7 +620,7 @@ def test_a_stop_at_any_store_statement_of_a_claim_leaves_nothing_running(sqlite_
                 os.kill(os.getpid(), signal.SIGINT)
 
         event.listen(Engine, "after_cursor_execute", stop_at_n)
-        interrupted, claimed = False, 0
+        interrupted, claimed = False, None
         try:
             with orderly_stop(), invocation(store, "claims", {}) as inv:
                 claim(inv, specs)
@@ -594,7 +631,7 @@ def test_a_stop_at_any_store_statement_of_a_claim_leaves_nothing_running(sqlite_
         finally:
             event.remove(Engine, "after_cursor_execute", stop_at_n)
         fired = len(seen) >= n
-        assert interrupted == (n <= claimed), n  # stopped at the checkpoint after the claim
+        assert interrupted == (claimed is None or n <= claimed), n  # in the claim, or after
         left = [r for r in trial_runs(open_store(uri, "stops")) if r.status == "RUNNING"]
         assert left == [], f"a stop after statement {n} ({seen[n - 1][:60]}) left {left}"
         parent = MlflowClient(uri).get_run(inv.run_id).info.status

@@ -147,7 +147,10 @@ class _Search:
             missing = self.opts.trials - count_trials(self.study, *HELD)
             if missing <= 0 or self._failing():
                 return
-            todo = [spec for _ in range(min(missing, self.batch)) for spec in self._ask()]
+            todo = []
+            for _ in range(min(missing, self.batch)):
+                checkpoint()  # no trial asked, and no run made, once a stop was asked
+                todo += self._ask()
             yield from plan_cohorts(todo, self.cluster.device, 1, self.capacity)
 
     def _on_outcome(self, outcome) -> None:
