@@ -37,6 +37,7 @@ from core import graphs
 from core.graphs import Replayed
 from core.workspace import check_conditions
 from sim.difficulty import MAX_CALIBRATION_YAW
+from sim.kinds import task_kind
 from sim.model import ARM_JOINTS, FINGER_OPEN, HOME_QPOS, TIMESTEP, compile_xml, scene_xml
 from sim.physics import make_physics
 from sim.render import check_cameras
@@ -145,6 +146,7 @@ class TabletopEnv:
         of where the object is, and copying a neighbouring condition's relative path misses by
         about yaw times the distance to that condition."""
         self.task = get_task(task) if isinstance(task, str) else task
+        self.task_kind = task_kind(self.task.kind)
         if nworld < 1:
             raise ValueError(f"nworld: {nworld} must be >= 1")
         if sync_every is not None and sync_every < 1:
@@ -437,24 +439,19 @@ class TabletopEnv:
     def settle(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """After the physics: the task's test, the step count, the observation. Returns the
         fields of StepResult: obs (W, OBS_DIM), success (W,), truncated (W,)."""
-        ok = self._task_condition()
+        ok = self.task_kind.success(self)
         self.hold.copy_(torch.where(ok, self.hold + 1, torch.zeros_like(self.hold)))
         self.success |= self.hold >= self.hold_steps
         self.steps += 1
         truncated = (self.steps >= self.max_steps) & ~self.success
         return self.observe(), self.success.clone(), truncated
 
-    def _task_condition(self) -> torch.Tensor:
-        """(W,) bool: the task's physical success test on the current state."""
-        t = self.task
-        obj = self.object_pos
-        near = (obj[:, :2] - self.target_pos[:2]).norm(dim=-1) < self.success_radius
-        still = self.object_speed < REST_SPEED
-        if t.kind == "push":
-            return near & still
-        on_target = (obj[:, 2] - t.place_z).abs() < 0.01
-        released = self.finger_opening > 2 * max(t.object_half[:2]) + 0.01
-        return near & still & on_target & released
+    @property
+    def rests_at_target(self) -> torch.Tensor:
+        """(W,) bool: the object at rest within the success radius (xy) of the target, where every
+        task kind's success test starts."""
+        near = (self.object_pos[:, :2] - self.target_pos[:2]).norm(dim=-1) < self.success_radius
+        return near & (self.object_speed < REST_SPEED)
 
     def check(self) -> None:
         """End of a rollout: raises on a non-finite action not yet reported, or on contacts or

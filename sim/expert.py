@@ -1,4 +1,6 @@
-"""The scripted expert, the teleoperator stand-in: a batched end-effector state machine.
+"""The scripted expert, the teleoperator stand-in: a batched end-effector state machine. Its
+waypoints are the task kind's planner's (sim.kinds); the noise, the operators and the moves
+every kind shares (the transit's bow and pause, lining up above a descent) are here.
 
 Noise model, every term scaled by the one knob sigma (sigma = 0: the noise-free expert):
 - per-demo waypoint offsets: grasp point xy ~ N(0, (3 mm sigma)^2), grasp height ~ N(0, (2 mm sigma)^2),
@@ -42,26 +44,9 @@ import torch
 
 from sim.difficulty import PLAIN, Difficulty
 from sim.env import TabletopEnv
+from sim.kinds.record import wrap_quarter
 from sim.rotations import log_map, rot_z
 
-CRUISE_Z = 0.14
-"""TCP height (m) for transport over the table."""
-SPEED = 0.25
-"""Nominal cruise speed (m/s)."""
-FINE_SPEED = 0.12
-"""Nominal speed (m/s) near contact."""
-PUSH_SPEED = 0.1
-"""Nominal speed (m/s) while pushing: slow enough that the object does not slide on."""
-PUSH_Z = 0.013
-"""TCP height (m) while pushing: the pads meet the object below its centre, so it does not tip."""
-PUSH_STANDOFF = 0.035
-"""How far (m) behind the object's face the push starts."""
-PUSH_DONE = 0.015
-"""The push has arrived when the object is this close (m) to its goal."""
-PUSH_LINE = 0.012
-"""The TCP is on the push line (or above the way down) within this distance (m) sideways."""
-PUSH_LOW = 0.02
-"""The TCP is down at the table within this height (m) above the push height."""
 AR_RHO = 0.9
 
 
@@ -170,24 +155,6 @@ def demonstrators(difficulty, seeds: np.ndarray) -> Demonstrator:
 
 HOME_DOWN = ((0.0, 1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, -1.0))
 """The home TCP orientation: pointing down."""
-PICK_PLACE_TOL = (0.01, 0.004, math.inf, 0.02, 0.012, 0.004, math.inf, 0.0)
-"""Per pick-and-place phase: distance (m) to the waypoint that counts as reached (the gripper
-phases, 2 and 6, wait on the jaw alone)."""
-CLOSE_PHASE, OPEN_PHASE = 2, 6
-GRIPPED_MARGIN = 0.002
-"""The close phase ends when the jaw opening is within this (m) of the object's width: the pads
-touch it. Every gripper phase change hangs on the finger opening, which the policy observes,
-never on a hidden timer, so a policy that replans mid-chunk sees when to move on."""
-RELEASED_MARGIN = 0.01
-"""The open phase ends when the jaw is this much (m) wider than the object: released, by the
-task's own success test."""
-PICK_PLACE_TIMEOUT = (60, 30, 30, 30, 60, 30, 30, 10**6)
-"""Per phase: control steps after which the expert moves on regardless."""
-TRANSIT_PHASE = {"pick_place": 4, "push": 0}
-"""The free-space move the strategies' routes bow and a pause holds: to above the place point,
-or to above the push's stand-off point."""
-PLACE_LIFT = 0.004
-"""Release height (m) above the place height, so the object drops rather than being pressed."""
 
 
 def _down_mat(yaw: torch.Tensor, home: torch.Tensor) -> torch.Tensor:
@@ -195,13 +162,11 @@ def _down_mat(yaw: torch.Tensor, home: torch.Tensor) -> torch.Tensor:
     return rot_z(yaw) @ home
 
 
-def _wrap_quarter(yaw: torch.Tensor) -> torch.Tensor:
-    """Nearest equivalent yaw in [-pi/4, pi/4): the jaw and the box are symmetric under pi/2 turns."""
-    return torch.remainder(yaw + math.pi / 4, math.pi / 2) - math.pi / 4
-
-
 class ScriptedExpert:
-    """Batched state machine for every world of `env`; `act()` returns (W, 7) actions."""
+    """Batched state machine for every world of `env`; `act()` returns (W, 7) actions. A task
+    kind's planner reads `phase`, `timer`, `pause` and the per-demonstration offsets (grasp_off,
+    place_off, approach_dz, cruise_dz, hover, place_hover, grip_yaw) and calls `object_pos`,
+    `transit_goal` and `line_up`; act() advances the phase where the planner says."""
 
     def __init__(self, env: TabletopEnv, sigma, seeds, difficulty=PLAIN, perceives=False):
         """sigma and seeds: one for every world, or (W,) each; difficulty: one Difficulty or one
@@ -246,23 +211,20 @@ class ScriptedExpert:
         # The grasp yaw is the object yaw's quarter-turn equivalent in [wrap - pi/2, wrap); NaN
         # wrap: the default window [-pi/4, pi/4), whose edges are those of the yaw range.
         window = torch.remainder(yaw - (wrap - math.pi / 2), math.pi / 2) + (wrap - math.pi / 2)
-        self.grip_yaw = torch.where(torch.isnan(wrap), _wrap_quarter(yaw), window)
-        # Constants live on the device from here: a torch.tensor(...) built on CUDA inside act()
-        # is a host-to-device copy that waits for the GPU, several per control step.
-        t = env.task
-        f32 = {"device": dev, "dtype": torch.float32}
-        self._home = torch.tensor(HOME_DOWN, **f32)
-        self._release = torch.tensor([0.0, 0.0, PLACE_LIFT], **f32)
-        self._tol = torch.tensor(PICK_PLACE_TOL, **f32)
-        self._width = 2 * max(t.object_half[:2])
-        self._timeout = torch.tensor(PICK_PLACE_TIMEOUT, device=dev)
-        self._transit = TRANSIT_PHASE[t.kind]
+        self.grip_yaw = torch.where(torch.isnan(wrap), wrap_quarter(yaw), window)
+        # Constants live on the device from here (the kind's planner builds its own): a
+        # torch.tensor(...) built on CUDA inside act() is a host-to-device copy that waits for
+        # the GPU, several per control step.
+        self._home = torch.tensor(HOME_DOWN, device=dev, dtype=torch.float32)
+        self._transit = env.task_kind.transit_phase
+        self._plan = env.task_kind.planner(self)
 
     def _object_yaw(self) -> torch.Tensor:
         r = self.env.object_mat
         return torch.atan2(r[:, 1, 0], r[:, 0, 0])
 
-    def _object_pos(self) -> torch.Tensor:
+    def object_pos(self) -> torch.Tensor:
+        """(W, 3) the object position the expert goes by: true, or as observed (perceives)."""
         return self.env.perceived_object_pos if self.perceives else self.env.object_pos
 
     def _noise(self) -> torch.Tensor:
@@ -272,7 +234,7 @@ class ScriptedExpert:
         self.ar.copy_(AR_RHO * self.ar + math.sqrt(1 - AR_RHO**2) * eps)
         return self.ar
 
-    def _transit_goal(self, goal: torch.Tensor) -> torch.Tensor:
+    def transit_goal(self, goal: torch.Tensor) -> torch.Tensor:
         """(W, 3) the transit waypoint `goal` moved sideways by the strategy's bow, which fades
         within TRANSIT_BOW_RANGE of it; while a pause lasts, the commanded pose itself."""
         to = goal[:, :2] - self.env.tcp_pos[:, :2]
@@ -283,135 +245,33 @@ class ScriptedExpert:
         holding = (self.phase == self._transit) & (self.timer < self.pause)
         return torch.where(holding[:, None], self.env.tcp_pos_des, bowed)
 
-    def _lining_up(self, goal: torch.Tensor) -> torch.Tensor:
+    def lining_up(self, goal: torch.Tensor) -> torch.Tensor:
         """(W,) bool: an operator whose hovers are off (operator noise) is more than LINE_UP (m)
         sideways of the descent's goal. The nominal expert never lines up, whatever the state,
         so its demonstrations stay as they were."""
         off = (goal[:, :2] - self.env.tcp_pos[:, :2]).norm(dim=-1) > LINE_UP
         return off & self._corrects
 
-    def _line_up(self, goal: torch.Tensor) -> torch.Tensor:
+    def line_up(self, goal: torch.Tensor) -> torch.Tensor:
         """(W, 3) a descent's goal, held at the TCP's height until the TCP is above it: a hover
         left off to the side (operator noise) is corrected sideways before going down, so the
         open jaw never sweeps into the object."""
         held = torch.cat([goal[:, :2], self.env.tcp_pos[:, 2:]], dim=1)
-        return torch.where(self._lining_up(goal)[:, None], held, goal)
+        return torch.where(self.lining_up(goal)[:, None], held, goal)
 
     def act(self) -> torch.Tensor:
         env = self.env
-        if env.task.kind == "push":
-            goal, grip, speed, yaw, reached, nxt = self._push_waypoint()
-        else:
-            goal, grip, speed, yaw, reached = self._pick_place_waypoint()
-            nxt = self.phase + 1
+        way = self._plan()
         # In place, like all of the expert's state, so that act() is graph-safe (core.graphs).
-        self.timer.copy_(torch.where(reached, torch.zeros_like(self.timer), self.timer + 1))
-        self.phase.copy_(torch.where(reached, nxt, self.phase))
+        self.timer.copy_(torch.where(way.reached, torch.zeros_like(self.timer), self.timer + 1))
+        self.phase.copy_(torch.where(way.reached, way.next, self.phase))
         # Deltas are taken from the commanded pose, like a teleoperator moving a target marker:
         # stepping from the lagging measured pose would wind the command up and overshoot.
-        delta = goal - env.tcp_pos_des
-        limit = (speed * self.speed / env.control_hz)[:, None]
+        delta = way.goal - env.tcp_pos_des
+        limit = (way.speed * self.speed / env.control_hz)[:, None]
         dpos = delta * (limit / delta.norm(dim=-1, keepdim=True).clamp_min(1e-9)).clamp(max=1.0)
         # The operator watches the world, so a miscalibrated arm's frame is corrected by sight.
         dpos = env.robot_delta(dpos)
-        drot = log_map(_down_mat(yaw, self._home) @ env.tcp_mat_des.transpose(1, 2))
+        drot = log_map(_down_mat(way.yaw, self._home) @ env.tcp_mat_des.transpose(1, 2))
         act = torch.cat([dpos, drot], dim=1) + self._noise()
-        return torch.cat([act, grip[:, None]], dim=1)
-
-    def _pick_place_waypoint(self):
-        """Phases: 0 above object, 1 descend, 2 close, 3 lift, 4 above target, 5 lower, 6 open, 7 up."""
-        env, ph = self.env, self.phase
-        obj, tcp = self._object_pos(), env.tcp_pos
-        grasp = obj + self.grasp_off
-        target = env.target_pos.expand_as(obj).clone()
-        target[:, :2] += self.place_off
-        cruise = torch.full_like(obj[:, 2], CRUISE_Z) + self.approach_dz + self.cruise_dz
-        hover = grasp + self.hover
-        above = target[:, :2] + self.place_hover
-        goal = torch.stack(
-            [
-                torch.stack([hover[:, 0], hover[:, 1], hover[:, 2] + 0.08 + self.approach_dz], 1),
-                self._line_up(grasp),
-                grasp,
-                torch.stack([tcp[:, 0], tcp[:, 1], cruise], 1),
-                self._transit_goal(torch.stack([above[:, 0], above[:, 1], cruise], 1)),
-                self._line_up(target + self._release),
-                tcp,
-                torch.stack([tcp[:, 0], tcp[:, 1], cruise], 1),
-            ],
-            dim=1,
-        )[torch.arange(env.nworld, device=env.device), ph.clamp(max=7)]
-        dist = (goal - tcp).norm(dim=-1)
-        last = ph.clamp(max=7)
-        opening = env.finger_opening
-        gripper_ready = torch.where(
-            ph == CLOSE_PHASE,
-            opening < self._width + GRIPPED_MARGIN,
-            (ph != OPEN_PHASE) | (opening > self._width + RELEASED_MARGIN),
-        )
-        timeout = self._timeout[last] + torch.where(ph == self._transit, self.pause, 0)
-        reached = ((dist < self._tol[last]) & gripper_ready) | (self.timer >= timeout)
-        reached &= (ph < 7) & ((ph != self._transit) | (self.timer >= self.pause))
-        grip = ((ph >= 2) & (ph <= 5)).float()
-        fine = ((ph == 1) | (ph == 5)) & ~self._lining_up(goal)
-        speed = torch.where(fine, FINE_SPEED, SPEED)
-        return goal, grip, speed, self.grip_yaw, reached
-
-    def _push_waypoint(self):
-        """The push as a function of the state alone, so that a policy that sees the state sees
-        the phase: with u the unit direction from the object to the goal, the TCP is `down`
-        within PUSH_LOW of the push height, and `behind` the object when it stands on the line
-        through the object along u (sideways within PUSH_LINE) on the far side from the goal.
-        Phases, by precedence: 3 retreat straight up (the object is within PUSH_DONE of the
-        goal); 2 push along u (down and behind); 4 lift straight up (down, not behind: the push
-        went off line, so start over from above); 1 descend to the stand-off point (above the
-        way from the hover to it); 0 transit to the hover above the stand-off point. The push
-        direction follows the object, nothing is latched, and there is no retry count or
-        time-out: a push that drifts off line lifts and comes again."""
-        env, ph = self.env, self.phase
-        obj, tcp = self._object_pos(), env.tcp_pos
-        half = env.task.object_half[0]
-        goal_xy = env.target_pos[:2] + self.place_off
-        to_goal = goal_xy - obj[:, :2]
-        dist_goal = to_goal.norm(dim=-1)
-        direction = to_goal / dist_goal[:, None].clamp_min(1e-6)
-        standoff = obj[:, :2] - direction * (half + PUSH_STANDOFF)
-        contact = obj[:, :2] - direction * (half + 0.006)
-        push_to = contact + direction * dist_goal[:, None].clamp(max=0.03)
-        z_push = torch.full_like(obj[:, 2], PUSH_Z) + self.grasp_off[:, 2]
-        z_high = torch.full_like(obj[:, 2], 0.10) + self.approach_dz + self.cruise_dz
-        hover = standoff + self.hover[:, :2]
-        rel = tcp[:, :2] - obj[:, :2]
-        along = (rel * direction).sum(-1)
-        side = rel[:, 0] * direction[:, 1] - rel[:, 1] * direction[:, 0]
-        down = tcp[:, 2] < z_push + PUSH_LOW
-        behind = (
-            (along < -half) & (along > -(half + PUSH_STANDOFF + 0.01)) & (side.abs() < PUSH_LINE)
-        )
-        # Above the way down: within PUSH_LINE of the segment from the hover to the stand-off.
-        seg = standoff - hover
-        s = ((tcp[:, :2] - hover) * seg).sum(-1) / (seg * seg).sum(-1).clamp_min(1e-12)
-        nearest = hover + seg * s.clamp(0, 1)[:, None]
-        above = (tcp[:, :2] - nearest).norm(dim=-1) < PUSH_LINE
-        holding = (ph == self._transit) & (self.timer < self.pause)
-        nxt = torch.where(
-            dist_goal < PUSH_DONE, 3,
-            torch.where(down & behind, 2, torch.where(down, 4, torch.where(above & ~holding, 1, 0))),
-        )  # fmt: skip
-        up = torch.cat([tcp[:, :2], z_high[:, None]], 1)
-        goal = torch.stack(
-            [
-                self._transit_goal(torch.cat([hover, (z_high + self.hover[:, 2])[:, None]], 1)),
-                self._line_up(torch.cat([standoff, z_push[:, None]], 1)),
-                torch.cat([push_to, z_push[:, None]], 1),
-                up,
-                up,
-            ],
-            dim=1,
-        )[torch.arange(env.nworld, device=env.device), nxt]
-        # The timer counts the steps spent in one phase (a pause holds the transit's first ones).
-        reached = nxt != ph
-        # The jaw's wide face (along the finger slide axis) must face the push direction.
-        yaw = _wrap_quarter(torch.atan2(-direction[:, 0], direction[:, 1]))
-        speed = torch.where(nxt == 2, PUSH_SPEED, SPEED)
-        return goal, torch.ones_like(dist_goal), speed, yaw, reached, nxt
+        return torch.cat([act, way.grip[:, None]], dim=1)

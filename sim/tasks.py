@@ -1,4 +1,5 @@
-"""The task registry: each task's fixtures, object, target and physical success test.
+"""The task registry: each task's fixtures, object, target, tolerances and kind (sim.kinds: how
+the expert moves and the physical success test).
 
 Kept free of Warp and torch imports at module level so that specs can validate task names cheaply.
 Positions in metres; the table top is z = 0.
@@ -7,7 +8,6 @@ Positions in metres; the table top is z = 0.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
 
 
 @dataclass(frozen=True)
@@ -15,7 +15,8 @@ class Task:
     """One tabletop task. The object starts at the condition p = (x, y[, yaw]) on the table."""
 
     name: str
-    kind: Literal["pick_place", "push"]
+    kind: str
+    """Its task kind (sim.kinds): how the expert moves and what counts as success."""
     object_half: tuple[float, float, float]
     """Half-sizes (m) of the box object."""
     target: tuple[float, float]
