@@ -212,9 +212,10 @@ def release_unwound(e: BaseException) -> None:
 @contextmanager
 def orderly_stop() -> Iterator[None]:
     """While inside, SIGINT (Ctrl-C) and SIGTERM (a cluster scheduler, `docker stop`) ask the
-    driver to stop: it raises KeyboardInterrupt at its next checkpoint, between steps, and ends
-    in order (claims released, runs ended KILLED); a second signal stops it at once. Signals
-    reach only the main thread, so elsewhere this does nothing."""
+    driver to stop: it starts nothing new, raises KeyboardInterrupt at its next checkpoint,
+    between steps (after up to LOG_GRACE_S more of logging results it has), and ends in order
+    (claims released, runs ended KILLED); a second signal stops it at once. Signals reach only
+    the main thread, so elsewhere this does nothing."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return

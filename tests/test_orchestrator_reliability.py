@@ -311,6 +311,39 @@ def test_sigterm_and_sigint_stop_the_driver_in_order(tmp_path, tracking_uri, ray
 
 
 @pytest.mark.slow
+def test_a_containers_stop_under_load_leaves_nothing_running(tmp_path, sqlite_uri, ray_cluster):
+    """`docker stop` mid-sweep on a busy machine: SIGTERM, then SIGKILL 10 s later. Cohorts
+    of 4, so that a stop meets a cohort's results to log and three cohorts' claims to release;
+    a busy process per core from the first results on (not before: the driver's start-up under
+    load would take minutes)."""
+    sweep = _sweep(tmp_path, 16, n_eval=20_000)
+    first = _driver(tmp_path, sweep, sqlite_uri, ray_cluster, "--cohort-size", "4")
+    busy = []
+    try:
+        _wait_finished(sqlite_uri, sweep, 1, first)
+        busy = [subprocess.Popen([sys.executable, "-c", "while 1: pass"]) for _ in range(2)]
+        _wait_finished(sqlite_uri, sweep, 4, first)
+        first.terminate()
+        try:
+            first.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            first.kill()
+            first.wait()
+    finally:
+        first.kill()
+        for proc in busy:
+            proc.kill()
+            proc.wait()
+    experiment = _client(sqlite_uri).get_experiment_by_name(load_sweep(sweep).name).experiment_id
+    running = _client(sqlite_uri).search_runs([experiment], "attributes.status = 'RUNNING'")
+    assert running == [], (tmp_path / "driver.log").read_text()[-3000:]
+    assert [r.info.status for r in _runs(sqlite_uri, sweep, role="sweep")] == ["KILLED"]
+    second = run_sweep(load_sweep(sweep), SweepOptions(sqlite_uri, reports_dir=tmp_path))
+    assert second.failures == ()
+    assert_each_trial_exactly_once(sqlite_uri, sweep)
+
+
+@pytest.mark.slow
 def test_two_concurrent_invocations_never_duplicate_a_trial(tmp_path, tracking_uri, ray_cluster):
     sweep = _sweep(tmp_path, 12, n_eval=5_000)
     open_store(tracking_uri, load_sweep(sweep).name)  # the store exists, as on any second run
