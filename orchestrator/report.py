@@ -22,7 +22,7 @@ from analysis.kstar import KStar, k_star_per_budget
 from analysis.mechanisms import MECHANISMS, mechanisms_in
 from analysis.plots import plot_kstar_vs_n, plot_regime_map, plot_success_vs_k
 from analysis.regimes import MIN_GAP, REGIME_FIELDS, RegimeCell, regime_cells, regime_label
-from core.methods import method
+from core.methods import MINING_RULES, NO_MINING, method
 from core.regions import REGION_KEYS
 from core.stats import Z_95
 from orchestrator.sweepfile import REGIME_DEFAULTS, Sweep
@@ -32,9 +32,9 @@ NO_VALUE = "-"
 """A table cell with nothing to show: no mining, no trials for a metric, no K = 0 baseline, no fit."""
 METRICS = (*REGION_KEYS, "S_mean")
 LABELS = {"S_1": "S@1", "S_2": "S@2", "S_3": "S@3", "S_mean": "mean"}
-MINING_LABELS = {"none": NO_VALUE, "top_k": "top-k deviation", "random": "random probes"}
 STAGE2_LABELS = {"none": "none (Stage 1 only)", "lora": "residual", "full": "full fine-tune"}
-"""The two ablation factors of a method (boundary mining, Stage 2), as the tables spell them."""
+"""Stage 2, one of a method's two ablation factors, as the tables spell it (the other, its
+mining rule, is spelled by the rule's record)."""
 
 Record = Mapping[str, object]
 GATE_NOTE = (
@@ -149,7 +149,8 @@ def ablation_table(sweep: Sweep, rs: Sequence[Record]) -> str | None:
     for cell, cell_rs in group_by(rs, keys).items():
         for (name,), group in group_by(cell_rs, ["method"]).items():
             m = method(str(name))
-            mining, stage2 = MINING_LABELS[m.mining], STAGE2_LABELS[m.stage2]
+            mining = NO_VALUE if m.mining == NO_MINING else MINING_RULES[m.mining].label
+            stage2 = STAGE2_LABELS[m.stage2]
             rows.append([*cell, name, mining, stage2, *(_summary(group, k) for k in METRICS)])
     return md_table([*keys, "method", "boundary", "Stage 2", *(LABELS[m] for m in METRICS)], rows)
 

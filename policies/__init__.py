@@ -27,7 +27,6 @@ _HOME = {
     "FlowPolicy": "policy",
     "deviation": "scoring",
     "expansion_sampler": "scoring",
-    "top_k": "scoring",
     "EnsembleTrainResult": "training",
     "TrainResult": "training",
     "ema_weight_at": "training",

@@ -12,9 +12,6 @@ Torch-free, like policies.config, so the driver validates specs without loading 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
-
-PolicyKindName = Literal["flow", "knn"]
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,5 @@
-"""Teacher-forced deviation e(p) on probe demonstrations, top-k mining and local expansion."""
+"""Teacher-forced deviation e(p) on probe demonstrations and local expansion around the mined
+boundary (the mining rules are core.methods')."""
 
 from __future__ import annotations
 
@@ -93,14 +94,6 @@ def deviation(
         total = torch.zeros(n).index_add_(0, demo_id, err)
         out.append(total / torch.bincount(demo_id, minlength=n).clamp(min=1))
     return out
-
-
-def top_k(e: Tensor, k: int) -> Tensor:
-    """Indices (k,) of the k largest deviations, largest first; ties go to the lower index."""
-    check_tensor(e, "e", (None,))
-    if not 0 <= k <= e.shape[0]:
-        raise ValueError(f"k: k = {k} must be in 0..{e.shape[0]} (the number of probes)")
-    return torch.sort(e, descending=True, stable=True).indices[:k]
 
 
 def expansion_sampler(

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from policies import ChunkDataset, Ensemble, PolicyConfig, deviation, expansion_sampler, top_k
+from policies import ChunkDataset, Ensemble, PolicyConfig, deviation, expansion_sampler
 
 # Sampled with the training noise, so that the seed matters.
 CFG = PolicyConfig(obs_dim=2, horizon=2, n_action_steps=1, hidden=16, depth=1, noise_scale=1.0)
@@ -83,15 +83,6 @@ def test_deviation_rejects_bad_probes():
         deviation(ens, [[(torch.full((3, 2), float("nan")), torch.zeros(3, 7))]])
     with pytest.raises(ValueError, match="probe_episodes"):
         deviation(ens, [[], []])
-
-
-def test_top_k_picks_the_largest_and_checks_k():
-    e = torch.tensor([0.1, 0.9, 0.3, 0.9, 0.2])
-    assert top_k(e, 3).tolist() == [1, 3, 2]
-    assert top_k(e, 0).tolist() == []
-    assert set(top_k(e, 5).tolist()) == set(range(5))
-    with pytest.raises(ValueError, match="k"):
-        top_k(e, 6)
 
 
 def test_expansion_sampler_stays_in_the_workspace_and_the_disc():

@@ -12,18 +12,6 @@ from sim.env import OBS_LAYOUT, OBS_UNITS
 from sim.evaluate import with_pixels
 from workers.spec import ObservationSettings
 
-PROPRIOCEPTION = (
-    "joint_pos",
-    "finger_opening",
-    "tcp_pos",
-    "tcp_rot6d",
-    "tcp_pos_cmd",
-    "gripper_cmd",
-)
-"""The state fields an 'rgb' policy keeps: what the robot knows of itself without a pose
-estimator (no object or target pose)."""
-
-
 _STARTS = dict(
     zip((name for name, _ in OBS_LAYOUT), np.cumsum([0, *(n for _, n in OBS_LAYOUT)]).tolist())
 )
@@ -36,7 +24,7 @@ def columns(name: str) -> tuple[int, ...]:
 
 def state_dims(obs: ObservationSettings) -> np.ndarray:
     """Indices into the env's observation (OBS_LAYOUT) of the state the policy takes."""
-    keep = [name for name, _ in OBS_LAYOUT if obs.mode != "rgb" or name in PROPRIOCEPTION]
+    keep = [name for name, _ in OBS_LAYOUT if obs.mode_record.sees(name)]
     return np.array([c for name in keep for c in columns(name)])
 
 

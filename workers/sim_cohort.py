@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from core.methods import choose_boundary
 from core.regions import REGION_KEYS
 from core.stats import wilson_interval
 from core.workspace import to_world
@@ -29,7 +30,6 @@ from policies import (
     deviation,
     expansion_sampler,
     matmul_precision,
-    top_k,
     train_ensemble,
 )
 from policies.knn import RetrievalPolicy
@@ -234,15 +234,6 @@ def train_flow_stage1(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -
         t.curves["stage1_loss"] = _thin(res.losses[m])
 
 
-def _mine(spec: TrialSpec, e: np.ndarray) -> np.ndarray:
-    """Indices of the k boundary probes: the top-k deviation, or k at random."""
-    if spec.method_record.mining == "random":
-        return np.random.default_rng(seed(spec.data_id, "random-k")).choice(
-            spec.N_probe, spec.k, replace=False
-        )
-    return top_k(torch.as_tensor(e), spec.k).numpy()
-
-
 def collect_probes(trials: Sequence[Trial], device: str, max_worlds: int | None) -> None:
     specs = [t.spec for t in trials]
     found = collect_demos(
@@ -258,7 +249,10 @@ def mine_boundary(trials: Sequence[Trial]) -> None:
     found = _deviations(trials, [t.probes for t in trials])
     for t, e in zip(trials, found, strict=True):
         s, e = t.spec, e.cpu().numpy()
-        t.picked = _mine(s, e)
+        # The trial's mining stream, under the name the random rule's draws come from (another
+        # name would change every randomly mined trial's results).
+        mining = np.random.default_rng(seed(s.data_id, "random-k"))
+        t.picked = choose_boundary(s.method_record.mining, e, t.alloc.probe_conditions, s.k, mining)
         centres = t.alloc.probe_conditions[t.picked]
         expansion = (
             expansion_sampler(centres, s.N_bd, s.radius, np.zeros(s.d), np.ones(s.d), seed(s.data_id, "expand"))

@@ -12,17 +12,25 @@ import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    field_validator,
+    model_validator,
+)
 
 from core.layouts import LAYOUTS
-from core.methods import METHODS, Method, MethodName, method
+from core.methods import METHODS, Method, method
 from policies.config import STAGE1, STAGE2, LoraSpec, MatmulPrecision, PolicyConfig
-from policies.kinds import PolicyKindName, policy_kind
+from policies.kinds import POLICY_KINDS, policy_kind
 from sim.difficulty import MAX_CALIBRATION_YAW, PLAIN
 from sim.tasks import TASK_NAMES
+from workers.observation_modes import OBSERVATION_MODES, ObservationMode, observation_mode
 
 LATER_FIELDS = (
     ("train", "matmul"), ("train", "stage1_steps"), ("train", "stage2_steps"),
@@ -49,6 +57,23 @@ MAX_EPISODES = 100_000
 """The most evaluation episodes per region (the GPU default is 200)."""
 MAX_SEED = 2**32 - 1
 """The largest seed: every library seed (numpy, torch, MuJoCo's) takes an unsigned 32-bit one."""
+
+
+def _record_name(registry: Mapping[str, Any], what: str) -> Any:
+    """A text field that must name a record of `registry`, looked up when a spec is validated,
+    so that a record added after import (an extension's) is accepted like the built-in ones."""
+
+    def known(name: str) -> str:
+        if name not in registry:
+            raise ValueError(f"unknown {what} {name!r}; use one of {', '.join(registry)}")
+        return name
+
+    return Annotated[str, AfterValidator(known)]
+
+
+MethodField = _record_name(METHODS, "method")
+ModeField = _record_name(OBSERVATION_MODES, "mode")
+PolicyKindField = _record_name(POLICY_KINDS, "policy kind")
 
 
 class _Frozen(BaseModel):
@@ -288,12 +313,12 @@ CAMERAS = ("front", "wrist")
 
 
 class ObservationSettings(_Frozen):
-    """What the policy sees (docs/pixels.md). 'state': the low-dimensional state, object pose
-    included. 'rgb': camera frames and the robot's own state (joints, gripper, TCP, its commands),
-    no object or target pose, so where the object is must come from the pixels. 'rgb+state':
-    the frames and the whole state."""
+    """What the policy sees (docs/pixels.md), a mode of workers.observation_modes. 'state': the
+    low-dimensional state, object pose included. 'rgb': camera frames and the robot's own state
+    (joints, gripper, TCP, its commands), no object or target pose, so where the object is must
+    come from the pixels. 'rgb+state': the frames and the whole state."""
 
-    mode: Literal["state", "rgb", "rgb+state"] = "state"
+    mode: ModeField = "state"
     cameras: tuple[Literal[CAMERAS], ...] = Field(CAMERAS, min_length=1)
     image_size: int = Field(64, ge=8, le=256, description="frame side, pixels")
     crop: int = Field(
@@ -314,15 +339,20 @@ class ObservationSettings(_Frozen):
         return self
 
     @property
+    def mode_record(self) -> ObservationMode:
+        """The record of `mode`: what of the state it keeps, whether it renders."""
+        return observation_mode(self.mode)
+
+    @property
     def pixels(self) -> bool:
-        return self.mode != "state"
+        return self.mode_record.renders
 
 
 class PolicySettings(_Frozen):
     """The learner that turns a trial's demonstrations into its policy (policies.kinds): the
     flow-matching MLP, or condition-local retrieval (docs/mechanisms.md)."""
 
-    kind: PolicyKindName = "flow"
+    kind: PolicyKindField = "flow"
     bandwidth: float | Literal["auto", "inf"] = Field(
         "auto",
         description="knn: kernel width in unit condition coordinates (0: the nearest demo; "
@@ -380,7 +410,7 @@ class TrialSpec(_Frozen):
 
     kind: Literal["sim", "surrogate"] = "sim"
     task: str = "stack"
-    method: MethodName = "aca"
+    method: MethodField = "aca"
     N: int = Field(..., ge=1, le=MAX_N, description="total demonstration budget")
     K: int = Field(..., ge=0, le=MAX_N, description="distinct anchor conditions (0: diverse)")
     layout: str = "center_rect"
@@ -485,10 +515,10 @@ class TrialSpec(_Frozen):
             raise ValueError(
                 f"observation.mode: policy kind {k.name!r} reads the state; use mode state"
             )
-        if self.policy.fourier_scale and self.observation.mode == "rgb":
+        if self.policy.fourier_scale and not self.observation.mode_record.sees("object_pos"):
             raise ValueError(
-                "policy.fourier_scale: an rgb policy does not observe the object's position; "
-                "use mode rgb+state or fourier_scale 0"
+                f"policy.fourier_scale: observation mode {self.observation.mode!r} does not "
+                "observe the object's position; use mode rgb+state or fourier_scale 0"
             )
         if self.pretrain.demos and not k.trains:
             raise ValueError(

@@ -32,6 +32,7 @@ import numpy as np
 from scipy.optimize import minimize
 from scipy.spatial import cKDTree
 
+from core.methods import choose_boundary
 from core.regions import REGION_KEYS, sample_region
 from core.stats import wilson_interval
 from policies import expansion_sampler
@@ -198,10 +199,7 @@ def mine_and_expand(
     """Probe once each, score e(p), pick k boundary probes, observe N_bd points around them."""
     y_probe = observe(f, probes, spec.sigma, noise_rng)
     deviation = np.abs(predict(stage1, probes, spec.surrogate.estimator) - y_probe)
-    if spec.method_record.mining == "random":
-        chosen = mining_rng.choice(spec.N_probe, spec.k, replace=False)
-    else:
-        chosen = np.argsort(-deviation, kind="stable")[: spec.k]
+    chosen = choose_boundary(spec.method_record.mining, deviation, probes, spec.k, mining_rng)
     expansion = (
         expansion_sampler(
             probes[chosen],
