@@ -11,6 +11,7 @@ import torch
 from core.layouts import layout
 from core.workspace import to_world
 from policies import Ensemble
+from policies.kinds import POLICY_KINDS
 from policies.knn import (
     BANDWIDTHS,
     RetrievalPolicy,
@@ -187,6 +188,10 @@ def _knn(spec: TrialSpec, demos):
     cfg = recipe.policy_config(spec)
     episodes = [(torch.from_numpy(o), torch.from_numpy(a)) for o, a in demos.episodes()]
     return fit_retrieval(spec, cfg, episodes), episodes
+
+
+def test_every_policy_kind_has_the_fitting_the_sim_worker_asks():
+    assert set(sim_cohort.FITTINGS) == set(POLICY_KINDS)
 
 
 def test_knn_with_bandwidth_zero_replays_a_demo_at_its_own_condition():

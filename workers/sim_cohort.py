@@ -202,13 +202,10 @@ def collect_stage1(trials: Sequence[Trial], device: str, max_worlds: int | None)
 def train_stage1(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -> None:
     """Every trial's Stage-1 policy on its anchor demonstrations, by its policy kind (one kind
     per cohort: the kind is part of the cohort key)."""
-    if trials[0].spec.policy.kind == "knn":
-        fit_retrieval_stage1(trials, cfg)
-    else:
-        train_flow_stage1(trials, cfg, device)
+    _fitting(trials).stage1(trials, cfg, device)
 
 
-def fit_retrieval_stage1(trials: Sequence[Trial], cfg: PolicyConfig) -> None:
+def fit_retrieval_stage1(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -> None:
     """Every trial's retrieval policy over its own anchor demonstrations (nothing trains)."""
     for t in trials:
         t.policy, b = fit_retrieval(t.spec, cfg, all_episodes([t.anchor_demos], t.spec.observation))
@@ -280,9 +277,8 @@ def locality(points: np.ndarray, e: np.ndarray, train: np.ndarray) -> dict[str, 
 def _deviations(trials: Sequence[Trial], demos: Sequence[Demos]) -> list[torch.Tensor]:
     """Teacher-forced e(p) of each trial's `demos` under its current policy (policies.scoring's
     definition, the same for both policy kinds): one (n_i,) tensor per trial."""
-    ens = _stack([t.policy for t in trials])
     eps = [episodes(d, t.spec.observation) for t, d in zip(trials, demos, strict=True)]
-    return ens.deviation(eps) if isinstance(ens, RetrievalPolicy) else deviation(ens, eps, seed=0)
+    return _fitting(trials).deviation(_stack(trials), eps)
 
 
 def memorisation(
@@ -337,16 +333,22 @@ def _stage2_demos(t: Trial) -> list[Demos | None]:
 
 
 def train_stage2(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -> None:
-    """Stage 2 on the mined probes and their expansion demos (and the anchors', `_stage2_demos`):
-    LoRA residuals on the frozen Stage-1 policies, or full fine-tunes, one ensemble per kind. A
-    retrieval policy's memory becomes the anchor, mined and expansion demonstrations (replay or
-    not: a memory without the anchors would forget them)."""
-    if trials[0].spec.policy.kind == "knn":
-        for t in trials:
-            demos = [t.anchor_demos, t.probes.subset(t.picked), t.boundary_demos]
-            t.policy, b = fit_retrieval(t.spec, cfg, all_episodes(demos, t.spec.observation))
-            t.fitted["knn_bandwidth_stage2"] = b
-        return
+    """Stage 2 on the mined probes and their expansion demos, by the cohort's policy kind."""
+    _fitting(trials).stage2(trials, cfg, device)
+
+
+def fit_retrieval_stage2(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -> None:
+    """A retrieval policy's memory becomes the anchor, mined and expansion demonstrations
+    (replay or not: a memory without the anchors would forget them)."""
+    for t in trials:
+        demos = [t.anchor_demos, t.probes.subset(t.picked), t.boundary_demos]
+        t.policy, b = fit_retrieval(t.spec, cfg, all_episodes(demos, t.spec.observation))
+        t.fitted["knn_bandwidth_stage2"] = b
+
+
+def train_flow_stage2(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -> None:
+    """LoRA residuals on the frozen Stage-1 policies, or full fine-tunes, one ensemble per kind
+    of Stage 2, on `_stage2_demos`."""
     seen = trials[0].spec.observation
     adapted = seen.pixels and seen.stage2_encoder == "adapted"
     for stage2, trainable in (("lora", "lora+encoder" if adapted else "lora"), ("full", "all")):
@@ -381,7 +383,7 @@ def evaluate_trials(
         by_lora.setdefault(t.policy.lora, []).append(i)
     for j, idx in enumerate(by_lora.values()):
         group = [trials[i] for i in idx]
-        ens = policies[j] if policies else _stack([t.policy for t in group])
+        ens = policies[j] if policies else _stack(group)
         found = _evaluate(
             [t.spec for t in group], ens, [t.training_conditions for t in group], n, device,
             max_worlds,
@@ -391,11 +393,39 @@ def evaluate_trials(
     return out
 
 
-def _stack(policies: Sequence[FlowPolicy | RetrievalPolicy]) -> Ensemble | RetrievalPolicy:
+def _stack(trials: Sequence[Trial]) -> Ensemble | RetrievalPolicy:
     """One batched policy of the trials' policies (of one kind: a cohort holds one)."""
-    if isinstance(policies[0], RetrievalPolicy):
-        return RetrievalPolicy.stack(policies)
-    return Ensemble.stack(policies)
+    return _fitting(trials).stack([t.policy for t in trials])
+
+
+@dataclass(frozen=True)
+class Fitting:
+    """How a cohort's trials fit and score a policy kind (policies.kinds): one record per kind,
+    asked by every site that differs by kind."""
+
+    stage1: Callable[[Sequence[Trial], PolicyConfig, str], None]
+    stage2: Callable[[Sequence[Trial], PolicyConfig, str], None]
+    stack: Callable[[Sequence], Ensemble | RetrievalPolicy]
+    """One batched policy of several trials' policies."""
+    deviation: Callable[[Ensemble | RetrievalPolicy, list], list[torch.Tensor]]
+    """Teacher-forced e(p) of every member's episodes (policies.scoring's definition)."""
+
+
+FITTINGS: dict[str, Fitting] = {
+    "flow": Fitting(
+        train_flow_stage1, train_flow_stage2, Ensemble.stack,
+        lambda ens, eps: deviation(ens, eps, seed=0),
+    ),
+    "knn": Fitting(
+        fit_retrieval_stage1, fit_retrieval_stage2, RetrievalPolicy.stack,
+        RetrievalPolicy.deviation,
+    ),
+}  # fmt: skip
+"""Every policy kind's fitting, by its name in policies.kinds.POLICY_KINDS."""
+
+
+def _fitting(trials: Sequence[Trial]) -> Fitting:
+    return FITTINGS[trials[0].spec.policy.kind]
 
 
 def _perceived(spec: TrialSpec) -> bool:
