@@ -1,4 +1,4 @@
-# The mechanism map at CPU size (the 2-core machine, about an hour; docs/mechanisms.md): the
+# The mechanism map at CPU size (the 2-core machine; docs/mechanisms.md): the
 # positive control (condition-local retrieval in its pooling window on demonstrations whose
 # uncorrected 12 mm grasp offset decides success at a 1 cm tolerance, on an arm whose position
 # frame is off by 0.05 rad, which the operator corrects by sight and retrieval copies from
@@ -26,23 +26,26 @@ grids:
   # hardly grows away from the data and one anchor's averaged repeats serve the whole workspace.
   - set: {difficulty.calibration_yaw: 0.0}
     zip: [{N: [12, 12, 12, 12, 12, 24, 24, 24, 24, 24, 24, 48, 48, 48, 48, 48, 48], K: [0, 1, 2, 4, 12, 0, 1, 2, 4, 8, 24, 0, 1, 2, 4, 8, 48]}]
-  # Controls: no pooling, the leave-one-out bandwidth, no offset.
-  - set: {policy.bandwidth: 0.0}
-    zip: [&coarse {N: [12, 12, 12, 12, 24, 24, 24, 24, 48, 48, 48, 48], K: [0, 1, 4, 12, 0, 1, 6, 24, 0, 2, 6, 48]}]
-  - set: {policy.bandwidth: auto}
-    zip: [*coarse]
-  - set: {difficulty.grasp_offset: 0.0}
-    zip: [*coarse]
   # The flow policy on the positive control's demonstrations, then with practice (operators
   # twice as consistent on a second attempt) and with 1,500 steps whatever N (200 epochs at
-  # N = 12, about 50 at N = 48); two seeds each.
+  # N = 12, 100 at N = 24); two seeds each.
   - set: {policy.kind: flow, policy.bandwidth: auto}
-    zip: [&flow {N: [12, 12, 12, 24, 24, 24, 48, 48, 48], K: [0, 2, 4, 0, 2, 6, 0, 2, 6]}]
+    zip: [&flow {N: [12, 12, 12, 24, 24, 24], K: [0, 2, 4, 0, 2, 6]}]
     seeds: 2
   - set: {policy.kind: flow, policy.bandwidth: auto, difficulty.practice: 1.0}
     zip: [*flow]
     seeds: 2
   - set: {policy.kind: flow, policy.bandwidth: auto, train.stage1_steps: 1500}
     zip: [*flow]
+    seeds: 2
+  # Controls: no pooling, the leave-one-out bandwidth, no offset; two seeds each.
+  - set: {policy.bandwidth: 0.0}
+    zip: [&coarse {N: [12, 12, 12, 12, 24, 24, 24, 24, 48, 48, 48, 48], K: [0, 1, 4, 12, 0, 1, 6, 24, 0, 2, 6, 48]}]
+    seeds: 2
+  - set: {policy.bandwidth: auto}
+    zip: [*coarse]
+    seeds: 2
+  - set: {difficulty.grasp_offset: 0.0}
+    zip: [*coarse]
     seeds: 2
 seeds: 3
