@@ -1,4 +1,5 @@
-# The mechanism map at GPU size (docs/mechanisms.md): mechanisms_cpu.yaml's grids at the paper's
+# The mechanism map at GPU size (docs/mechanisms.md): mechanisms_cpu.yaml's grids (the positive
+# control on an arm with a 0.05 rad calibration yaw, the calibrated arm as its control) at the paper's
 # budgets N in {50, 100, 150}, five seeds for the positive control, 200 evaluation episodes per
 # region (the GPU default), and the flow policy's rows on the same demonstrations, with its
 # locality knob (Fourier features) at two scales; every trial logs its memorisation index.
@@ -8,7 +9,7 @@ set:
   method: anchor
   layout: spread
   policy: {kind: knn, bandwidth: 0.06}
-  difficulty: {grasp_offset: 0.012}
+  difficulty: {grasp_offset: 0.012, calibration_yaw: 0.05}
   eval: {success_radius: 0.01, heldout_demos: 16}
 grids:
   - zip:
@@ -22,6 +23,9 @@ grids:
   - set: {policy.bandwidth: 0.0}
     zip: [&coarse {N: [50, 50, 50, 50, 50, 50, 100, 100, 100, 100, 100, 100, 150, 150, 150, 150, 150, 150], K: [0, 1, 2, 4, 8, 50, 0, 1, 2, 4, 8, 100, 0, 1, 2, 4, 8, 150]}]
   - set: {policy.bandwidth: auto}
+    zip: [*coarse]
+  # The calibrated arm: the same without the locality cost.
+  - set: {difficulty.calibration_yaw: 0.0}
     zip: [*coarse]
   - set: {difficulty.grasp_offset: 0.0}
     zip: [*coarse]
