@@ -10,7 +10,9 @@ The sequential column is the one-by-one baseline, `train` called per member: it 
 data), which the JSON records. On CUDA the run is Stage 1's default optimizer run (STAGE1: 4,000
 steps at batch 256; a trial sizes its steps by epochs), each step replayed as a CUDA graph in `--matmul` precision; at M = 64 (else the largest
 M) it adds a row in the other precision and, with --eager, one launched kernel by kernel, all
-in the same run.
+in the same run. Every row also gives the matmul rate training reaches (about 3x the forward
+pass's matmul FLOP per sample) beside the batched-GEMM roofline: the rate torch's bmm reaches on
+the ensemble's own weight shapes at the row's M and batch on the same machine.
 Writes bench/results/train_cpu.json or train_gpu.json (train_pixels_* with --image-size).
 """
 
@@ -73,6 +75,8 @@ def _row(
         )
     one_s /= n_seq
     samples = tc.steps * tc.batch_size
+    roof = _roofline(cfg, members, tc.batch_size, device, matmul)
+    rate = members * samples / ens_s
     return {
         "members": members,
         "cuda_graph": graph,
@@ -83,6 +87,42 @@ def _row(
         "sequential_measured_members": n_seq,
         "sequential_samples_per_s": samples / one_s,
         "speedup": one_s * members / ens_s,
+        # Training's matmul work per sample is about 3x the forward's (forward, and the
+        # gradients of both the input and the weights).
+        "train_gflop_per_s": rate * 3 * roof["forward_flop_per_sample"] / 1e9,
+        "gemm_roofline_gflop_per_s": roof["gflop_per_s"],
+        "fraction_of_roofline": rate
+        * 3
+        * roof["forward_flop_per_sample"]
+        / 1e9
+        / roof["gflop_per_s"],
+    }
+
+
+def _roofline(cfg: PolicyConfig, members: int, batch: int, device: str, matmul: str) -> dict:
+    """The batched-GEMM rate torch reaches on the ensemble's own weight shapes: for every (M,
+    out, in) weight, (M, batch, in) @ (M, in, out) timed alone, as the training step issues it
+    (its FLOP-weighted rate, GFLOP/s), and the forward pass's matmul FLOP per sample."""
+    weights = [p for p in Ensemble(cfg, members).parameters() if p.dim() == 3]
+    flop = sum(2 * batch * w.shape[1] * w.shape[2] for w in weights) * members
+    xs = [torch.randn(members, batch, w.shape[2], device=device) for w in weights]
+    ws = [w.detach().to(device).transpose(1, 2).contiguous() for w in weights]
+    with matmul_precision(matmul):
+        for x, w in zip(xs, ws, strict=True):  # warm-up
+            torch.bmm(x, w)
+        reps = max(3, int(2e10 // flop)) if device == "cpu" else 200
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+        start = time.perf_counter()
+        for _ in range(reps):
+            for x, w in zip(xs, ws, strict=True):
+                torch.bmm(x, w)
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+        seconds = time.perf_counter() - start
+    return {
+        "gflop_per_s": reps * flop / seconds / 1e9,
+        "forward_flop_per_sample": flop / (members * batch),
     }
 
 
@@ -153,12 +193,13 @@ def _print(report: dict, device: str) -> None:
         f"batch {tc['batch_size']}, {tc['steps']} steps"
     )
     print(
-        f"{'graph':>5} {'matmul':>6} {'M':>5} {'ensemble s':>11} {'samples/s':>11} {'sequential s':>13} {'seq samples/s':>14} {'speedup':>8}"
+        f"{'graph':>5} {'matmul':>6} {'M':>5} {'ensemble s':>11} {'samples/s':>11} {'sequential s':>13} {'seq samples/s':>14} {'speedup':>8} {'GFLOP/s':>8} {'GEMM roof':>9} {'of roof':>7}"
     )
     for r in report["rows"]:
         print(
             f"{'yes' if r['cuda_graph'] else 'no':>5} {r['matmul']:>6} {r['members']:>5} {r['ensemble_s']:>11.2f} {r['ensemble_samples_per_s']:>11.0f} "
-            f"{r['sequential_s']:>13.2f} {r['sequential_samples_per_s']:>14.0f} {r['speedup']:>8.2f}"
+            f"{r['sequential_s']:>13.2f} {r['sequential_samples_per_s']:>14.0f} {r['speedup']:>8.2f} "
+            f"{r['train_gflop_per_s']:>8.1f} {r['gemm_roofline_gflop_per_s']:>9.1f} {r['fraction_of_roofline']:>7.0%}"
         )
 
 
