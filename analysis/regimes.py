@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from analysis.kstar import bootstrap_means, k_star_for_budget, seed_matrix
-from analysis.locality import LocalityFit, fit_locality, predicted_k_star
+from analysis.locality import LocalityFit, fit_locality, pilot_trials, predicted_k_star
 from analysis.mechanisms import MECHANISM_FIELDS
 from core.regions import REGION_KEYS
 from core.stats import wilson_interval
@@ -128,7 +128,7 @@ class RegimeCell:
     trials: int
     under_trained: int
     fit: LocalityFit | None
-    """The locality fit of the regime's pilot (its trials holding locality metrics), if any."""
+    """The regime's pilot fit (_pilot_fit), if any."""
 
     @property
     def verdict(self) -> str:
@@ -260,9 +260,9 @@ def _cell(
 
 
 def _pilot_fit(group: Sequence[Mapping]) -> LocalityFit | None:
-    """The locality fit of a regime's trials holding locality metrics; None without any, or
-    when they ran several layouts (no one fill constant to fit)."""
-    pilot = [r for r in group if "locality_e0" in r]
+    """The fit of a regime's pilot (analysis.locality.pilot_trials); None without one, or when
+    it ran several layouts (no one distance constant)."""
+    pilot = pilot_trials(group)
     if not pilot or len({r["layout"] for r in pilot}) > 1:
         return None
     return fit_locality(pilot)

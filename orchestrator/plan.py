@@ -6,7 +6,8 @@ N_A / N_probe / N_bd split, k, the layout, and every anchor's coordinates in met
 repeats.
 
 Where the numbers come from:
-- K: where the sweep has trials with locality metrics (the ACA trials of a pilot), the pilot fit
+- K: where the sweep has trials with locality metrics (its anchor trials' evaluation failures
+  against distance from the data, else the ACA trials' teacher-forced error), the pilot fit
   (analysis.locality: a from their intercepts against sqrt(K / N_A), L from their slopes, c from
   the plan's layout) gives the bound's integer optimum at N_A; those trials must be of one regime
   (analysis.regimes; `regime` picks one of several). Otherwise, or where that fit is degenerate,
@@ -36,7 +37,7 @@ import numpy as np
 
 from analysis.fit import TradeoffFit, cell_means, fit_tradeoff
 from analysis.kstar import k_star_per_budget
-from analysis.locality import LocalityFit, fit_locality, predicted_k_star
+from analysis.locality import LocalityFit, fit_locality, pilot_trials, predicted_k_star
 from analysis.regimes import regime_label
 from analysis.theory import best_integer_k, k_star, uniform_allocation
 from core.workspace import to_world
@@ -152,9 +153,9 @@ def _k_from_fit(
 
 
 def _pilot_fit(layout: str, records: list[Mapping]) -> LocalityFit | None:
-    """The locality fit of the trials holding locality metrics (c for the plan's layout); None
-    without any."""
-    pilot = [r for r in records if "locality_e0" in r]
+    """The fit of the records' pilot (analysis.locality.pilot_trials; c for the plan's layout);
+    None without one."""
+    pilot = pilot_trials(records)
     if not pilot:
         return None
     labels = sorted({regime_label(r, REGIME_DEFAULTS) for r in pilot})
@@ -174,9 +175,9 @@ def _choose_k(
     pilot = _pilot_fit(layout, records)
     K = predicted_k_star(N_A, pilot) if pilot is not None else None
     if K is not None:
-        note = f"pilot locality fit of {pilot.n_trials} trials: {pilot.text()}"
+        note = f"{pilot.origin()}: {pilot.text()}"
         return K, pilot.k_star(N_A), f"{note}; the bound's integer optimum at N_A"
-    prefix = "" if pilot is None else f"pilot locality fit degenerate ({pilot.why}); "
+    prefix = "" if pilot is None else f"{pilot.origin()} degenerate ({pilot.why}); "
     budget_key = "N_A" if records and "N_A" in records[0] else "N"
     if len(cell_means(records, "S_mean", budget_key)[0]) >= 4:
         fit = fit_tradeoff(records, d, budget_key=budget_key)

@@ -48,8 +48,10 @@ REGIME_NOTE = (
     "defaults), budget and anchor method: the diverse baseline (K = 0) against the best anchor "
     "count, each with the Wilson interval of its pooled episodes where the records give one; "
     "their gap with a 95 % seed-bootstrap interval (the best K chosen again in every resample); "
-    "K*/N with its bootstrap interval; and the K* the regime's pilot locality fit predicts at "
-    f"the cell's N_A. A verdict needs |gap| >= {MIN_GAP:.2f} and intervals that separate; the "
+    "K*/N with its bootstrap interval; and the K* the regime's pilot fit predicts at the "
+    "cell's N_A (from its anchor trials' evaluation failures against distance from the data at "
+    "the smallest budget, else from its ACA trials' teacher-forced error; analysis.locality). "
+    f"A verdict needs |gap| >= {MIN_GAP:.2f} and intervals that separate; the "
     "gate counts the cell's under-trained trials."
 )
 
@@ -324,7 +326,7 @@ def _fit_notes(cells: Sequence[RegimeCell]) -> list[str]:
         if c.fit is not None:
             what = f"degenerate, {c.fit.why}" if c.fit.why else c.fit.text()
             name = _regime_name(c, methods=1)
-            notes[name] = f"- {name}: pilot locality fit of {c.fit.n_trials} trials: {what}"
+            notes[name] = f"- {name}: {c.fit.origin()}: {what}"
     return list(notes.values())
 
 

@@ -17,7 +17,7 @@ grids:
         N: [50, 50, 50, 50, 50, 50, 50, 50, 50, 100, 100, 100, 100, 100, 100, 100, 100, 100, 100, 150, 150, 150, 150, 150, 150, 150, 150, 150, 150]
         K: [0, 1, 2, 3, 4, 6, 8, 16, 50, 0, 1, 2, 3, 4, 6, 8, 12, 24, 100, 0, 1, 2, 3, 4, 6, 8, 12, 24, 150]
     seeds: 5
-  # The ACA pilot whose locality fit predicts K*.
+  # ACA beside the anchors (the N = 50 anchor rows above are the pilot whose fit predicts K*).
   - set: {method: aca}
     axes: {N: [50, 100, 150], K: [1, 2, 4, 8, 16]}
   - set: {policy.bandwidth: 0.0}

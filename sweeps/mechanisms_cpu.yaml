@@ -2,7 +2,7 @@
 # positive control (condition-local retrieval in its pooling window on demonstrations whose
 # uncorrected 12 mm grasp offset decides success at a 1 cm tolerance, on an arm whose position
 # frame is off by 0.05 rad, which the operator corrects by sight and retrieval copies from
-# neighbouring conditions) on a fine K grid at three budgets with its ACA pilot, and in the same
+# neighbouring conditions) on a fine K grid at three budgets, with ACA beside it, and in the same
 # run its controls: the calibrated arm (no locality cost: K* collapses to one anchor), no
 # pooling (bandwidth 0), the leave-one-out bandwidth, no offset, and the flow policy on the same
 # demonstrations, alone, with operator practice and with the paper's fixed-step recipe. K = 0 is
@@ -19,7 +19,7 @@ grids:
       - N: [12, 12, 12, 12, 12, 12, 12, 24, 24, 24, 24, 24, 24, 24, 24, 48, 48, 48, 48, 48, 48, 48, 48, 48]
         K: [0, 1, 2, 3, 4, 6, 12, 0, 1, 2, 4, 6, 8, 12, 24, 0, 1, 2, 4, 6, 8, 12, 16, 48]
     seeds: 4
-  # The pilot: ACA on the positive control, whose teacher-forced locality fit predicts K*.
+  # ACA on the positive control (its N = 12 anchor rows above are the pilot whose fit predicts K*).
   - set: {method: aca}
     axes: {N: [12, 24, 48], K: [1, 2, 4, 8]}
   # The same without the calibration error: retrieval re-anchors on the object, so its error

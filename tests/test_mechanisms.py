@@ -277,6 +277,24 @@ def test_a_knn_trial_runs_through_the_worker_with_its_bandwidth_logged():
     for r in results:
         assert 0 <= r.metrics["S_mean"] <= 1 and "S_train" in r.metrics
         assert "stage1_loss" not in r.curves
+        # The field metrics count the episodes S_mean counts (n per region alike).
+        assert r.metrics["field_e_mean"] == pytest.approx(1 - r.metrics["S_mean"])
+        assert r.metrics["field_dist_mean"] > 0 and r.metrics["field_dist_ss"] > 0
+
+
+def test_the_field_locality_is_the_failures_line_against_distance_from_the_data():
+    train = np.array([[0.0, 0.0], [1.0, 1.0]])
+    points = np.array([[0.0, 0.1], [0.0, 0.2], [0.0, 0.4], [1.0, 0.6]])
+    e = np.array([0.0, 0.0, 1.0, 1.0])  # fails from 0.4 away on
+    m = sim_cohort.locality(points, e, train, "field")
+    dist = np.array([0.1, 0.2, 0.4, 0.4])
+    slope, e0 = np.polyfit(dist, e, 1)
+    assert slope > 0 and m["field_slope"] == pytest.approx(slope)
+    assert m["field_e0"] == pytest.approx(e0)
+    assert m["field_dist_mean"] == pytest.approx(dist.mean())
+    assert m["field_dist_ss"] == pytest.approx(((dist - dist.mean()) ** 2).sum())
+    flat = sim_cohort.locality(points[:1].repeat(3, 0), e[:3], train, "field")
+    assert "field_slope" not in flat and flat["field_e0"] == pytest.approx(1 / 3)
 
 
 def test_fourier_features_read_the_objects_unit_position_at_the_stated_frequencies():

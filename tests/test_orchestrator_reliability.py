@@ -291,10 +291,17 @@ def test_sigkill_of_the_driver_then_rerun_runs_only_the_missing_trials(
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
-def test_sigterm_and_sigint_stop_the_driver_in_order(tmp_path, tracking_uri, ray_cluster, sig):
+@pytest.mark.parametrize(
+    "sig, store",
+    [(signal.SIGTERM, "postgres_mlflow"), (signal.SIGINT, "sqlite_uri")],
+    ids=["SIGTERM-postgres", "SIGINT-sqlite"],
+)
+def test_sigterm_and_sigint_stop_the_driver_in_order(tmp_path, request, ray_cluster, sig, store):
     """What a cluster scheduler or `docker stop` (SIGTERM) and Ctrl-C (SIGINT) do mid-sweep:
-    exit 130, the parent run KILLED, no run left RUNNING; a rerun completes each trial once."""
+    exit 130, the parent run KILLED, no run left RUNNING; a rerun completes each trial once.
+    Each signal on one store: both signals take the same handler (test_orchestrator_units), and
+    each store is stopped once."""
+    tracking_uri = request.getfixturevalue(store)
     sweep = _sweep(tmp_path, 12, n_eval=20_000)
     first = _driver(tmp_path, sweep, tracking_uri, ray_cluster, "--cohort-size", "1")
     _wait_finished(tracking_uri, sweep, 2, first)

@@ -9,7 +9,7 @@ import pytest
 from matplotlib.image import imread
 
 from analysis import theory
-from analysis.locality import fill_constant, fit_locality, predicted_k_star
+from analysis.locality import fill_constant, fit_locality, pilot_trials, predicted_k_star
 from analysis.plots import plot_regime_map
 from analysis.regimes import PLAIN, regime_cells, regime_label
 from orchestrator.cli import main as cli_main
@@ -100,13 +100,23 @@ def _pilot(d=1, layout="spread", slope=TRUE["L"], Ks=(2, 4, 8, 16), N_A=70, seed
     and slope L, each with a little noise."""
     rng = np.random.default_rng(2)
     return [
-        {**REGIME_DEFAULTS, "N": 100, "N_A": N_A, "K": K, "seed": s, "d": d, "layout": layout,
-         "method": "aca", "S_mean": 0.5,
-         "locality_e0": TRUE["a"] * np.sqrt(K / N_A) + TRUE["floor"] + 0.002 * rng.standard_normal(),
-         "locality_slope": slope + 0.02 * rng.standard_normal()}
+        _line("locality", TRUE["a"] * np.sqrt(K / N_A) + TRUE["floor"], slope, rng,
+              {**REGIME_DEFAULTS, "N": 100, "N_A": N_A, "K": K, "seed": s, "d": d,
+               "layout": layout, "method": "aca", "S_mean": 0.5})
         for K in Ks
         for s in seeds
     ]  # fmt: skip
+
+
+def _line(name: str, e0: float, slope: float, rng, record: dict) -> dict:
+    """record with the locality metrics `name` of a line e0 + slope * dist, a little noise on
+    each, at a mean distance of 0.2."""
+    e0 += 0.002 * rng.standard_normal()
+    slope += 0.02 * rng.standard_normal()
+    return {
+        **record, f"{name}_e0": e0, f"{name}_slope": slope, f"{name}_dist_mean": 0.2,
+        f"{name}_e_mean": e0 + 0.2 * slope, f"{name}_dist_ss": 0.5,
+    }  # fmt: skip
 
 
 def test_the_pilot_fit_recovers_the_bound_and_its_k_star():
@@ -138,6 +148,42 @@ def test_a_pilot_whose_error_does_not_grow_with_distance_predicts_no_k_star():
         fit_locality(_pilot() + _pilot(layout="sobol"))
 
 
+def _field_pilot(N=24, Ks=(0, 1, 2, 4, 8, 24), seeds=range(3), K_star=None):
+    """Field metrics of anchor trials drawn from the bound's model in failure units (d = 2,
+    spread): e0 = a sqrt(K / N) + floor (a diverse trial, K = 0, at K / N = 1) and slope L."""
+    rng = np.random.default_rng(4)
+    return [
+        _line("field", TRUE["a"] * np.sqrt((K or N) / N) + TRUE["floor"], TRUE["L"], rng,
+              {**REGIME_DEFAULTS, "N": N, "N_A": N, "K": K, "seed": s, "d": 2,
+               "layout": "spread", "method": "anchor", "S_mean": 0.5})
+        for K in Ks
+        for s in seeds
+    ]  # fmt: skip
+
+
+def test_a_pilot_prefers_the_fields_failures_and_runs_at_the_smallest_budget():
+    field = _field_pilot()
+    # ACA trials' teacher-forced metrics beside them are not fitted; nor their field metrics.
+    aca = [dict(r, field_e0=0.9, field_slope=-5.0) for r in _pilot(d=2)]
+    assert pilot_trials(field + aca) == field
+    fit = fit_locality(field + aca)
+    assert (fit.source, fit.n_trials, fit.budgets) == ("field", 18, (24,)) and fit.why == ""
+    # K = 0 sits at K / N = 1: the intercept's line is the bound's, not shifted by diverse.
+    assert fit.a == pytest.approx(TRUE["a"], rel=0.05) and fit.L == pytest.approx(
+        TRUE["L"], rel=0.05
+    )
+    # The field's distance is a mean over S@1..S@3, below the worst case of the fill distance.
+    (c_mean, _), (c_fill, _) = fill_constant("spread", 2, "field"), fill_constant("spread", 2)
+    assert fit.c == c_mean and 0.2 * c_fill < c_mean < 0.8 * c_fill
+    # A trial whose points sit at one distance (many anchors) has a slope of noise: it weighs
+    # by its distances' spread, so it barely moves L.
+    wild = dict(field[0], field_slope=50.0, field_dist_ss=1e-6)
+    assert fit_locality(field + [wild]).L == pytest.approx(fit.L, rel=1e-4)
+    assert pilot_trials(field + _field_pilot(N=48)) == field  # the smallest budget's
+    assert pilot_trials(aca) == aca and fit_locality(aca).source == "locality"
+    assert pilot_trials([{k: v for k, v in r.items() if k != "field_e0"} for r in field]) == []
+
+
 def _png(path) -> None:
     image = imread(path)
     assert image.ndim == 3 and min(image.shape[:2]) > 100
@@ -161,10 +207,8 @@ def test_the_report_draws_the_regime_map(tmp_path):
         m = {k: float(mean + 0.01 * rng.standard_normal()) for k in ("S_1", "S_2", "S_3")}
         m |= {"S_mean": float(np.mean(list(m.values()))), "episodes_per_region": 64}
         if plain and spec.K > 0:
-            m |= {
-                "locality_e0": TRUE["a"] * np.sqrt(spec.K / spec.N_A) + TRUE["floor"],
-                "locality_slope": TRUE["L"] + 0.01 * spec.seed,
-            }
+            m = _line("locality", TRUE["a"] * np.sqrt(spec.K / spec.N_A) + TRUE["floor"],
+                      TRUE["L"], rng, m)  # fmt: skip
         rows.append(record(spec, m))
     report = write_report(sweep, rows, tmp_path / "out")
     md = report.markdown
@@ -176,9 +220,11 @@ def test_the_report_draws_the_regime_map(tmp_path):
     assert len(lines) == 4
     assert all("anchors win" in line for line in lines[:2])
     assert all("diverse wins" in line and "| - |" in line for line in lines[2:])
-    fit = fit_locality([r for r in rows if "locality_e0" in r])
+    # The pilot is the smallest budget's: N = 80's K* is predicted from N = 40's trials.
+    fit = fit_locality([r for r in rows if "locality_e0" in r and r["N"] == 40])
     assert f"| {predicted_k_star(40, fit)} | anchors win | ok |" in lines[0]
-    assert "- plain: pilot locality fit of 18 trials: a = " in regime
+    assert f"| {predicted_k_star(80, fit)} | anchors win | ok |" in lines[1]
+    assert "- plain: pilot locality fit of 9 trials at N = 40: a = " in regime
     out = tmp_path / "out"
     for name in ("regime_map_kstar.png", "regime_map_gap.png"):
         _png(out / name)
@@ -223,9 +269,10 @@ def test_the_plan_takes_k_from_the_pilot_fit():
     fit = fit_locality(recs, plan.layout)
     assert plan.layout == "spread" and fit.layout == "spread"  # c of the layout the plan deploys
     assert plan.K == predicted_k_star(plan.N_A, fit) and plan.K_star == fit.k_star(plan.N_A)
-    assert "pilot locality fit of 12 trials: a = " in plan.source and ", c = " in plan.source
+    assert "pilot locality fit of 12 trials at N = 100: a = " in plan.source
+    assert ", c = " in plan.source
     degenerate = make_plan(100, _plan_pilot(slope=-0.5))
-    assert "pilot locality fit degenerate (the error does not grow" in degenerate.source
+    assert "fit of 12 trials at N = 100 degenerate (the error does not grow" in degenerate.source
     without = [{k: v for k, v in r.items() if not k.startswith("locality_")} for r in recs]
     today = make_plan(100, without)
     assert degenerate.K == today.K and degenerate.source.endswith(today.source)

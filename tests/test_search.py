@@ -302,16 +302,19 @@ def test_sigkill_of_the_driver_then_restart_loses_and_duplicates_nothing(
     assert {r.info.status for r in lost_runs} <= {"FAILED"}
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
-def test_sigterm_and_sigint_stop_the_search_in_order(
-    ray_cluster, sqlite_uri, tmp_path, monkeypatch, sig
-):
-    """What a scheduler or `docker stop` (SIGTERM) and Ctrl-C (SIGINT) do mid-search: exit
-    130, no trial left RUNNING in the study (failed, their parameters re-enqueued) nor in
-    MLflow, the parent run KILLED; the study names its objective; a rerun finishes it."""
+def test_a_stop_signal_stops_the_search_in_order(ray_cluster, sqlite_uri, tmp_path, monkeypatch):
+    """What a scheduler or `docker stop` does mid-search (SIGTERM; Ctrl-C's SIGINT takes the
+    same handler, test_orchestrator_units): exit 130, no trial left RUNNING in the study
+    (failed, their parameters re-enqueued) nor in MLflow, the parent run KILLED; the study
+    names its objective; a rerun finishes it."""
     name, target = "surrogate-surrogate-N60", 12
     proc, argv, storage = _driver_mid_search(tmp_path, sqlite_uri, ray_cluster, "d.log", 1)
-    proc.send_signal(sig)
+    proc.send_signal(signal.SIGTERM)
+    at_signal = {
+        t.number
+        for t in optuna.load_study(study_name=name, storage=storage).get_trials()
+        if t.state == TrialState.RUNNING
+    }
     rc = proc.wait(timeout=120)
     log = (tmp_path / "d.log").read_text()
     assert rc == 130, log[-3000:]
@@ -320,8 +323,11 @@ def test_sigterm_and_sigint_stop_the_search_in_order(
     trials = study.get_trials()
     assert [t.number for t in trials if t.state == TrialState.RUNNING] == []
     failed = {t.number for t in trials if t.state == TrialState.FAIL}
+    complete = {t.number for t in trials if t.state == TrialState.COMPLETE}
     retries = {t.user_attrs.get(ATTR_RETRY_OF) for t in trials if t.state == TrialState.WAITING}
-    assert failed and retries == failed
+    # A trial whose cohort ended within the stop's grace (LOG_GRACE_S) is logged and kept;
+    # every other one running at the signal is failed and its parameters re-enqueued.
+    assert at_signal and at_signal <= failed | complete and retries == failed
     assert study.metric_names == ["S_mean (the mean of S@1..S@3)"]
     parents = assert_mlflow_mirrors_study(sqlite_uri, study)
     assert [p.info.status for p in parents] == ["KILLED"]

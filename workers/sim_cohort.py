@@ -21,7 +21,7 @@ import torch
 from core.methods import choose_boundary
 from core.regions import REGION_KEYS
 from core.stats import wilson_interval
-from core.workspace import to_world
+from core.workspace import to_unit, to_world
 from policies import (
     Ensemble,
     FlowPolicy,
@@ -126,7 +126,7 @@ def _evaluate(
         )  # fmt: skip
         success[rows] = ok
     out = []
-    for i in range(m):
+    for i, train in enumerate(train_conditions):
         mine = success[i * per : (i + 1) * per].reshape(4, n)
         metrics = {}
         for r, key in enumerate(REGION_KEYS):
@@ -136,6 +136,10 @@ def _evaluate(
             S_mean=float(np.mean([metrics[k] for k in REGION_KEYS])), S_mean_lo=lo, S_mean_hi=hi
         )
         metrics.update(_interval_metrics("S_train", mine[3]))
+        # The field's failures against distance from the data: the pilot fit's input
+        # (analysis.locality), over the episodes S_mean counts.
+        field_points = to_unit(conds[i * per : i * per + 3 * n])
+        metrics.update(locality(field_points, 1.0 - mine[:3].ravel(), train, "field"))
         out.append(metrics)
     return out
 
@@ -262,16 +266,24 @@ def mine_boundary(trials: Sequence[Trial]) -> None:
         t.locality = locality(t.alloc.probe_conditions, e, t.training_conditions)
 
 
-def locality(points: np.ndarray, e: np.ndarray, train: np.ndarray) -> dict[str, float]:
-    """How the Stage-1 policy's teacher-forced error grows away from its data: the least-squares
-    line e(p) = locality_e0 + locality_slope * dist(p), dist the distance (unit coordinates) from
-    probe p (points (M, d), e (M,)) to the nearest distinct training condition (train (n, d))."""
+def locality(
+    points: np.ndarray, e: np.ndarray, train: np.ndarray, name: str = "locality"
+) -> dict[str, float]:
+    """How an error grows away from the data: the least-squares line
+    e(p) = {name}_e0 + {name}_slope * dist(p), dist the distance (unit coordinates) from point p
+    (points (M, d), e (M,)) to the nearest distinct training condition (train (n, d)). `locality`:
+    the Stage-1 policy's teacher-forced error at the probes; `field`: the final policy's
+    failures (1 - success) over the evaluation episodes."""
     dist = np.linalg.norm(points[:, None, :] - train[None, :, :], axis=-1).min(axis=1)
-    out = {"locality_dist_mean": float(dist.mean()), "locality_e_mean": float(e.mean())}
+    # dist_ss, the slope's weight in the pilot's pooled slope (analysis.locality).
+    out = {
+        f"{name}_dist_mean": float(dist.mean()), f"{name}_e_mean": float(np.mean(e)),
+        f"{name}_dist_ss": float(((dist - dist.mean()) ** 2).sum()),
+    }  # fmt: skip
     if len(e) < 2 or np.ptp(dist) == 0:
-        return {**out, "locality_e0": float(e.mean())}  # no spread of distances: no slope
+        return {**out, f"{name}_e0": float(np.mean(e))}  # no spread of distances: no slope
     slope, e0 = np.polyfit(dist, e, 1)
-    return {**out, "locality_e0": float(e0), "locality_slope": float(slope)}
+    return {**out, f"{name}_e0": float(e0), f"{name}_slope": float(slope)}
 
 
 def _deviations(trials: Sequence[Trial], demos: Sequence[Demos]) -> list[torch.Tensor]:
