@@ -11,6 +11,12 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 MECHANISMS: dict[str, str] = {
+    "task=stack_wall": (
+        "a scene that admits two strategies: `stack_wall` puts a post across the transit that every demonstration goes "
+        "round on a side drawn for it, as a team mixes two strategies: a learner that averages "
+        "an anchor's repeats takes the straight route between them into the post, density's "
+        "cost under multimodal demonstrations (C2 turned against anchors)"
+    ),
     "policy.kind": (
         "the learner: `flow` pools every condition through one smooth fit; `knn` retrieves the "
         "demonstrations nearest in condition space (VINN-like), as small-data Diffusion Policy "
@@ -59,14 +65,20 @@ MECHANISMS: dict[str, str] = {
         "distinct-condition set is fitted less in the same steps than repeats are (C3)"
     ),
 }
-"""Every mechanism field and the one line the report gives it."""
-MECHANISM_FIELDS = tuple(MECHANISMS)
+"""Every mechanism and the one line the report gives it: a field that sets it away from its
+default, or `field=value` where one value of a field with no neutral default sets it (the task:
+a surrogate study is no mechanism)."""
+MECHANISM_FIELDS = tuple(k for k in MECHANISMS if "=" not in k)
+"""The mechanisms' fields that name a regime (analysis.regimes)."""
 
 
 def mechanisms_in(records: Sequence[Mapping], defaults: Mapping[str, object]) -> list[str]:
-    """The mechanism fields some record sets away from its default, in MECHANISMS order."""
-    return [
-        key
-        for key in MECHANISM_FIELDS
-        if any(key in r and r[key] != defaults[key] for r in records)
-    ]
+    """The mechanisms some record sets, in MECHANISMS order."""
+
+    def sets(key: str, r: Mapping) -> bool:
+        field, _, value = key.partition("=")
+        if value:
+            return str(r.get(field)) == value
+        return field in r and r[field] != defaults[field]
+
+    return [key for key in MECHANISMS if any(sets(key, r) for r in records)]

@@ -31,6 +31,8 @@ human teleoperators', each draw per demonstration and independent of its conditi
 - success-critical offsets: xy offsets of std `grasp_offset` on the grasp point and
   `place_offset` on the place point (or, for push, the goal it pushes to), added to the sigma
   noise of those waypoints and, like it, never corrected.
+A task whose fixture blocks the straight transit (Task.detour) adds its detour to the route's
+bow, to a side drawn per demonstration with even odds, whatever the Difficulty.
 The Difficulty record itself is sim.difficulty's.
 """
 
@@ -104,6 +106,8 @@ class Demonstrator:
     """(W,) which operator of the team demonstrates."""
     wrap: np.ndarray
     """(W,) the object yaw (rad) at which the grasp turns a quarter (NaN: the default window)."""
+    side: np.ndarray
+    """(W,) +-1: the side a task's detour (sim.tasks.Task.detour) bows to, even odds."""
 
 
 def _operator_styles(n: int, scale: float) -> tuple[np.ndarray, np.ndarray]:
@@ -150,6 +154,7 @@ def demonstrators(difficulty, seeds: np.ndarray) -> Demonstrator:
         out["place"].append(off[2:] * diff.place_offset)
         out["operator"].append(who)
         out["wrap"].append(np.nan if diff.wrap_yaw is None else diff.wrap_yaw)
+        out["side"].append(1.0 if rng.random() < 0.5 else -1.0)  # last: nothing above moves
     return Demonstrator(**{k: np.asarray(v, dtype=np.float64) for k, v in out.items()})
 
 
@@ -193,7 +198,7 @@ class ScriptedExpert:
         self.approach_dz = z[:, 3] * NOISE.approach_z
         self.place_off = z[:, 4:6] * NOISE.place_xy + torch.as_tensor(demo.place, **f64)
         self.speed = torch.exp(z[:, 6] * NOISE.log_speed) * torch.as_tensor(demo.speed, **f64)
-        self.route = torch.as_tensor(demo.route, **f64)
+        self.route = torch.as_tensor(demo.route + demo.side * env.task.detour, **f64)
         self.hover = torch.as_tensor(demo.hover, **f64)
         self.place_hover = torch.as_tensor(demo.place_hover, **f64)
         self.cruise_dz = torch.as_tensor(demo.cruise, **f64)

@@ -32,6 +32,10 @@ class Task:
     """MJCF of the static fixtures (world-attached geoms)."""
     hold_s: float = 0.5
     """The success condition must hold this long (s) with the object released."""
+    detour: float = 0.0
+    """A fixture blocks the straight transit: the expert bows this far (m) sideways around it,
+    to a side drawn per demonstration (sim.expert), so two demonstrations of one condition may
+    take opposite routes and their average runs into the fixture."""
 
     @property
     def object_xml(self) -> str:
@@ -101,6 +105,27 @@ register(
             '<geom name="target" class="marker" type="cylinder" size="0.05 0.0005" '
             'pos="0.55 0.26 0.0005" rgba="0.9 0.8 0.1 0.6"/>'
         ),
+    )
+)
+
+register(
+    Task(
+        name="stack_wall",
+        kind="pick_place",
+        object_half=(0.02, 0.02, 0.02),
+        target=(0.52, 0.36),
+        place_z=0.04 + 0.02,
+        success_radius=0.02,
+        episode_s=13.0,
+        # A post 3 cm wide and 30 cm tall, 12 cm before the target: every straight route from
+        # the workspace runs into it (tested), either bow of `detour` clears it.
+        fixtures=(
+            '<geom name="target" class="fixture" type="box" size="0.025 0.025 0.02" '
+            'pos="0.52 0.36 0.02" rgba="0.2 0.5 0.8 1"/>'
+            '<geom name="wall" class="fixture" type="box" size="0.015 0.01 0.15" '
+            'pos="0.52 0.24 0.15" rgba="0.5 0.5 0.5 1"/>'
+        ),
+        detour=0.25,
     )
 )
 

@@ -2,8 +2,9 @@
 # control on an arm with a 0.05 rad calibration yaw, the calibrated arm as its control) at the paper's
 # budgets N in {50, 100, 150}, five seeds for the positive control, 200 evaluation episodes per
 # region (the GPU default), and the flow policy's rows on the same demonstrations, with its
-# locality knob (Fourier features) at two scales; every trial logs its memorisation index.
-description: Mechanism map, GPU-sized - the knn positive control (fine K grid, N in {50, 100, 150}) and its controls, the flow policy with practice and fixed steps.
+# locality knob (Fourier features) at two scales, and the obstacle task; every trial logs its
+# memorisation index.
+description: Mechanism map, GPU-sized - the knn positive control (fine K grid, N in {50, 100, 150}) and its controls, the flow policy with practice and fixed steps, and the obstacle task.
 base: franka_stack
 set:
   method: anchor
@@ -39,5 +40,13 @@ grids:
     zip: [*coarse]
   # The paper's recipe: 20k steps at batch 64 whatever N.
   - set: {policy.kind: flow, policy.bandwidth: auto, train: {stage1_steps: 20000, batch_size: 64}}
+    zip: [*coarse]
+  # The obstacle (task stack_wall): averaging an anchor's repeats, which went round the post on
+  # both sides, runs into it; without pooling and with the flow policy beside it.
+  - set: {task: stack_wall, difficulty.grasp_offset: 0.0, difficulty.calibration_yaw: 0.0, eval.success_radius: 0.02}
+    zip: [*coarse]
+  - set: {task: stack_wall, difficulty.grasp_offset: 0.0, difficulty.calibration_yaw: 0.0, eval.success_radius: 0.02, policy.bandwidth: 0.0}
+    zip: [*coarse]
+  - set: {task: stack_wall, difficulty.grasp_offset: 0.0, difficulty.calibration_yaw: 0.0, eval.success_radius: 0.02, policy.kind: flow, policy.bandwidth: auto}
     zip: [*coarse]
 seeds: 3

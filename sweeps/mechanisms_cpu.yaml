@@ -5,9 +5,10 @@
 # neighbouring conditions) on a fine K grid at three budgets, with ACA beside it, and in the same
 # run its controls: the calibrated arm (no locality cost: K* collapses to one anchor), no
 # pooling (bandwidth 0), the leave-one-out bandwidth, no offset, and the flow policy on the same
-# demonstrations, alone, with operator practice and with the paper's fixed-step recipe. K = 0 is
-# the diverse baseline; K = N on `spread` is N distinct anchors once each.
-description: Mechanism map, CPU-sized - the knn positive control on a miscalibrated arm (fine K grid, N in {12, 24, 48}) and its controls, the flow policy with practice and fixed steps.
+# demonstrations, alone, with operator practice and with the paper's fixed-step recipe; and the
+# obstacle task, where averaging repeats costs. K = 0 is the diverse baseline; K = N on
+# `spread` is N distinct anchors once each.
+description: Mechanism map, CPU-sized - the knn positive control on a miscalibrated arm (fine K grid, N in {12, 24, 48}) and its controls, the flow policy with practice and fixed steps, and the obstacle task.
 base: knn_positive_cpu
 set:
   method: anchor
@@ -47,5 +48,19 @@ grids:
     seeds: 2
   - set: {difficulty.grasp_offset: 0.0}
     zip: [*coarse]
+    seeds: 2
+  # The obstacle (task stack_wall): a post across the transit, which every demonstration goes
+  # round on a side drawn for it. Averaging an anchor's repeats takes the straight route between
+  # them into the post: density's cost under demonstrations of two strategies. No offset, no
+  # calibration error, scored at the task's 2 cm; the same without pooling (bandwidth 0) and
+  # with the flow policy.
+  - set: {task: stack_wall, difficulty.grasp_offset: 0.0, difficulty.calibration_yaw: 0.0, eval.success_radius: 0.02}
+    zip: [&wallgrid {N: [12, 12, 12, 12, 24, 24, 24, 24], K: [0, 1, 4, 12, 0, 2, 6, 24]}]
+    seeds: 2
+  - set: {task: stack_wall, difficulty.grasp_offset: 0.0, difficulty.calibration_yaw: 0.0, eval.success_radius: 0.02, policy.bandwidth: 0.0}
+    zip: [*wallgrid]
+    seeds: 2
+  - set: {task: stack_wall, difficulty.grasp_offset: 0.0, difficulty.calibration_yaw: 0.0, eval.success_radius: 0.02, policy.kind: flow, policy.bandwidth: auto}
+    zip: [{N: [24, 24, 24], K: [0, 2, 6]}]
     seeds: 2
 seeds: 3

@@ -2,6 +2,7 @@
 success-critical offsets, the reset jitter, the scoring and acceptance tolerances, practice,
 the fixed-step recipe and the condition-local retrieval policy."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -21,7 +22,7 @@ from policies.knn import (
     loo_errors,
 )
 from sim.dataset import _seed as _stream
-from sim.dataset import collect, jitter, practice_counts
+from sim.dataset import collect, jitter, practice_counts, rollout_expert
 from sim.difficulty import Difficulty
 from sim.env import TabletopEnv
 from sim.evaluate import rollout_policy
@@ -422,3 +423,44 @@ def test_the_expert_corrects_the_calibration_and_a_copied_path_misses_by_yaw_tim
         rollout_policy(env, policy_of_all(policy, 1), away, 8)
         misses[yaw] = np.linalg.norm(env.object_pos.numpy()[0, :2] - demos.final[0, :2])
     assert misses[0.0] < 0.003 and 0.007 < misses[0.1] < 0.02, misses
+
+
+def test_the_wall_blocks_the_straight_route_and_the_expert_bows_to_a_side_drawn_per_demo():
+    conditions = to_world(np.random.default_rng(5).random((12, 2)))
+    wall = get_task("stack_wall")
+    sides = demonstrators(Difficulty(), np.arange(12)).side
+    assert set(sides) == {-1.0, 1.0}  # even odds, per demonstration
+    np.testing.assert_array_equal(sides, demonstrators(Difficulty(), np.arange(12)).side)
+    *_, success, _, _ = rollout_expert(
+        TabletopEnv(wall, 12), conditions, np.zeros(12), np.arange(12)
+    )
+    assert success.mean() >= 11 / 12
+    straight = dataclasses.replace(wall, detour=0.0)
+    *_, success, _, final = rollout_expert(
+        TabletopEnv(straight, 12), conditions, np.zeros(12), np.arange(12)
+    )
+    assert not success.any()
+    assert (final[:, 1] < 0.24).all()  # held up before the wall (y = 0.24)
+    # A task without a detour keeps its routes: the side is drawn, and multiplies zero.
+    assert get_task("stack").detour == 0.0
+
+
+def test_averaging_repeats_that_passed_the_wall_on_opposite_sides_runs_into_it():
+    """The obstacle mechanism: an anchor's repeats go round either side, and a learner that
+    averages them (knn at a bandwidth above the reset jitter) takes the straight route between,
+    while the nearest demonstration alone (bandwidth 0) goes round."""
+    anchors = to_world(np.array([[0.3, 0.3], [0.7, 0.6]]))
+    demos = collect("stack_wall", np.repeat(anchors, 4, axis=0), 0.5, 7)
+    found = {}
+    for b in (0.0, 0.06):
+        spec = TrialSpec(task="stack_wall", N=8, K=2, policy={"kind": "knn", "bandwidth": b})
+        (policy, _), episodes = _knn(spec, demos)
+        # Where each demonstration carried the object past the wall's line (y = 0.24): each
+        # anchor's repeats went round both sides of it (x = 0.52).
+        x, y = retrieval_layout(spec).object_pos[:2]
+        passed = [float(o[(o[:, y] > 0.24).nonzero()[0, 0], x]) for o, _ in episodes]
+        sides = np.sign(np.array(passed) - 0.52).reshape(2, 4)
+        assert (sides.min(axis=1) < 0).all() and (sides.max(axis=1) > 0).all()
+        env = TabletopEnv("stack_wall", len(anchors))
+        found[b] = rollout_policy(env, policy_of_all(policy, len(anchors)), anchors, 8)
+    assert found[0.0].all() and not found[0.06].any()

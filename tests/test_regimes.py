@@ -10,8 +10,9 @@ from matplotlib.image import imread
 
 from analysis import theory
 from analysis.locality import fill_constant, fit_locality, pilot_trials, predicted_k_star
+from analysis.mechanisms import MECHANISM_FIELDS, mechanisms_in
 from analysis.plots import plot_regime_map
-from analysis.regimes import PLAIN, regime_cells, regime_label
+from analysis.regimes import PLAIN, REGIME_FIELDS, regime_cells, regime_label
 from orchestrator.cli import main as cli_main
 from orchestrator.plan import make_plan
 from orchestrator.report import record, write_report
@@ -307,3 +308,14 @@ def test_the_plan_says_when_the_sweep_measured_diverse_sampling_ahead():
     assert "- measured: at N = 25" in plan.to_markdown()
     assert make_plan(90, ahead).measured == ""  # at N = 100 the anchors were ahead
     assert make_plan(30, [r for r in ahead if r["K"] > 0]).measured == ""
+
+
+def test_the_mechanisms_a_sweep_sets_are_named_and_a_task_only_by_its_value():
+    plain = {**REGIME_DEFAULTS, "task": "stack"}
+    records = [plain, {**plain, "difficulty.grasp_offset": 0.012}, {**plain, "task": "surrogate"}]
+    assert mechanisms_in(records, REGIME_DEFAULTS) == ["difficulty.grasp_offset"]
+    wall = [*records, {**plain, "task": "stack_wall"}]
+    assert mechanisms_in(wall, REGIME_DEFAULTS) == ["task=stack_wall", "difficulty.grasp_offset"]
+    # A task names no regime: the obstacle's rows are told apart by the task column instead.
+    assert regime_label({**plain, "task": "stack_wall"}, REGIME_DEFAULTS) == PLAIN
+    assert "task" not in REGIME_FIELDS and set(MECHANISM_FIELDS) <= set(REGIME_FIELDS)
