@@ -7,7 +7,7 @@ Positions in metres; the table top is z = 0.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 
 @dataclass(frozen=True)
@@ -61,7 +61,15 @@ def register(task: Task) -> Task:
     return task
 
 
-register(
+def _block(x: float, y: float) -> str:
+    """The MJCF of `stack`'s target block, a 5 cm box 4 cm tall, centred at (x, y)."""
+    return (
+        '<geom name="target" class="fixture" type="box" size="0.025 0.025 0.02" '
+        f'pos="{x} {y} 0.02" rgba="0.2 0.5 0.8 1"/>'
+    )
+
+
+STACK = register(
     Task(
         name="stack",
         kind="pick_place",
@@ -70,10 +78,7 @@ register(
         place_z=0.04 + 0.02,
         success_radius=0.02,
         episode_s=10.0,
-        fixtures=(
-            '<geom name="target" class="fixture" type="box" size="0.025 0.025 0.02" '
-            'pos="0.52 0.27 0.02" rgba="0.2 0.5 0.8 1"/>'
-        ),
+        fixtures=_block(0.52, 0.27),
     )
 )
 register(
@@ -108,23 +113,18 @@ register(
     )
 )
 
+# `stack` with its target moved back and a post 3 cm wide and 30 cm tall 12 cm before it:
+# every straight route from the workspace runs into the post (tested), and either bow of
+# `detour` clears it.
 register(
-    Task(
+    replace(
+        STACK,
         name="stack_wall",
-        kind="pick_place",
-        object_half=(0.02, 0.02, 0.02),
         target=(0.52, 0.36),
-        place_z=0.04 + 0.02,
-        success_radius=0.02,
         episode_s=13.0,
-        # A post 3 cm wide and 30 cm tall, 12 cm before the target: every straight route from
-        # the workspace runs into it (tested), either bow of `detour` clears it.
-        fixtures=(
-            '<geom name="target" class="fixture" type="box" size="0.025 0.025 0.02" '
-            'pos="0.52 0.36 0.02" rgba="0.2 0.5 0.8 1"/>'
-            '<geom name="wall" class="fixture" type="box" size="0.015 0.01 0.15" '
-            'pos="0.52 0.24 0.15" rgba="0.5 0.5 0.5 1"/>'
-        ),
+        fixtures=_block(0.52, 0.36)
+        + '<geom name="wall" class="fixture" type="box" size="0.015 0.01 0.15" '
+        'pos="0.52 0.24 0.15" rgba="0.5 0.5 0.5 1"/>',
         detour=0.25,
     )
 )
