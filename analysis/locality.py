@@ -86,8 +86,6 @@ class PilotSource:
     """The methods whose trials it fits (None: any trial holding the metrics)."""
     distance: Callable[[np.ndarray], float]
     """(K, d) anchors -> the distance statistic h of the c K^(-1/d) term."""
-    what: str
-    """What e is, for reports."""
 
     def trials(self, records: Sequence[Mapping]) -> list[Mapping]:
         """The records this source fits."""
@@ -98,8 +96,10 @@ class PilotSource:
         ]
 
 
-FIELD = PilotSource("field", ("anchor",), field_distance, "evaluation failures")
-TEACHER_FORCED = PilotSource("locality", None, fill_distance, "teacher-forced error")
+FIELD = PilotSource("field", ("anchor",), field_distance)
+"""The final policy's failures over its evaluation episodes, in anchor-method trials."""
+TEACHER_FORCED = PilotSource("locality", None, fill_distance)
+"""The Stage-1 policy's teacher-forced error at the probes, in ACA trials."""
 SOURCES = (FIELD, TEACHER_FORCED)
 """In order of preference: a pilot is fitted from the first one its records hold."""
 
@@ -108,14 +108,16 @@ def pilot_trials(records: Sequence[Mapping]) -> list[Mapping]:
     """A pilot within records: the trials of the first of SOURCES they hold, at the smallest
     budget those ran (what a user runs first, so every larger budget's K* is predicted out of
     sample); empty without any."""
-    for source in SOURCES:
-        if found := source.trials(records):
-            smallest = min(int(r["N"]) for r in found)
-            return [r for r in found if int(r["N"]) == smallest]
-    return []
+    source = _source(records)
+    if source is None:
+        return []
+    found = source.trials(records)
+    smallest = min(int(r["N"]) for r in found)
+    return [r for r in found if int(r["N"]) == smallest]
 
 
 def _source(records: Sequence[Mapping]) -> PilotSource | None:
+    """The first of SOURCES the records hold trials for."""
     return next((s for s in SOURCES if s.trials(records)), None)
 
 
