@@ -3,7 +3,8 @@ sampling won.
 
 A regime is named by the fields of REGIME_FIELDS (the expert's noise, the difficulty settings and
 the pretrained base) that a record sets away from their defaults. The defaults are TrialSpec's,
-which analysis may not import: the caller passes them (orchestrator.sweepfile.REGIME_DEFAULTS).
+which analysis may not import: the caller passes them
+(orchestrator.engine.sweepfile.REGIME_DEFAULTS).
 
 A cell is one (regime, other held keys, N, anchor method). Its diverse side is the mean over seeds
 of the K = 0 trials of (regime, other keys, N), whatever their method; its anchor side is the

@@ -24,7 +24,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 
 from bench.common import RESULTS, write  # noqa: E402
-from orchestrator.bases import get_base  # noqa: E402
+from orchestrator.engine.bases import get_base  # noqa: E402
 from policies import Ensemble, matmul_precision  # noqa: E402
 from workers.cohort import pick_device  # noqa: E402
 from workers.recipe import policy_config  # noqa: E402

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from bench.bench_sweep import engine_row, fresh
 from bench.common import write
-from orchestrator.sweepfile import load_sweep
+from orchestrator.engine.sweepfile import load_sweep
 
 SWEEPS = Path(__file__).resolve().parents[1] / "sweeps"
 

@@ -28,7 +28,7 @@ from pathlib import Path
 
 from bench.common import write
 from orchestrator.cli import positive_int
-from orchestrator.cluster import ray_cluster
+from orchestrator.engine.cluster import ray_cluster
 
 SIGNALS = (signal.SIGTERM, signal.SIGINT)
 POLL_S = 0.05

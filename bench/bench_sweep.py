@@ -33,10 +33,10 @@ from pathlib import Path
 
 from bench.common import device_info, result_path, write
 from orchestrator.cli import positive_int
-from orchestrator.cluster import COHORTS_PER_GPU
-from orchestrator.cohorts import plan_cohorts
-from orchestrator.sweep import SweepOptions, run_sweep
-from orchestrator.sweepfile import load_sweep
+from orchestrator.engine.cluster import COHORTS_PER_GPU
+from orchestrator.engine.cohorts import plan_cohorts
+from orchestrator.engine.sweep import SweepOptions, run_sweep
+from orchestrator.engine.sweepfile import load_sweep
 from workers.cohort import pick_device, run_cohort, run_naive
 from workers.spec import TrialSpec
 

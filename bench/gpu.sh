@@ -37,7 +37,7 @@ for step in ${STEPS:-bench_sim bench_train profile_cohort bench_sweep sweeps/anc
     [[ $step == *:* ]] && args=${step#*:} && args=${args//:/ }
     if [[ $name == *.yaml ]]; then
         # The report goes to $R/<sweep name>_gpu/, named like the JSON results.
-        stem=$($PY -c "import sys; from orchestrator.sweepfile import load_sweep; print(load_sweep(sys.argv[1]).name)" "$name")
+        stem=$($PY -c "import sys; from orchestrator.engine.sweepfile import load_sweep; print(load_sweep(sys.argv[1]).name)" "$name")
         timeout "${STEP_TIMEOUT:-1200}" $PY -m orchestrator sweep "$name" $args \
             --tracking-uri "sqlite:///$R/mlflow_gpu.db" --reports-dir "$R" || echo "$step exited $?"
         if [[ -n $stem && -d $R/$stem ]]; then

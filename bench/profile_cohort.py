@@ -33,7 +33,7 @@ from torch.profiler import ProfilerActivity, profile
 from bench.bench_sweep import SWEEPS, phase_seconds, warm_up_spec
 from bench.common import write
 from core import graphs
-from orchestrator.sweepfile import load_sweep
+from orchestrator.engine.sweepfile import load_sweep
 from workers import sim_cohort
 from workers.cohort import pick_device, run_cohort
 

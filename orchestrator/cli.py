@@ -18,19 +18,15 @@ import traceback
 from collections import Counter
 from pathlib import Path
 
-from orchestrator import plan
-from orchestrator.cluster import COHORTS_PER_GPU
-from orchestrator.driver import orderly_stop
-from orchestrator.errors import BadInput
-from orchestrator.faults import StoreFault, write_log
-from orchestrator.preflight import preflight
-from orchestrator.search import add_search_commands
-from orchestrator.search.storage import redact
-from orchestrator.study import run_study
-from orchestrator.studyfile import load_study
-from orchestrator.sweep import SweepOptions, run_sweep
-from orchestrator.sweepfile import load_sweep
-from orchestrator.tracking import (
+from orchestrator.engine import plan
+from orchestrator.engine.cluster import COHORTS_PER_GPU
+from orchestrator.engine.driver import orderly_stop
+from orchestrator.engine.errors import BadInput
+from orchestrator.engine.faults import StoreFault, write_log
+from orchestrator.engine.preflight import preflight
+from orchestrator.engine.sweep import SweepOptions, run_sweep
+from orchestrator.engine.sweepfile import load_sweep
+from orchestrator.engine.tracking import (
     DEFAULT_URI,
     artifact_root,
     check_uri,
@@ -39,6 +35,10 @@ from orchestrator.tracking import (
     view_url,
     viewed_experiment,
 )
+from orchestrator.search import add_search_commands
+from orchestrator.search.storage import redact
+from orchestrator.study.file import load_study
+from orchestrator.study.run import run_study
 
 DEFAULT_PORT = 5000
 FAULT_EXIT = 3

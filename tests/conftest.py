@@ -54,7 +54,7 @@ def _wait_healthy(url: str, proc: subprocess.Popen, timeout_s: float) -> None:
 def ray_cluster(tmp_path_factory):
     """A 2-CPU local Ray cluster; drivers in subprocesses join it through RAY_ADDRESS. Its
     workers (and this process) cache pretrained bases in a session folder, not the checkout."""
-    from orchestrator.cluster import ray_cluster as start
+    from orchestrator.engine.cluster import ray_cluster as start
 
     with pytest.MonkeyPatch.context() as mp:
         # workers.pretrain.CACHE_ENV, named here so that surrogate-only sessions load no torch;

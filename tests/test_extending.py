@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from core.methods import METHODS, MINING_RULES, choose_boundary
-from orchestrator import bases, sweepfile
+from orchestrator.engine import bases, sweepfile
 from policies.kinds import POLICY_KINDS
 from sim.dataset import collect
 from sim.kinds import TASK_KINDS

@@ -20,7 +20,7 @@ from analysis.kstar import k_star_for_budget, k_star_per_budget, smooth_peak
 from analysis.theory import k_star
 from core.workspace import check_conditions
 from orchestrator.cli import main as cli_main
-from orchestrator.plan import load_records, main, make_plan
+from orchestrator.engine.plan import load_records, main, make_plan
 from workers.spec import TrialSpec
 from workers.surrogate import run_surrogate_cohort
 
@@ -224,7 +224,7 @@ def test_small_noise_is_interior_once_the_budget_is_large_enough():
     assert 24 < ks.k_best < 400 and ks.interior, ks.row()
 
 
-# The planner (orchestrator/plan.py) turns these estimates into a plan for a real budget.
+# The planner (orchestrator/engine/plan.py) turns these estimates into a plan for a real budget.
 
 
 def test_plan_from_stated_defaults():

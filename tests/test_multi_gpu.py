@@ -17,8 +17,8 @@ SCRIPT = textwrap.dedent(
     os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
     import ray
     ray.init(address="local", num_cpus=4, num_gpus=GPUS, include_dashboard=False, log_to_driver=False)
-    from orchestrator.cluster import describe
-    from orchestrator.dispatch import run_cohorts
+    from orchestrator.engine.cluster import describe
+    from orchestrator.engine.dispatch import run_cohorts
     from workers.spec import TrialSpec
     cluster = describe(ray, PER_GPU)
     specs = [

@@ -20,13 +20,13 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.dispatch import TrialFailure, run_cohorts
-from orchestrator.driver import orderly_stop
-from orchestrator.faults import StoreFault
-from orchestrator.ledger import TAG_BEAT, TAG_HOST, TAG_PID
-from orchestrator.sweep import SweepOptions, run_sweep
-from orchestrator.sweepfile import load_sweep
-from orchestrator.tracking import TAG_ROLE, create_trial_run, open_store
+from orchestrator.engine.dispatch import TrialFailure, run_cohorts
+from orchestrator.engine.driver import orderly_stop
+from orchestrator.engine.faults import StoreFault
+from orchestrator.engine.ledger import TAG_BEAT, TAG_HOST, TAG_PID
+from orchestrator.engine.sweep import SweepOptions, run_sweep
+from orchestrator.engine.sweepfile import load_sweep
+from orchestrator.engine.tracking import TAG_ROLE, create_trial_run, open_store
 from workers.spec import TrialResult, TrialSpec
 
 TRIALS = "tags.`anchorsweep.role` = 'trial'"
@@ -120,7 +120,7 @@ def test_a_stop_submits_no_cohort_and_yields_finished_results_only_within_the_gr
     """A stop while the first result of a cohort is logged: the cohort's other result is
     yielded while the grace lasts, never once it is over, and no further cohort is pulled."""
     if not grace:
-        monkeypatch.setattr("orchestrator.dispatch.LOG_GRACE_S", 0.0)
+        monkeypatch.setattr("orchestrator.engine.dispatch.LOG_GRACE_S", 0.0)
     specs = [
         TrialSpec(kind="surrogate", task="surrogate", method="anchor", N=40, K=k) for k in range(6)
     ]
@@ -436,7 +436,7 @@ def _disk_full_after(monkeypatch, n: int) -> None:
 
     from mlflow.exceptions import MlflowException
 
-    from orchestrator import sweep as sweep_module
+    from orchestrator.engine import sweep as sweep_module
 
     real, calls = sweep_module.finish_trial_run, []
 

@@ -21,11 +21,12 @@ import numpy as np
 import pytest
 from rich.console import Console
 
-from orchestrator import cli, progress
+from orchestrator import cli
 from orchestrator.cli import main
-from orchestrator.cluster import Cluster
-from orchestrator.cohorts import plan_cohorts
-from orchestrator.driver import (
+from orchestrator.engine import progress
+from orchestrator.engine.cluster import Cluster
+from orchestrator.engine.cohorts import plan_cohorts
+from orchestrator.engine.driver import (
     TAG_ENDED,
     WAIT_S,
     checkpoint,
@@ -33,8 +34,8 @@ from orchestrator.driver import (
     pause,
     with_installed_driver,
 )
-from orchestrator.faults import store_fault, store_faults
-from orchestrator.ledger import (
+from orchestrator.engine.faults import store_fault, store_faults
+from orchestrator.engine.ledger import (
     TAG_BEAT,
     TAG_HOST,
     TAG_PID,
@@ -45,11 +46,11 @@ from orchestrator.ledger import (
     invocation,
     read_ledger,
 )
-from orchestrator.preflight import preflight
-from orchestrator.report import record, write_report
-from orchestrator.sweep import sweep_view
-from orchestrator.sweepfile import load_sweep
-from orchestrator.tracking import (
+from orchestrator.engine.preflight import preflight
+from orchestrator.engine.report import record, write_report
+from orchestrator.engine.sweep import sweep_view
+from orchestrator.engine.sweepfile import load_sweep
+from orchestrator.engine.tracking import (
     COMPUTE_S,
     DEFAULT_URI,
     TAG_ERROR,

@@ -156,7 +156,7 @@ def test_the_source_robot_reports_its_tcp_offset():
 
 
 def test_a_base_task_that_raises_comes_back_with_its_error(ray_cluster):
-    from orchestrator.dispatch import run_bases
+    from orchestrator.engine.dispatch import run_bases
 
     spec = TrialSpec(
         kind="surrogate", task="surrogate", method="anchor", N=8, K=2, pretrain=TINY["pretrain"]
@@ -171,8 +171,8 @@ def test_a_sweep_logs_its_one_base_and_a_rerun_reuses_it(tmp_path, sqlite_uri, r
     invocation with a new trial of the same base neither logs nor trains it again."""
     from mlflow import MlflowClient
 
-    from orchestrator.sweep import SweepOptions, run_sweep
-    from orchestrator.sweepfile import load_sweep
+    from orchestrator.engine.sweep import SweepOptions, run_sweep
+    from orchestrator.engine.sweepfile import load_sweep
 
     name = f"pre_{secrets.token_hex(4)}"
     text = (

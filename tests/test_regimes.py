@@ -14,9 +14,9 @@ from analysis.mechanisms import MECHANISM_FIELDS, mechanisms_in
 from analysis.plots import plot_regime_map
 from analysis.regimes import PLAIN, REGIME_FIELDS, regime_cells, regime_label
 from orchestrator.cli import main as cli_main
-from orchestrator.plan import make_plan
-from orchestrator.report import record, write_report
-from orchestrator.sweepfile import REGIME_DEFAULTS, load_sweep
+from orchestrator.engine.plan import make_plan
+from orchestrator.engine.report import record, write_report
+from orchestrator.engine.sweepfile import REGIME_DEFAULTS, load_sweep
 from workers.spec import TrialSpec
 
 

@@ -26,7 +26,7 @@ from optuna.trial import FixedTrial, TrialState
 
 from analysis.kstar import k_star_for_budget
 from orchestrator.cli import main
-from orchestrator.report import record
+from orchestrator.engine.report import record
 from orchestrator.search import (
     ATTR_DRIVER,
     ATTR_RETRY_OF,
@@ -71,8 +71,9 @@ def _known_truth() -> tuple[dict[int, float], list[dict]]:
 
 
 POSITIVE_SETS = ["layout=spread", "eval.episodes_per_region=8"]
-"""The positive control (orchestrator.bases: knn_positive_cpu) at N = 8 with few episodes: the
-search holds the layout fixed, so its trials are the grid's own at the K they share."""
+"""The positive control (orchestrator.engine.bases: knn_positive_cpu) at N = 8 with few
+episodes: the search holds the layout fixed, so its trials are the grid's own at the K they
+share."""
 
 
 def test_search_on_the_positive_control_lands_in_the_grids_k_star_interval(

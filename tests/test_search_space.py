@@ -12,8 +12,8 @@ import pytest
 from optuna.trial import FixedTrial, TrialState
 
 from orchestrator.cli import main
-from orchestrator.driver import driver_alive, driver_id
-from orchestrator.errors import BadInput
+from orchestrator.engine.driver import driver_alive, driver_id
+from orchestrator.engine.errors import BadInput
 from orchestrator.search import (
     ATTR_DRIVER,
     ATTR_RETRY_OF,
@@ -25,7 +25,7 @@ from orchestrator.search import (
     open_study,
     recover,
 )
-from orchestrator.search_space import Objective, SearchPlan, SearchSpace, differences
+from orchestrator.search.space import Objective, SearchPlan, SearchSpace, differences
 from workers.spec import TrialSpec
 
 FRACTIONS = (0.0, 0.13, 0.5, 0.87, 1.0)

@@ -32,15 +32,15 @@ from analysis.agreement import (
     estimate,
     verdict,
 )
-from orchestrator import progress
-from orchestrator import study as study_module
 from orchestrator.cli import main
-from orchestrator.driver import TAG_ENDED
-from orchestrator.report import record, write_report
-from orchestrator.study import TAG_EXPERIMENT, TAG_RUN, run_study
-from orchestrator.study_report import paper_table, write_index
-from orchestrator.studyfile import load_study
-from orchestrator.sweep import SweepOptions, SweepSummary, run_sweep
+from orchestrator.engine import progress
+from orchestrator.engine.driver import TAG_ENDED
+from orchestrator.engine.report import record, write_report
+from orchestrator.engine.sweep import SweepOptions, SweepSummary, run_sweep
+from orchestrator.study import run as run_module
+from orchestrator.study.file import load_study
+from orchestrator.study.report import paper_table, write_index
+from orchestrator.study.run import TAG_EXPERIMENT, TAG_RUN, run_study
 from workers.surrogate import run_surrogate_trial
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -406,7 +406,7 @@ def test_a_study_interrupted_between_sweeps_resumes_where_it_stopped(
         started.append(sweep.name)
         return run_sweep(sweep, *args, **kwargs)
 
-    monkeypatch.setattr(study_module, "run_sweep", interrupted_after_one)
+    monkeypatch.setattr(run_module, "run_sweep", interrupted_after_one)
     with pytest.raises(KeyboardInterrupt):
         run_study(study, opts)
     monkeypatch.undo()

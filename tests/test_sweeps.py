@@ -14,10 +14,11 @@ from typing import get_args
 import pytest
 from pydantic import BaseModel, ValidationError
 
-from orchestrator import cli, sweepfile
-from orchestrator.bases import BASE_NAMES, get_base
-from orchestrator.errors import BadInput
-from orchestrator.sweepfile import expand, load_sweep
+from orchestrator import cli
+from orchestrator.engine import sweepfile
+from orchestrator.engine.bases import BASE_NAMES, get_base
+from orchestrator.engine.errors import BadInput
+from orchestrator.engine.sweepfile import expand, load_sweep
 from workers.spec import TrialSpec
 
 SWEEPS = sorted((Path(__file__).resolve().parents[1] / "sweeps").glob("*.yaml"))

@@ -1,11 +1,11 @@
 """The trials of lost drivers: recover fails the RUNNING trials of drivers that are gone
-(orchestrator.driver says which) and re-enqueues their parameters exactly once."""
+(orchestrator.engine.driver says which) and re-enqueues their parameters exactly once."""
 
 from __future__ import annotations
 
 from datetime import datetime
 
-from orchestrator.driver import driver_alive
+from orchestrator.engine.driver import driver_alive
 from orchestrator.search.storage import (
     ATTR_DRIVER,
     ATTR_RETRY_OF,

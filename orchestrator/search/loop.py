@@ -16,11 +16,12 @@ from typing import Any
 
 import numpy as np
 
-from orchestrator.cluster import ray_cluster
-from orchestrator.cohorts import plan_cohorts
-from orchestrator.dispatch import TrialFailure, run_cohorts
-from orchestrator.driver import POLL_S, Heartbeat, checkpoint, driver_id, pause
-from orchestrator.progress import SweepProgress
+from orchestrator.engine.cluster import ray_cluster
+from orchestrator.engine.cohorts import plan_cohorts
+from orchestrator.engine.dispatch import TrialFailure, run_cohorts
+from orchestrator.engine.driver import POLL_S, Heartbeat, checkpoint, driver_id, pause
+from orchestrator.engine.progress import SweepProgress
+from orchestrator.engine.tracking import open_store
 from orchestrator.search.drivers import recover, tell_failed
 from orchestrator.search.options import SearchOptions
 from orchestrator.search.report import BudgetRow, write_search_report
@@ -32,6 +33,7 @@ from orchestrator.search.runs import (
     search_view,
     start_parent,
 )
+from orchestrator.search.space import Split
 from orchestrator.search.storage import (
     ATTR_DRIVER,
     ATTR_ERROR,
@@ -44,8 +46,6 @@ from orchestrator.search.storage import (
     redact,
     requeue,
 )
-from orchestrator.search_space import Split
-from orchestrator.tracking import open_store
 from workers.cohort import cohort_capacity
 
 HELD = ("COMPLETE", "RUNNING")

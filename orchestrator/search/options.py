@@ -14,9 +14,10 @@ from pydantic import ValidationError
 
 from core.layouts import LAYOUTS
 from core.methods import method as method_record
-from orchestrator.bases import BASE_NAMES, get_base
-from orchestrator.errors import BadInput
-from orchestrator.search_space import (
+from orchestrator.engine.bases import BASE_NAMES, get_base
+from orchestrator.engine.errors import BadInput
+from orchestrator.engine.sweepfile import SPEC_KEYS, validation_problem
+from orchestrator.search.space import (
     OBJECTIVES,
     RADIUS_RANGE,
     SEARCHED,
@@ -25,7 +26,6 @@ from orchestrator.search_space import (
     SearchSpace,
     merge,
 )
-from orchestrator.sweepfile import SPEC_KEYS, validation_problem
 from workers.spec import TASK_NAMES
 
 

@@ -17,8 +17,8 @@ import numpy as np
 from analysis.kstar import k_star_for_budget, smooth_peak
 from analysis.theory import k_star
 from orchestrator.search.options import SearchOptions
+from orchestrator.search.space import SEARCHED, SearchPlan
 from orchestrator.search.storage import ATTR_FAMILY, ATTR_N, METRIC_KEYS, count_trials
-from orchestrator.search_space import SEARCHED, SearchPlan
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,7 @@ from __future__ import annotations
 import json
 import time
 
-from orchestrator.driver import (
+from orchestrator.engine.driver import (
     driver_alive,
     end_lost_run,
     log_metrics,
@@ -16,9 +16,7 @@ from orchestrator.driver import (
     log_specs,
     stamp,
 )
-from orchestrator.search.options import SearchOptions
-from orchestrator.search.storage import ATTR_DRIVER, ATTR_ERROR, ATTR_FP, METRIC_KEYS, redact
-from orchestrator.tracking import (
+from orchestrator.engine.tracking import (
     TAG_ERROR,
     TAG_NOTE,
     TAG_ROLE,
@@ -26,6 +24,8 @@ from orchestrator.tracking import (
     describe_split,
     git_commit,
 )
+from orchestrator.search.options import SearchOptions
+from orchestrator.search.storage import ATTR_DRIVER, ATTR_ERROR, ATTR_FP, METRIC_KEYS, redact
 
 TAG_STUDY, TAG_NUMBER = "optuna.study", "optuna.trial_number"
 ROLE_PARENT, ROLE_TRIAL = "search", "search_trial"

@@ -11,10 +11,10 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from orchestrator.driver import HEARTBEAT_S, STALE_S, open_once_created
-from orchestrator.errors import BadInput
+from orchestrator.engine.driver import HEARTBEAT_S, STALE_S, open_once_created
+from orchestrator.engine.errors import BadInput
 from orchestrator.search.options import SearchOptions
-from orchestrator.search_space import differences
+from orchestrator.search.space import differences
 
 SAMPLERS = ("tpe", "gp", "cmaes")
 

@@ -1,13 +1,14 @@
 """One invocation of a study: its sweeps in order, each through the sweep engine in its own
-experiment, then the index beside the paper's numbers (orchestrator.study_report), logged as
+experiment, then the index beside the paper's numbers (orchestrator.study.report), logged as
 the artifacts of one parent run in the study's own experiment.
 
 Trials shared by two sweeps run once: every sweep's ledger reads the trial runs of all the
 study's experiments (tracking.Store.shared_ids), so a trial that an earlier sweep finished is
 reused, not run again, and one that another driver of the study holds is waited for, under the
-same claim-then-check rule as within one sweep (orchestrator.ledger). Each sweep keeps its own
-experiment, report and resume, and links on its parent run the runs it reused. Rerunning the
-command resumes: finished sweeps run nothing, and a sweep cut short carries on where it stopped.
+same claim-then-check rule as within one sweep (orchestrator.engine.ledger). Each sweep keeps
+its own experiment, report and resume, and links on its parent run the runs it reused. Rerunning
+the command resumes: finished sweeps run nothing, and a sweep cut short carries on where it
+stopped.
 """
 
 from __future__ import annotations
@@ -15,16 +16,16 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, replace
 
-from orchestrator.cluster import ray_cluster
-from orchestrator.dispatch import TrialFailure
-from orchestrator.driver import stamp
-from orchestrator.faults import kept, store_faults
-from orchestrator.ledger import end_lost_parents, invocation
-from orchestrator.progress import StudyProgress
-from orchestrator.study_report import StudyIndex, write_index
-from orchestrator.studyfile import Study
-from orchestrator.sweep import SweepOptions, SweepSummary, run_sweep
-from orchestrator.tracking import Store, open_store, trial_runs
+from orchestrator.engine.cluster import ray_cluster
+from orchestrator.engine.dispatch import TrialFailure
+from orchestrator.engine.driver import stamp
+from orchestrator.engine.faults import kept, store_faults
+from orchestrator.engine.ledger import end_lost_parents, invocation
+from orchestrator.engine.progress import StudyProgress
+from orchestrator.engine.sweep import SweepOptions, SweepSummary, run_sweep
+from orchestrator.engine.tracking import Store, open_store, trial_runs
+from orchestrator.study.file import Study
+from orchestrator.study.report import StudyIndex, write_index
 
 ROLE = "study"
 TAG_EXPERIMENT, TAG_RUN = "study.{}.experiment_id", "study.{}.run_id"
@@ -56,7 +57,7 @@ def _finished(ledger: Store) -> set[str]:
 
 def run_study(study: Study, opts: SweepOptions) -> StudySummary:
     """Runs every sweep of the study (each resuming), then writes and logs the index. A fault
-    of the store ends it as a StoreFault (orchestrator.faults), a sweep's as that sweep's."""
+    of the store ends it as a StoreFault (orchestrator.engine.faults), a sweep's as that sweep's."""
     start, ledger, names = time.time(), None, study.sweep_names
     with store_faults(lambda: kept(ledger, set(study.trials()))):
         store = open_store(opts.tracking_uri, study.experiment)

@@ -7,7 +7,7 @@ driver was killed) and is failed, deleted and rerun. Claims are made just before
 then checked: a driver that sees anyone else's live claim or a finished run for the same trial
 drops its own. Two drivers racing for one trial may both drop it (neither proceeds twice) and
 it is claimed again on a later round, after a random pause. Process liveness and the
-heartbeat's timing: orchestrator.driver.
+heartbeat's timing: orchestrator.engine.driver.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 
-from orchestrator.driver import (
+from orchestrator.engine.driver import (
     STALE_S,
     Heartbeat,
     checkpoint,
@@ -27,7 +27,7 @@ from orchestrator.driver import (
     process_alive,
     release_unwound,
 )
-from orchestrator.tracking import (
+from orchestrator.engine.tracking import (
     TAG_ROLE,
     Store,
     TrialRun,

@@ -12,8 +12,8 @@ import time
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 
-from orchestrator.cluster import Cluster
-from orchestrator.driver import LOG_GRACE_S, checkpoint, stopping, wait_one
+from orchestrator.engine.cluster import Cluster
+from orchestrator.engine.driver import LOG_GRACE_S, checkpoint, stopping, wait_one
 from workers.cohort import run_base, run_cohort
 from workers.spec import TrialResult, TrialSpec
 

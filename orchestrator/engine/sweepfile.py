@@ -2,7 +2,7 @@
 
     name: anchor_count            # optional: MLflow experiment and reports/<name>/ (default: stem)
     description: free text        # optional
-    base: franka_stack            # required: a base of orchestrator/bases.py
+    base: franka_stack            # required: a base of orchestrator/engine/bases.py
     set: {method: anchor}         # optional: fixed overrides (nested mappings or dotted keys)
     axes:                         # optional: every key is its own group
       N: [50, 100, 150]
@@ -38,8 +38,8 @@ import yaml
 from pydantic import BaseModel, ValidationError
 
 from analysis.regimes import REGIME_FIELDS
-from orchestrator.bases import BASE_NAMES, get_base
-from orchestrator.errors import BadInput
+from orchestrator.engine.bases import BASE_NAMES, get_base
+from orchestrator.engine.errors import BadInput
 from workers.spec import TrialSpec, flatten
 
 TOP_KEYS = ("name", "description", "base", "set", "axes", "zip", "grids", "seeds")
@@ -430,7 +430,7 @@ def _resolve(data: dict[str, Any], r: _Reader) -> tuple[str, dict[str, Any], dic
         raise r.fail(
             "base",
             f"unknown base {base!r}" if base else "missing",
-            f"use one of {', '.join(BASE_NAMES)} (orchestrator/bases.py)",
+            f"use one of {', '.join(BASE_NAMES)} (orchestrator/engine/bases.py)",
         )
     return base, flatten(get_base(base)), r.flat_mapping("set", data.get("set") or {})
 

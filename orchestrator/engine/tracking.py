@@ -26,9 +26,14 @@ from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
-from orchestrator.artifacts import write_trial_artifacts
-from orchestrator.driver import log_metrics, log_params, open_once_created, with_installed_driver
-from orchestrator.errors import BadInput
+from orchestrator.engine.artifacts import write_trial_artifacts
+from orchestrator.engine.driver import (
+    log_metrics,
+    log_params,
+    open_once_created,
+    with_installed_driver,
+)
+from orchestrator.engine.errors import BadInput
 from workers.spec import TrialResult, TrialSpec, base_key, base_params
 
 # MLflow prints a "View run" line to stdout whenever a run ends, which would shred the bar.
@@ -65,7 +70,7 @@ class Store:
     uri: str
     experiment_id: str
     shared_ids: tuple[str, ...] = ()
-    """The experiments of the other sweeps of a study (orchestrator.study): their trial runs
+    """The experiments of the other sweeps of a study (orchestrator.study.run): their trial runs
     count here as well, so that a trial finished, or held, in one is so in every one."""
 
     @property
@@ -278,7 +283,7 @@ def viewed_experiment(uri: str, name: str | None):
 @lru_cache(maxsize=1)
 def git_commit() -> str:
     """HEAD of the repository this package lives in, '+dirty' when it has local changes."""
-    repo = Path(__file__).resolve().parents[1]
+    repo = Path(__file__).resolve().parents[2]
     env = {**os.environ, "GIT_OPTIONAL_LOCKS": "0"}  # read-only: never touch the index
 
     def git(*args: str) -> str:

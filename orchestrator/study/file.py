@@ -10,7 +10,7 @@
 
 The experiments are EXPERIMENTS; a study runs any of them, each at most once. A trial that two
 sweeps list (one trial id) runs once, in the first sweep that lists it; the others reuse its
-run (orchestrator.study). Every problem is a BadInput naming the file, the key and the fix,
+run (orchestrator.study.run). Every problem is a BadInput naming the file, the key and the fix,
 raised before anything is written; a problem in a sweep file names that file.
 """
 
@@ -24,8 +24,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from orchestrator.errors import BadInput
-from orchestrator.sweepfile import (
+from orchestrator.engine.errors import BadInput
+from orchestrator.engine.sweepfile import (
     NAME,
     Sweep,
     Trial,

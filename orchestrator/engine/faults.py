@@ -13,7 +13,7 @@ import traceback
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
-from orchestrator.tracking import Store, trial_runs
+from orchestrator.engine.tracking import Store, trial_runs
 
 _ERRNOS = {
     errno.ENOSPC: "the disk is full",

@@ -92,7 +92,7 @@ def _index(bases: tuple[Base, ...]) -> dict[str, Base]:
     index: dict[str, Base] = {}
     for b in bases:
         if b.name in index:
-            raise ValueError(f"base: {b.name!r} is defined twice in orchestrator/bases.py")
+            raise ValueError(f"base: {b.name!r} is defined twice in orchestrator/engine/bases.py")
         index[b.name] = b
     return index
 

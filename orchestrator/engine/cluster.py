@@ -8,7 +8,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 
-from orchestrator.driver import keep_stop_handlers
+from orchestrator.engine.driver import keep_stop_handlers
 
 COHORTS_PER_GPU = 2
 """Cohort tasks sharing each GPU in a sweep unless --cohorts-per-gpu says otherwise. Two, so that

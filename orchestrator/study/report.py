@@ -34,10 +34,10 @@ from analysis.kstar import slope_interval
 from analysis.plots import plot_beside_paper
 from analysis.regimes import MIN_GAP, regime_cells
 from core.stats import newcombe_interval
-from orchestrator.report import LABELS, NO_VALUE, Record, group_by, md_table
-from orchestrator.studyfile import Study
-from orchestrator.sweep import SweepSummary
-from orchestrator.sweepfile import REGIME_DEFAULTS
+from orchestrator.engine.report import LABELS, NO_VALUE, Record, group_by, md_table
+from orchestrator.engine.sweep import SweepSummary
+from orchestrator.engine.sweepfile import REGIME_DEFAULTS
+from orchestrator.study.file import Study
 
 SLOPE_TOLERANCE = 0.1
 """How far the log-log slope of K* may sit from d/(d+2) and still agree with the theory."""

@@ -1,7 +1,7 @@
 """One invocation of a sweep: skip finished trials (in a study, those finished in its other
 sweeps' experiments too), train the pretrained bases they need, claim, run on Ray, log as
-results arrive, report. Rerunning the same command resumes; see orchestrator.ledger for
-exactly-once and orchestrator.study for the sweeps of a study."""
+results arrive, report. Rerunning the same command resumes; see orchestrator.engine.ledger for
+exactly-once and orchestrator.study.run for the sweeps of a study."""
 
 from __future__ import annotations
 
@@ -11,12 +11,12 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from orchestrator.cluster import COHORTS_PER_GPU, Cluster, ray_cluster
-from orchestrator.cohorts import plan_cohorts
-from orchestrator.dispatch import Outcome, TrialFailure, run_bases, run_cohorts
-from orchestrator.driver import POLL_S, checkpoint, log_specs, pause, stamp
-from orchestrator.faults import kept, store_faults
-from orchestrator.ledger import (
+from orchestrator.engine.cluster import COHORTS_PER_GPU, Cluster, ray_cluster
+from orchestrator.engine.cohorts import plan_cohorts
+from orchestrator.engine.dispatch import Outcome, TrialFailure, run_bases, run_cohorts
+from orchestrator.engine.driver import POLL_S, checkpoint, log_specs, pause, stamp
+from orchestrator.engine.faults import kept, store_faults
+from orchestrator.engine.ledger import (
     SWEEP_ROLE,
     Invocation,
     claim,
@@ -25,10 +25,10 @@ from orchestrator.ledger import (
     invocation,
     read_ledger,
 )
-from orchestrator.progress import StudyProgress, SweepProgress
-from orchestrator.report import METRICS, Report, record, write_report
-from orchestrator.sweepfile import Sweep
-from orchestrator.tracking import (
+from orchestrator.engine.progress import StudyProgress, SweepProgress
+from orchestrator.engine.report import METRICS, Report, record, write_report
+from orchestrator.engine.sweepfile import Sweep
+from orchestrator.engine.tracking import (
     COMPUTE_S,
     DEFAULT_URI,
     Store,
@@ -209,7 +209,8 @@ clear the filter to see them); the report is under their artifacts, `report/summ
 def run_sweep(sweep: Sweep, opts: SweepOptions, study: StudyProgress | None = None) -> SweepSummary:
     """Runs every trial of the sweep not yet finished in the store (or in a shared experiment),
     then writes the report; `study` is the view of the study this sweep is part of. A fault of
-    the store (orchestrator.faults) ends it as a StoreFault, which says what the store kept."""
+    the store (orchestrator.engine.faults) ends it as a StoreFault, which says what the store
+    kept."""
     start = time.time()
     store, outcomes = None, {}
 

@@ -25,7 +25,7 @@ from analysis.regimes import MIN_GAP, REGIME_FIELDS, RegimeCell, regime_cells, r
 from core.methods import MINING_RULES, NO_MINING, method
 from core.regions import REGION_KEYS
 from core.stats import Z_95
-from orchestrator.sweepfile import REGIME_DEFAULTS, Sweep
+from orchestrator.engine.sweepfile import REGIME_DEFAULTS, Sweep
 from workers.spec import TrialSpec
 
 NO_VALUE = "-"

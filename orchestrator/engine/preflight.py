@@ -14,8 +14,8 @@ import shutil
 from collections.abc import Iterable
 from pathlib import Path
 
-from orchestrator.errors import BadInput
-from orchestrator.tracking import artifact_root, sqlite_path
+from orchestrator.engine.errors import BadInput
+from orchestrator.engine.tracking import artifact_root, sqlite_path
 
 TRIAL_BYTES = 256 * 2**10
 """A rough upper bound of what one trial adds on disk: its artifacts (spec.json, arrays.npz, two

@@ -41,7 +41,7 @@ from analysis.locality import LocalityFit, fit_locality, pilot_trials, predicted
 from analysis.regimes import regime_label
 from analysis.theory import best_integer_k, k_star, uniform_allocation
 from core.workspace import to_world
-from orchestrator.sweepfile import REGIME_DEFAULTS, load_sweep
+from orchestrator.engine.sweepfile import REGIME_DEFAULTS, load_sweep
 from workers.allocate import anchor_points
 
 DEFAULT_SPLIT = (0.7, 0.2, 0.1)
