@@ -8,11 +8,9 @@ evaluation episodes (Newcombe's interval for a difference) where the records giv
 count. The seed interval carries the training seed's variation, the episode interval the
 evaluation draw's; taking the hull lets neither be ignored.
 
-The rule: a claim is a region of a quantity's values, either a sign (the paper's difference
-between two of its numbers, or its statement that one thing beats another) or a band around a
-predicted value. The sim **agrees** when its whole interval lies inside the region, **disagrees**
-when its whole interval lies outside it, and is **inconclusive** when the interval straddles an
-edge of the region or there is no interval.
+The rule is RULE, in the words the study's index prints: a claim is a region of a quantity's
+values (a sign or a band around a predicted value), and a Check is one claim of the paper against
+the sim's estimate, with its verdict.
 """
 
 from __future__ import annotations
@@ -30,6 +28,21 @@ AGREES, DISAGREES, INCONCLUSIVE = "agrees", "disagrees", "inconclusive"
 VERDICTS = (AGREES, DISAGREES, INCONCLUSIVE)
 Interval = tuple[float, float]
 NO_INTERVAL = (float("nan"), float("nan"))
+RULE = (
+    "Each claim is a region of a quantity's values: a sign (the direction of the paper's "
+    "difference between two of its numbers, or of a statement in its text) or a band around a "
+    "predicted value. The sim **agrees** when its whole 95 % interval lies inside the region, "
+    "**disagrees** when its whole interval lies outside it, and is **inconclusive** when the "
+    "interval straddles an edge of the region (or there is none). A sim interval is the hull of "
+    "a percentile interval from resampling seeds (with two or more seeds; a seed's trials move "
+    "together and pair across the two sides of a difference) and the Wilson interval of the "
+    "pooled evaluation episodes (Newcombe's, for a difference). An experiment's headline claim "
+    "holds at every budget, layout or dimension it names: its verdict agrees when every one of "
+    "its checks agrees, disagrees when any disagrees, and is inconclusive otherwise. The paper "
+    "measured a real robot with a pretrained VLA policy: its absolute numbers stand beside the "
+    "sim's for reading, while the verdicts judge directions, orderings and predicted values."
+)
+"""The verdict rule (verdict, conjunction), as the study's index states it."""
 
 
 @dataclass(frozen=True)
@@ -63,7 +76,7 @@ class Claim:
 
 
 def verdict(estimate: Estimate, claim: Claim) -> str:
-    """The module docstring's rule."""
+    """RULE's verdict on one claim."""
     lo, hi = estimate.interval
     if not (np.isfinite(lo) and np.isfinite(hi)):
         return INCONCLUSIVE
@@ -80,6 +93,25 @@ def conjunction(verdicts: Sequence[str]) -> str:
     if DISAGREES in verdicts:
         return DISAGREES
     return AGREES if verdicts and all(v == AGREES for v in verdicts) else INCONCLUSIVE
+
+
+@dataclass(frozen=True)
+class Check:
+    """One claim of the paper against the sim, with its verdict."""
+
+    experiment: str
+    claim: Claim
+    sim: Estimate
+    paper: str
+    """The paper's side, as the index shows it."""
+    headline: bool = False
+    """Part of the experiment's headline claim, whose verdict is the conjunction of its parts."""
+    rate: bool = True
+    """A success rate or a difference of rates (shown in % or pts); else a number as it is."""
+
+    @property
+    def verdict(self) -> str:
+        return verdict(self.sim, self.claim)
 
 
 def hull(value: float, *intervals: Interval | None) -> Estimate:

@@ -20,14 +20,15 @@ import numpy as np
 
 from analysis import paper
 from analysis.agreement import (
+    RULE,
     VERDICTS,
+    Check,
     Claim,
     Estimate,
     conjunction,
     difference,
     estimate,
     hull,
-    verdict,
 )
 from analysis.fit import theory_slope
 from analysis.kstar import slope_interval
@@ -42,20 +43,6 @@ from orchestrator.study.file import Study
 SLOPE_TOLERANCE = 0.1
 """How far the log-log slope of K* may sit from d/(d+2) and still agree with the theory."""
 REGIONS = ("S_1", "S_2", "S_3")
-RULE = (
-    "Each claim is a region of a quantity's values: a sign (the direction of the paper's "
-    "difference between two of its numbers, or of a statement in its text) or a band around a "
-    "predicted value. The sim **agrees** when its whole 95 % interval lies inside the region, "
-    "**disagrees** when its whole interval lies outside it, and is **inconclusive** when the "
-    "interval straddles an edge of the region (or there is none). A sim interval is the hull of "
-    "a percentile interval from resampling seeds (with two or more seeds; a seed's trials move "
-    "together and pair across the two sides of a difference) and the Wilson interval of the "
-    "pooled evaluation episodes (Newcombe's, for a difference). An experiment's headline claim "
-    "holds at every budget, layout or dimension it names: its verdict agrees when every one of "
-    "its checks agrees, disagrees when any disagrees, and is inconclusive otherwise. The paper "
-    "measured a real robot with a pretrained VLA policy: its absolute numbers stand beside the "
-    "sim's for reading, while the verdicts judge directions, orderings and predicted values."
-)
 LOW_POWER = (
     "**Low power.** This study runs few seeds, small budgets and few evaluation episodes (the "
     "description above says how), so its intervals are wide and every verdict is marked "
@@ -63,25 +50,6 @@ LOW_POWER = (
     "verdict here says little either way. The GPU-sized study (`make study STUDY=paper`) is the "
     "one to quote."
 )
-
-
-@dataclass(frozen=True)
-class Check:
-    """One claim of the paper against the sim."""
-
-    experiment: str
-    claim: Claim
-    sim: Estimate
-    paper: str
-    """The paper's side, as the index shows it."""
-    headline: bool = False
-    """Part of the experiment's headline claim, whose verdict is the conjunction of its parts."""
-    rate: bool = True
-    """A success rate or a difference of rates (shown in % or pts); else a number as it is."""
-
-    @property
-    def verdict(self) -> str:
-        return verdict(self.sim, self.claim)
 
 
 @dataclass(frozen=True)
