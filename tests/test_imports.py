@@ -3,6 +3,10 @@
 orchestrator -> workers -> {sim, policies} -> core, with analysis beside them on core: the
 orchestrator reads analysis for reports and plans, workers for closed-form theory only. core
 imports no other project package. Function-level imports count as much as module-level ones.
+
+Inside orchestrator, the room rule: its top holds only the front door (cli, __main__), over
+three rooms. engine imports no other room; study and search import engine, never each other;
+no room imports the front door, which imports them all.
 """
 
 from __future__ import annotations
@@ -184,3 +188,82 @@ def test_the_checks_catch_a_cycle_and_a_private_import(tmp_path):
     (tmp_path / "workers" / "b.py").write_text("def f():\n    from workers import a\n")
     assert import_cycles(tmp_path) == ["workers.a -> workers.b -> workers.a"]
     assert private_imports(tmp_path) == ["workers.a:1: _helper from workers.b"]
+
+
+ROOMS = {"engine": set(), "study": {"engine"}, "search": {"engine"}}
+"""orchestrator's rooms -> the other rooms each may import (a room may always import itself)."""
+FRONT_DOOR = ("__init__", "__main__", "cli")
+"""The modules at orchestrator's top: they may import every room, and no room imports them."""
+
+
+def _room(module: str) -> str | None:
+    """The room of an orchestrator module ('front door' for its top), None outside it."""
+    parts = module.split(".")
+    if parts[0] != "orchestrator":
+        return None
+    return parts[1] if len(parts) > 1 and parts[1] in ROOMS else "front door"
+
+
+def imported_modules(root: Path, path: Path) -> list[tuple[int, str]]:
+    """(line, module or module.name) of every import in `path`, relative ones resolved
+    against the file's own package."""
+    package = _module_name(root, path).split(".")
+    if path.name != "__init__.py":
+        package = package[:-1]
+    out = []
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            out += [(node.lineno, a.name) for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = package[: len(package) - node.level + 1] if node.level else []
+            module = ".".join([*base, *([node.module] if node.module else [])])
+            out += [(node.lineno, f"{module}.{a.name}") for a in node.names]
+    return out
+
+
+def room_violations(root: Path = ROOT) -> list[str]:
+    """'file:line: room -> room' for every import across orchestrator's rooms that the room
+    rule forbids."""
+    bad = []
+    for path in sorted((root / "orchestrator").rglob("*.py")):
+        source = _room(_module_name(root, path))
+        if source == "front door":
+            continue
+        for line, target in imported_modules(root, path):
+            to = _room(target)
+            if to is not None and to != source and to not in ROOMS[source]:
+                bad.append(f"{path.relative_to(root)}:{line}: {source} -> {to}")
+    return bad
+
+
+def test_orchestrator_is_the_front_door_over_its_rooms():
+    top = ROOT / "orchestrator"
+    assert sorted(p.stem for p in top.glob("*.py")) == sorted(FRONT_DOOR)
+    packages = {p.parent.name for p in top.glob("*/__init__.py")}
+    assert packages == set(ROOMS)
+
+
+def test_orchestrator_imports_follow_the_room_rule():
+    bad = room_violations()
+    assert not bad, "forbidden imports (see ROOMS in tests/test_imports.py):\n" + "\n".join(bad)
+
+
+def test_room_rule_catches_forbidden_imports(tmp_path):
+    files = {
+        "cli.py": "from orchestrator.search import cli\nfrom orchestrator.study.run import f\n",
+        "engine/sweep.py": "import os\n\n\ndef f():\n    from orchestrator.study.run import g\n",
+        "engine/plan.py": "from ..search import space\nfrom . import sweep\n",
+        "engine/tracking.py": "from orchestrator.cli import main\n",
+        "study/report.py": "import orchestrator.search.space\nfrom orchestrator.engine import a\n",
+        "search/loop.py": "from orchestrator import study\nfrom orchestrator.search import x\n",
+    }
+    for name, text in files.items():
+        (tmp_path / "orchestrator" / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / "orchestrator" / name).write_text(text)
+    assert room_violations(tmp_path) == [
+        "orchestrator/engine/plan.py:1: engine -> search",
+        "orchestrator/engine/sweep.py:5: engine -> study",
+        "orchestrator/engine/tracking.py:1: engine -> front door",
+        "orchestrator/search/loop.py:1: search -> study",
+        "orchestrator/study/report.py:1: study -> search",
+    ]
