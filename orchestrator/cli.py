@@ -31,12 +31,12 @@ from orchestrator.engine.tracking import (
     artifact_root,
     check_uri,
     is_server,
+    redact,
     resolve_uri,
     view_url,
     viewed_experiment,
 )
 from orchestrator.search import add_search_commands
-from orchestrator.search.storage import redact
 from orchestrator.study.file import load_study
 from orchestrator.study.run import run_study
 

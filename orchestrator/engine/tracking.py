@@ -128,6 +128,16 @@ class TrialRun:
     experiment_id: str
 
 
+def redact(url: str) -> str:
+    """The URL with any password masked (nothing printed or logged carries credentials)."""
+    from sqlalchemy.engine import make_url
+
+    try:
+        return make_url(url).render_as_string(hide_password=True)
+    except Exception:  # noqa: BLE001 - an unparseable URL is shown by its scheme only
+        return url.split(":", 1)[0] + "://..."
+
+
 def resolve_uri(flag: str | None) -> str:
     """--tracking-uri, else MLFLOW_TRACKING_URI, else the local SQLite default (a plain
     postgresql:// URL gets the installed driver). A flag given empty stays empty, for check_uri

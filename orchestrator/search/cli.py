@@ -12,11 +12,11 @@ from pathlib import Path
 from orchestrator.engine.driver import orderly_stop, with_installed_driver
 from orchestrator.engine.errors import BadInput
 from orchestrator.engine.preflight import preflight
-from orchestrator.engine.tracking import check_uri, resolve_uri
+from orchestrator.engine.tracking import check_uri, redact, resolve_uri
 from orchestrator.search.loop import SearchSummary, run_search
 from orchestrator.search.options import SearchOptions, base_name, build_plan, study_name
 from orchestrator.search.report import kstar_table, report_folder
-from orchestrator.search.storage import SAMPLERS, check_sampler, check_storage, redact
+from orchestrator.search.storage import SAMPLERS, check_sampler, check_storage
 
 DEFAULT_STORAGE = "sqlite:///optuna.db"
 DEFAULT_UI_PORT = 8080

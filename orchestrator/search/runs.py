@@ -23,9 +23,10 @@ from orchestrator.engine.tracking import (
     View,
     describe_split,
     git_commit,
+    redact,
 )
 from orchestrator.search.options import SearchOptions
-from orchestrator.search.storage import ATTR_DRIVER, ATTR_ERROR, ATTR_FP, METRIC_KEYS, redact
+from orchestrator.search.storage import ATTR_DRIVER, ATTR_ERROR, ATTR_FP, METRIC_KEYS
 
 TAG_STUDY, TAG_NUMBER = "optuna.study", "optuna.trial_number"
 ROLE_PARENT, ROLE_TRIAL = "search", "search_trial"

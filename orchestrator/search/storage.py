@@ -13,6 +13,7 @@ from pathlib import Path
 
 from orchestrator.engine.driver import HEARTBEAT_S, STALE_S, open_once_created
 from orchestrator.engine.errors import BadInput
+from orchestrator.engine.tracking import redact
 from orchestrator.search.options import SearchOptions
 from orchestrator.search.space import differences
 
@@ -30,16 +31,6 @@ ATTR_PER_SEED = "per_seed"
 METRIC_KEYS = ("S_1", "S_2", "S_3", "S_mean")
 
 _STORAGE_FIX = "use sqlite:///optuna.db or postgresql+psycopg2://USER@HOST:PORT/DB"
-
-
-def redact(url: str) -> str:
-    """The URL with any password masked (nothing printed or logged carries credentials)."""
-    from sqlalchemy.engine import make_url
-
-    try:
-        return make_url(url).render_as_string(hide_password=True)
-    except Exception:  # noqa: BLE001 - an unparseable URL is shown by its scheme only
-        return url.split(":", 1)[0] + "://..."
 
 
 def check_storage(url: str, flag: str = "--storage") -> None:
