@@ -12,10 +12,10 @@ from collections.abc import Mapping, Sequence
 
 MECHANISMS: dict[str, str] = {
     "task=stack_wall": (
-        "a scene that admits two strategies: `stack_wall` puts a post across the transit that every demonstration goes "
-        "round on a side drawn for it, as a team mixes two strategies: a learner that averages "
-        "an anchor's repeats takes the straight route between them into the post, density's "
-        "cost under multimodal demonstrations (C2 turned against anchors)"
+        "an obstacle a team goes round either way: `stack_wall` puts a post across the transit "
+        "that every demonstration passes on a side drawn for it, so a learner that averages an "
+        "anchor's repeats takes the straight route between them into the post, density's cost "
+        "under demonstrations of two strategies (C2 turned against anchors)"
     ),
     "policy.kind": (
         "the learner: `flow` pools every condition through one smooth fit; `knn` retrieves the "
