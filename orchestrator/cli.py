@@ -22,7 +22,7 @@ from orchestrator.engine import plan
 from orchestrator.engine.cluster import COHORTS_PER_GPU
 from orchestrator.engine.driver import orderly_stop
 from orchestrator.engine.errors import BadInput
-from orchestrator.engine.faults import StoreFault, write_log
+from orchestrator.engine.faults import StoreFault, add_debug_flag, write_log
 from orchestrator.engine.preflight import preflight
 from orchestrator.engine.sweep import SweepOptions, run_sweep
 from orchestrator.engine.sweepfile import load_sweep
@@ -80,9 +80,7 @@ def _run_flags(p: argparse.ArgumentParser, uri_help: str) -> None:
         default=COHORTS_PER_GPU,
         help=f"cohort tasks sharing each GPU (default: {COHORTS_PER_GPU})",
     )
-    p.add_argument(
-        "--debug", action="store_true", help="print the traceback of a store's fault on stderr"
-    )
+    add_debug_flag(p)
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -13,6 +13,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 import urllib.request
@@ -472,3 +473,47 @@ def test_optuna_ui_serves_the_storage_on_loopback_only(tmp_path):
     finally:
         proc.terminate()
         proc.wait(timeout=30)
+
+
+def test_a_full_disk_mid_search_ends_it_in_one_line_exit_3_keeping_what_finished(
+    ray_cluster, sqlite_uri, tmp_path, monkeypatch, capsys
+):
+    """The MLflow store fails (database or disk full) on the third trial it would finish:
+    exit 3 with one line saying how many trials the study keeps, none left RUNNING in the
+    study, and the same command finishes the rest once the disk has room."""
+    import sqlite3
+
+    from mlflow.exceptions import MlflowException
+
+    from orchestrator.search import loop
+
+    name, target = "surrogate-surrogate-N60", 6
+    storage = f"sqlite:///{tmp_path}/optuna.db"
+    argv = _slow_aca_argv(storage, sqlite_uri, tmp_path, target)
+    real, calls = loop.finish_trial_run, []
+
+    def finish(*args):
+        calls.append(args)
+        if len(calls) > 2:
+            try:
+                raise sqlite3.OperationalError("database or disk is full")
+            except sqlite3.OperationalError as e:
+                raise MlflowException(f"(sqlite3.OperationalError) {e}") from e
+        real(*args)
+
+    monkeypatch.setattr(loop, "finish_trial_run", finish)
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # the fault's log goes here
+    monkeypatch.chdir(tmp_path)
+    capsys.readouterr()
+    assert main(argv) == 3
+    line = capsys.readouterr().err.strip().splitlines()[-1]  # after the progress line
+    assert line.startswith("error: the store failed: the disk is full ((sqlite3.OperationalError)")
+    study = optuna.load_study(study_name=name, storage=storage)
+    complete = len(study.get_trials(states=COMPLETE))
+    assert f"; {complete} trials COMPLETE in the study and kept; rerun to resume" in line
+    assert complete >= 2 and "(traceback in " in line and list(tmp_path.glob("anchorsweep-fault-*"))
+    assert [t for t in study.get_trials() if t.state == TrialState.RUNNING] == []
+    monkeypatch.setattr(loop, "finish_trial_run", real)
+    assert main(argv) == 0
+    study = optuna.load_study(study_name=name, storage=storage)
+    assert len(study.get_trials(states=COMPLETE)) == target

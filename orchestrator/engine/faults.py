@@ -104,3 +104,10 @@ def write_log(e: BaseException) -> str:
     except OSError:
         return "no room for its traceback: rerun with --debug to see it"
     return f"traceback in {path}"
+
+
+def add_debug_flag(parser) -> None:
+    """`--debug` on an argparse parser of a command that faults end (orchestrator.cli.main)."""
+    parser.add_argument(
+        "--debug", action="store_true", help="print the traceback of a store's fault on stderr"
+    )

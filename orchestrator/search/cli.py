@@ -11,6 +11,7 @@ from pathlib import Path
 
 from orchestrator.engine.driver import orderly_stop, with_installed_driver
 from orchestrator.engine.errors import BadInput
+from orchestrator.engine.faults import add_debug_flag
 from orchestrator.engine.preflight import preflight
 from orchestrator.engine.tracking import check_uri, redact, resolve_uri
 from orchestrator.search.loop import SearchSummary, run_search
@@ -72,8 +73,9 @@ def print_summary(s: SearchSummary, opts: SearchOptions) -> None:
 
 
 def cmd_search(args: argparse.Namespace) -> int:
-    """Bad input and interrupts propagate to orchestrator.cli.main, which turns them into exit
-    codes 2 and 130 like every other command; running trials are requeued on either."""
+    """Bad input, a store's fault and interrupts propagate to orchestrator.cli.main, which turns
+    them into exit codes 2, 3 and 130 like every other command; running trials are requeued on
+    each."""
     opts = options_from_args(args)
     with orderly_stop():
         summary = run_search(opts)
@@ -156,6 +158,7 @@ def add_search_commands(subparsers) -> None:
     s.add_argument("--study", help="study name (default: <base>-<task>-N<N>)")
     s.add_argument("--num-cpus", type=int, help="CPUs of a local Ray cluster (default: all)")
     s.add_argument("--reports-dir", type=Path, default=Path("reports"), help="default: reports/")
+    add_debug_flag(s)
     s.set_defaults(func=cmd_search)
     u = subparsers.add_parser(
         "optuna-ui", help="serve optuna-dashboard for the study storage on 127.0.0.1"

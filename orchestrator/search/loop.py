@@ -20,6 +20,7 @@ from orchestrator.engine.cluster import ray_cluster
 from orchestrator.engine.cohorts import plan_cohorts
 from orchestrator.engine.dispatch import TrialFailure, run_cohorts
 from orchestrator.engine.driver import POLL_S, Heartbeat, checkpoint, driver_id, pause
+from orchestrator.engine.faults import store_faults
 from orchestrator.engine.progress import SweepProgress
 from orchestrator.engine.tracking import open_store
 from orchestrator.search.drivers import recover, tell_failed
@@ -265,13 +266,29 @@ class SearchSummary:
 
 
 def run_search(opts: SearchOptions) -> SearchSummary:
-    """Creates or resumes the study and runs it until it holds opts.trials finished trials."""
+    """Creates or resumes the study and runs it until it holds opts.trials finished trials. A
+    fault of either store, the study's or MLflow's (orchestrator.engine.faults), ends it as a
+    StoreFault that says how many trials the study keeps COMPLETE."""
     import optuna
 
-    start = time.time()
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     storage = open_storage(opts.storage)
     study = open_study(opts, storage)  # a refused study stops here, before MLflow and Ray
+    with store_faults(lambda: _kept(study)):
+        return _search(opts, storage, study)
+
+
+def _kept(study) -> str:
+    """What the study keeps after a fault: its COMPLETE trials, where it still reads."""
+    try:
+        return f"{count_trials(study, 'COMPLETE')} trials COMPLETE in the study and kept"
+    except Exception:  # noqa: BLE001 - the study's own storage may be what failed
+        return "every trial COMPLETE before it is kept"
+
+
+def _search(opts: SearchOptions, storage, study) -> SearchSummary:
+    """run_search, once the study is open."""
+    start = time.time()
     store = open_store(opts.tracking_uri, opts.study, search_view(opts).tags())
     me = driver_id()
     done = count_trials(study, "COMPLETE")
