@@ -124,3 +124,30 @@ def sqlite_uri(sqlite_template, tmp_path) -> str:
 def tracking_uri(request):
     """Each test twice: a fresh SQLite store, and the shared PostgreSQL-backed MLflow server."""
     return request.getfixturevalue("sqlite_uri" if request.param == "sqlite" else "postgres_mlflow")
+
+
+@pytest.fixture
+def fill_disk_after(monkeypatch):
+    """fill_disk_after(module, n): the store's disk fills once n trials are logged: from its
+    (n + 1)-th call on, `module.finish_trial_run` (the sweep's or the search's) fails as
+    SQLite's write does, wrapped by MLflow."""
+
+    def fill(module, n: int) -> None:
+        import sqlite3
+
+        from mlflow.exceptions import MlflowException
+
+        real, calls = module.finish_trial_run, []
+
+        def finish(*args):
+            calls.append(args)
+            if len(calls) > n:
+                try:
+                    raise sqlite3.OperationalError("database or disk is full")
+                except sqlite3.OperationalError as e:
+                    raise MlflowException(f"(sqlite3.OperationalError) {e}") from e
+            real(*args)
+
+        monkeypatch.setattr(module, "finish_trial_run", finish)
+
+    return fill

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import pytest
 
+from orchestrator.engine import sweep as sweep_module
 from orchestrator.engine.dispatch import TrialFailure, run_cohorts
 from orchestrator.engine.driver import orderly_stop
 from orchestrator.engine.faults import StoreFault
@@ -429,36 +430,13 @@ def test_a_bad_sweep_file_writes_nothing_and_exits_2(tmp_path, tracking_uri):
     assert _client(tracking_uri).get_experiment_by_name("bad_sweep_file") is None
 
 
-def _disk_full_after(monkeypatch, n: int) -> None:
-    """The store's disk fills once `n` trials are logged: the next result's write fails as
-    SQLite's does, wrapped by MLflow."""
-    import sqlite3
-
-    from mlflow.exceptions import MlflowException
-
-    from orchestrator.engine import sweep as sweep_module
-
-    real, calls = sweep_module.finish_trial_run, []
-
-    def finish(*args):
-        calls.append(args)
-        if len(calls) > n:
-            try:
-                raise sqlite3.OperationalError("database or disk is full")
-            except sqlite3.OperationalError as e:
-                raise MlflowException(f"(sqlite3.OperationalError) {e}") from e
-        real(*args)
-
-    monkeypatch.setattr(sweep_module, "finish_trial_run", finish)
-
-
 @pytest.mark.slow
 def test_a_full_disk_mid_sweep_ends_it_in_one_line_keeping_what_finished(
-    tmp_path, sqlite_uri, ray_cluster, monkeypatch
+    tmp_path, sqlite_uri, ray_cluster, monkeypatch, fill_disk_after
 ):
     sweep = _sweep(tmp_path, 4)
     opts = SweepOptions(sqlite_uri, cohort_size=1, reports_dir=tmp_path / "reports")
-    _disk_full_after(monkeypatch, 2)
+    fill_disk_after(sweep_module, 2)
     with pytest.raises(StoreFault) as e:
         run_sweep(load_sweep(sweep), opts)
     assert str(e.value).startswith("the disk is full ((sqlite3.OperationalError) database or")

@@ -476,32 +476,17 @@ def test_optuna_ui_serves_the_storage_on_loopback_only(tmp_path):
 
 
 def test_a_full_disk_mid_search_ends_it_in_one_line_exit_3_keeping_what_finished(
-    ray_cluster, sqlite_uri, tmp_path, monkeypatch, capsys
+    ray_cluster, sqlite_uri, tmp_path, monkeypatch, capsys, fill_disk_after
 ):
     """The MLflow store fails (database or disk full) on the third trial it would finish:
     exit 3 with one line saying how many trials the study keeps, none left RUNNING in the
     study, and the same command finishes the rest once the disk has room."""
-    import sqlite3
-
-    from mlflow.exceptions import MlflowException
-
     from orchestrator.search import loop
 
     name, target = "surrogate-surrogate-N60", 6
     storage = f"sqlite:///{tmp_path}/optuna.db"
     argv = _slow_aca_argv(storage, sqlite_uri, tmp_path, target)
-    real, calls = loop.finish_trial_run, []
-
-    def finish(*args):
-        calls.append(args)
-        if len(calls) > 2:
-            try:
-                raise sqlite3.OperationalError("database or disk is full")
-            except sqlite3.OperationalError as e:
-                raise MlflowException(f"(sqlite3.OperationalError) {e}") from e
-        real(*args)
-
-    monkeypatch.setattr(loop, "finish_trial_run", finish)
+    fill_disk_after(loop, 2)
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # the fault's log goes here
     monkeypatch.chdir(tmp_path)
     capsys.readouterr()
@@ -513,7 +498,8 @@ def test_a_full_disk_mid_search_ends_it_in_one_line_exit_3_keeping_what_finished
     assert f"; {complete} trials COMPLETE in the study and kept; rerun to resume" in line
     assert complete >= 2 and "(traceback in " in line and list(tmp_path.glob("anchorsweep-fault-*"))
     assert [t for t in study.get_trials() if t.state == TrialState.RUNNING] == []
-    monkeypatch.setattr(loop, "finish_trial_run", real)
+    monkeypatch.undo()  # room on the disk again
+    monkeypatch.chdir(tmp_path)
     assert main(argv) == 0
     study = optuna.load_study(study_name=name, storage=storage)
     assert len(study.get_trials(states=COMPLETE)) == target
