@@ -58,7 +58,7 @@ def run_task(task: str, args, device: str) -> list[dict]:
     t0 = time.perf_counter()
     collect_stage1(trials, device, None)
     t1 = time.perf_counter()
-    with matmul_precision(specs[0].train.matmul):
+    with matmul_precision(specs[0].train.matmul, device):
         train_stage1(trials, cfg, device)
     t2 = time.perf_counter()
     ens = Ensemble.stack([t.policy for t in trials])

@@ -10,7 +10,8 @@ The sequential column is the one-by-one baseline, `train` called per member: it 
 data), which the JSON records. On CUDA the run is Stage 1's default optimizer run (STAGE1: 4,000
 steps at batch 256; a trial sizes its steps by epochs), each step replayed as a CUDA graph in `--matmul` precision; at M = 64 (else the largest
 M) it adds a row in the other precision and, with --eager, one launched kernel by kernel, all
-in the same run. Every row also gives the matmul rate training reaches (about 3x the forward
+in the same run. On a CPU every M runs in fp32 and, where the CPU has bf16 dot-product
+instructions, in bf16 (train.matmul bf16; what `auto` picks there) beside it. Every row also gives the matmul rate training reaches (about 3x the forward
 pass's matmul FLOP per sample) beside the batched-GEMM roofline: the rate torch's bmm reaches on
 the ensemble's own weight shapes at the row's M and batch on the same machine.
 Writes bench/results/train_cpu.json or train_gpu.json (train_pixels_* with --image-size).
@@ -38,7 +39,7 @@ from policies import (
     train_ensemble,
     training,
 )
-from policies.model import MatmulPrecision
+from policies.model import MatmulPrecision, native_bf16, resolve
 
 COMPARE_M = 64
 """The ensemble size of the goal (64 members >= 20x one by one), where the variants are timed."""
@@ -105,8 +106,10 @@ def _roofline(cfg: PolicyConfig, members: int, batch: int, device: str, matmul: 
     (its FLOP-weighted rate, GFLOP/s), and the forward pass's matmul FLOP per sample."""
     weights = [p for p in Ensemble(cfg, members).parameters() if p.dim() == 3]
     flop = sum(2 * batch * w.shape[1] * w.shape[2] for w in weights) * members
-    xs = [torch.randn(members, batch, w.shape[2], device=device) for w in weights]
-    ws = [w.detach().to(device).transpose(1, 2).contiguous() for w in weights]
+    # A bf16 row's roofline is bmm in bf16, what its autocast issues.
+    dtype = torch.bfloat16 if resolve(matmul, device) == "bf16" else torch.float32
+    xs = [torch.randn(members, batch, w.shape[2], device=device, dtype=dtype) for w in weights]
+    ws = [w.detach().to(device, dtype).transpose(1, 2).contiguous() for w in weights]
     with matmul_precision(matmul):
         for x, w in zip(xs, ws, strict=True):  # warm-up
             torch.bmm(x, w)
@@ -140,7 +143,10 @@ def _parse() -> argparse.Namespace:
     parser.add_argument("--cameras", type=int, default=2, help="pixel policies: frames per step")
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument(
-        "--matmul", choices=get_args(MatmulPrecision), default="fp32", help="CUDA matmuls"
+        "--matmul",
+        choices=get_args(MatmulPrecision),
+        default="fp32",
+        help="a GPU's first precision (a CPU runs fp32 and, where native, bf16)",
     )
     parser.add_argument("--eager", action="store_true", help="CUDA: add a kernel-by-kernel row")
     return parser.parse_args()
@@ -162,16 +168,18 @@ def run(args: argparse.Namespace) -> dict:
     train_ensemble(cfg, warm, _datasets(cfg, 2, 64), [0, 1], device=args.device)
     # ANCHORSWEEP_CUDA_GRAPH=0 (gpu.sh sets it when check_graph fails) keeps every row eager.
     graph = on_gpu and training.CUDA_GRAPH
-    variants = [(graph, args.matmul if on_gpu else "fp32")]
     if on_gpu:
-        variants.append((graph, "fp32" if args.matmul == "tf32" else "tf32"))
+        variants = [(graph, args.matmul), (graph, "fp32" if args.matmul == "tf32" else "tf32")]
         if args.eager and graph:
             variants.append((False, args.matmul))
+    else:
+        # Both CPU precisions at every M, side by side: bf16 only where the CPU computes it.
+        variants = [(False, "fp32")] + ([(False, "bf16")] if native_bf16() else [])
     compare = COMPARE_M if COMPARE_M in members else max(members)
     rows = [
         _row(cfg, tc, m, args.windows, args.sequential_members, args.device, g, matmul)
         for i, (g, matmul) in enumerate(variants)
-        for m in (members if i == 0 else [compare])
+        for m in (members if i == 0 or not on_gpu else [compare])
     ]
     return {
         "threads": torch.get_num_threads(),

@@ -9,8 +9,10 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
-MatmulPrecision = Literal["tf32", "fp32"]
-"""CUDA float32 matmul precision: 'tf32' on tensor cores, or 'fp32' (IEEE)."""
+MatmulPrecision = Literal["tf32", "fp32", "bf16", "auto"]
+"""Precision of the velocity field's matmuls: 'fp32' (IEEE), 'tf32' (CUDA tensor cores; a CPU
+computes fp32), 'bf16' (autocast to bfloat16 with float32 accumulation, on a CPU or a GPU), or
+'auto': the fastest of these that the device computes natively (`policies.model.resolve`)."""
 
 RANGE_FLOOR = {
     "m": 1e-2,

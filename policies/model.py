@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from contextvars import ContextVar
 from typing import Literal, NamedTuple, get_args
 
 import numpy as np
@@ -25,28 +26,64 @@ Trainable = Literal["all", "lora", "lora+encoder"]
 encoder (a pixel policy's Stage 2 with its encoder adapted rather than frozen)."""
 
 
-@contextmanager
-def matmul_precision(precision: MatmulPrecision) -> Iterator[None]:
-    """CUDA float32 matmuls inside the block in `precision`: 'tf32' on tensor cores (10-bit
-    mantissa, float32 range and accumulation; what JAX does by default on GPUs) or 'fp32'
-    (IEEE, torch's default). The CPU computes in fp32 either way. The setting is global to
-    torch, so it is restored."""
+def native_bf16() -> bool:
+    """Whether this CPU has bfloat16 dot-product instructions (AVX512-BF16 or AMX), where
+    oneDNN's bf16 matmuls run at about twice fp32's rate; elsewhere they are emulated."""
+    caps = torch.cpu.get_capabilities() if hasattr(torch.cpu, "get_capabilities") else {}
+    return bool(caps.get("avx512_bf16") or caps.get("amx_bf16"))
+
+
+def resolve(precision: MatmulPrecision, device: str | torch.device) -> MatmulPrecision:
+    """`precision` as it runs on `device`: 'auto' is 'tf32' on CUDA, 'bf16' on a CPU with
+    native bf16 (`native_bf16`) and 'fp32' on any other CPU; 'tf32' on a CPU is 'fp32'."""
     if precision not in get_args(MatmulPrecision):
-        raise ValueError(f"precision: use 'tf32' or 'fp32', got {precision!r}")
+        raise ValueError(f"precision: use one of {get_args(MatmulPrecision)}, got {precision!r}")
+    cuda = torch.device(device).type == "cuda"
+    if precision == "auto":
+        return "tf32" if cuda else "bf16" if native_bf16() else "fp32"
+    return "fp32" if precision == "tf32" and not cuda else precision
+
+
+_AUTOCAST: ContextVar[bool] = ContextVar("policy_bf16", default=False)
+"""Whether the velocity field runs under bf16 autocast (set by `matmul_precision`)."""
+
+
+@contextmanager
+def matmul_precision(
+    precision: MatmulPrecision, device: str | torch.device = "cpu"
+) -> Iterator[MatmulPrecision]:
+    """The velocity field's matmuls inside the block in `precision` (resolved for `device`,
+    which the block yields): 'tf32' on CUDA tensor cores (10-bit mantissa, float32 range and
+    accumulation; what JAX does by default on GPUs), 'fp32' (IEEE, torch's default) or 'bf16'
+    (`policy_autocast`: only the policy's own layers, never the simulator's or the IK's
+    arithmetic). The CUDA setting is global to torch, so it is restored."""
+    resolved = resolve(precision, device)
     matmul = torch.backends.cuda.matmul
     # torch >= 2.9 has fp32_precision and refuses reads of the legacy allow_tf32 once the new
     # setting has been used; older torch has only allow_tf32.
     name, value = (
-        ("fp32_precision", "tf32" if precision == "tf32" else "ieee")
+        ("fp32_precision", "tf32" if resolved == "tf32" else "ieee")
         if hasattr(matmul, "fp32_precision")
-        else ("allow_tf32", precision == "tf32")
+        else ("allow_tf32", resolved == "tf32")
     )
     before = getattr(matmul, name)
     setattr(matmul, name, value)
+    token = _AUTOCAST.set(resolved == "bf16")
     try:
-        yield
+        yield resolved
     finally:
+        _AUTOCAST.reset(token)
         setattr(matmul, name, before)
+
+
+def policy_autocast(device: torch.device) -> torch.autocast:
+    """bf16 autocast of the block where `matmul_precision` asked for bf16 and gradients are on
+    (a training step), else a no-op. Decoding stays in fp32: its batches are a few worlds per
+    member, where casting the weights costs more than the bf16 matmul saves (bench/README.md).
+    The cache is off: a cached cast of a weight would outlive an optimizer step, or a CUDA
+    graph's capture."""
+    on = _AUTOCAST.get() and torch.is_grad_enabled()
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=on, cache_enabled=False)
 
 
 class Streams(NamedTuple):

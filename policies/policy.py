@@ -34,6 +34,7 @@ from policies.model import (
     StackedLinear,
     Trainable,
     check_tensor,
+    policy_autocast,
     streams,
     uniform_init_,
 )
@@ -171,11 +172,13 @@ class Ensemble(nn.Module):
         temb = time_embedding(t, self.cfg.time_dim)
         cond = torch.cat([obs_n, temb], dim=-1)
         h = torch.cat([cond, x_t.flatten(2)], dim=-1)
-        for i, name in enumerate(self.cfg.layer_names[:-1]):
-            scale, shift = self.film[name](cond, temb).chunk(2, dim=-1)
-            y = F.silu(self.layers[name](h, temb)) * (1 + scale) + shift
-            h = y if i == 0 else h + y
-        return self.layers["out"](h, temb).view(x_t.shape)
+        with policy_autocast(x_t.device):
+            for i, name in enumerate(self.cfg.layer_names[:-1]):
+                scale, shift = self.film[name](cond, temb).chunk(2, dim=-1)
+                y = F.silu(self.layers[name](h, temb)) * (1 + scale) + shift
+                h = y if i == 0 else h + y
+            v = self.layers["out"](h, temb)
+        return v.view(x_t.shape).to(x_t.dtype)
 
     def normalised_loss(
         self,

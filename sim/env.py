@@ -423,7 +423,7 @@ class TabletopEnv:
         non-finite action raises here when sync_every = 1 (the CPU default), else at the next
         `finished` read or `check`."""
         self.apply(actions)
-        self.physics.step()
+        self.physics.step(self.success)
         return StepResult(*self.settle())
 
     def apply(self, actions) -> torch.Tensor:
@@ -486,5 +486,5 @@ class ControlStep:
         """Steps every world once; returns the actions applied (W, 7) and the StepResult. On
         CUDA these are overwritten by the next call: copy what must outlive it."""
         a = self._before()
-        self.env.physics.step()
+        self.env.physics.step(self.env.success)
         return a, StepResult(*self._after())

@@ -153,9 +153,10 @@ class WarpPhysics:
         )
         mjw.jac(self.m, self.d, self._jacp, self._jacr, self._point, self._body)
 
-    def step(self):
+    def step(self, finished: torch.Tensor | None = None):
         """Advances every world by `substeps` physics steps with the current ctrl (and renders
-        the cameras, inside the same graph on CUDA)."""
+        the cameras, inside the same graph on CUDA). `finished` is ignored: one batch of kernels
+        steps every world at the same cost."""
         with self._scope():
             if self._graph is not None:
                 wp.capture_launch(self._graph)
@@ -251,7 +252,6 @@ class MujocoPhysics:
         for key, arr in self._np.items():
             setattr(self, key, torch.from_numpy(arr))
         self._pool = ThreadPoolExecutor(max(1, min(nworld, os.cpu_count() or 1)))
-        self._chunks = np.array_split(np.arange(nworld), self._pool._max_workers)
         self._mirror = (
             _WarpMirror(mjm, self.datas[0], nworld, cameras, image_size, depth) if cameras else None
         )
@@ -280,8 +280,11 @@ class MujocoPhysics:
                 mujoco.mj_step(self.mjm, d)
             self._pull(i)
 
-    def step(self):
-        list(self._pool.map(self._step_chunk, self._chunks))
+    def step(self, finished: torch.Tensor | None = None):
+        """Advances every world but those `finished` (W,) bool marks (episodes whose outcome is
+        latched: nothing reads their state again before a reset), which keep their state."""
+        ids = np.arange(self.nworld) if finished is None else np.flatnonzero(~finished.numpy())
+        list(self._pool.map(self._step_chunk, np.array_split(ids, self._pool._max_workers)))
         self.render()
 
     def forward(self):

@@ -14,6 +14,7 @@ from policies import (
     TrainConfig,
     ema_weight_at,
     lr_at,
+    matmul_precision,
     steps_for_epochs,
     train,
     train_ensemble,
@@ -221,3 +222,42 @@ def test_lora_targets_select_layers_and_gate_follows_time():
     assert torch.equal(adapter(x, t0), adapter(x, t1))  # G = 0: g(t) = 1 for every t
     torch.nn.init.normal_(adapter.G)
     assert not torch.allclose(adapter(x, t0), adapter(x, t1))
+
+
+def test_bf16_training_keeps_ensemble_equal_to_one_by_one_and_leaves_decoding_in_fp32():
+    """train.matmul bf16: training's matmuls run in bfloat16 (the weights differ from fp32's,
+    the loss barely), an ensemble member still equals the same policy trained alone bit for bit,
+    and decoding is fp32 whatever the setting."""
+    datasets, seeds = [_dataset(2, 0), _dataset(3, 1)], [0, 1]
+    tc = replace(TC, steps=60)
+    fp32 = train_ensemble(CFG, tc, datasets, seeds)
+    with matmul_precision("bf16") as resolved:
+        assert resolved == "bf16"
+        bf16 = train_ensemble(CFG, tc, datasets, seeds)
+        for m in range(2):
+            alone = train(CFG, tc, datasets[m], seed=seeds[m]).policy.ensemble
+            for p, q in zip(bf16.ensemble.state_dict().values(), alone.state_dict().values()):
+                assert torch.equal(p[m : m + 1], q)
+    w32, w16 = fp32.ensemble.layers["in"].weight, bf16.ensemble.layers["in"].weight
+    assert (w32 - w16).abs().max() > 1e-6  # bf16 really ran
+    torch.testing.assert_close(
+        bf16.losses[0][-20:].mean(), fp32.losses[0][-20:].mean(), rtol=0.05, atol=0
+    )
+    obs = torch.randn(2, 6, CFG.obs_dim)
+    plain = fp32.ensemble.predict_action_chunk(obs, seed=3)
+    with matmul_precision("bf16"):
+        assert torch.equal(fp32.ensemble.predict_action_chunk(obs, seed=3), plain)
+
+
+def test_auto_precision_resolves_by_device(monkeypatch):
+    from policies import model
+
+    monkeypatch.setattr(model, "native_bf16", lambda: True)
+    assert [model.resolve(p, "cpu") for p in ("auto", "tf32", "fp32", "bf16")] == [
+        "bf16", "fp32", "fp32", "bf16"
+    ]  # fmt: skip
+    assert model.resolve("auto", "cuda") == "tf32"
+    monkeypatch.setattr(model, "native_bf16", lambda: False)
+    assert model.resolve("auto", "cpu") == "fp32"
+    with pytest.raises(ValueError, match="precision: use one of"):
+        model.resolve("fp16", "cpu")

@@ -195,6 +195,8 @@ def test_a_sweep_logs_its_one_base_and_a_rerun_reuses_it(tmp_path, sqlite_uri, r
     assert base.data.params["pretrain.demos"] == "4" and base.data.tags["base_key"] == key
     assert {"demo_success", "final_loss"} <= base.data.metrics.keys()
     assert [a.path for a in client.list_artifacts(base.info.run_id)] == ["base.safetensors"]
+    trials = client.search_runs([exp], "tags.`anchorsweep.role` = 'trial'")
+    assert [r.data.tags["matmul"] for r in trials] == ["fp32", "fp32"]  # as each ran
     checkpoint = Path(pretrain.cache_dir()) / f"{key}.safetensors"  # the workers' cache
     written = checkpoint.stat().st_mtime_ns
 

@@ -363,3 +363,19 @@ def test_perception_noise_moves_only_the_reported_object_pose():
     second = _reported_object(env.step(np.zeros((3, 7), np.float32)).obs)
     assert ((second - first).norm(dim=1) > 1e-3).all()
     assert (env.object_pos - true).norm(dim=1).max() < 2e-3
+
+
+def test_finished_worlds_are_not_stepped_and_the_others_step_as_before():
+    """MujocoPhysics.step(finished): a world whose outcome is latched keeps its state, and every
+    other world steps exactly as it would in a full step."""
+    envs = [TabletopEnv("stack", 3, backend="mujoco") for _ in range(2)]
+    for env in envs:
+        env.reset(np.repeat(CENTRE, 3, axis=0))
+        env.physics.ctrl[:, 2] += 0.2
+    frozen = envs[1].physics.qpos[1].clone()
+    envs[0].physics.step()
+    envs[1].physics.step(torch.tensor([False, True, False]))
+    assert torch.equal(envs[1].physics.qpos[1], frozen)
+    assert not torch.equal(envs[0].physics.qpos[1], frozen)
+    for i in (0, 2):
+        assert torch.equal(envs[1].physics.qpos[i], envs[0].physics.qpos[i])

@@ -4,6 +4,7 @@ depend on which trials share its cohort."""
 import numpy as np
 import pytest
 
+from policies.model import resolve
 from sim.env import ROTATION_ACTIONS
 from workers.cohort import run_cohort
 from workers.recipe import policy_config
@@ -20,6 +21,13 @@ TINY = {
 
 def _spec(method: str, K: int = 2, seed: int = 0, N: int = 10) -> TrialSpec:
     return TrialSpec(N=N, K=K, method=method, seed=seed, radius=0.1, **TINY)
+
+
+def test_auto_precision_is_resolved_and_recorded():
+    spec = _spec("anchor")
+    auto = spec.model_copy(update={"train": spec.train.model_copy(update={"matmul": "auto"})})
+    r = run_cohort([auto])[0]
+    assert r.matmul == resolve("auto", "cpu") and auto.trial_id != spec.trial_id
 
 
 def test_a_trial_gives_the_same_result_alone_and_in_a_cohort():
@@ -40,6 +48,7 @@ def test_every_method_runs_and_reports_regions(method):
     for key in ("S_1", "S_2", "S_3", "S_mean"):
         assert 0.0 <= r.metrics[f"{key}_lo"] <= r.metrics[key] <= r.metrics[f"{key}_hi"] <= 1.0
     assert r.episodes_per_region == 2 and r.metrics["demo_attempts"] >= spec.N
+    assert r.matmul == "fp32"  # train.matmul as it ran on this device
     # The credibility gate: training-condition success beside the expert's on the same conditions.
     m = r.metrics
     assert m["S_train_lo"] <= m["S_train"] <= m["S_train_hi"] and 0 < m["expert_train"] <= 1

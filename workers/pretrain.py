@@ -86,7 +86,7 @@ def train_base(spec: TrialSpec, device: str) -> tuple[FlowPolicy, dict[str, floa
     cfg = policy_config(spec)
     data = dataset([demos], cfg.horizon, spec.observation)
     tc = _train_config(spec, len(data))
-    with matmul_precision(spec.train.matmul):
+    with matmul_precision(spec.train.matmul, device):
         res = train(cfg, tc, data, seed(key, "train"), device=device)
     info = {
         "demo_success": success_rate(demos.attempts),

@@ -13,7 +13,7 @@ import time
 from collections import defaultdict
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -563,8 +563,8 @@ def run_sim_cohort(
         groups[cohort_key(s) if not naive else i].append(i)
     results: list[TrialResult | None] = [None] * len(specs)
     for idx in groups.values():
-        with matmul_precision(specs[idx[0]].train.matmul):
+        with matmul_precision(specs[idx[0]].train.matmul, device) as precision:
             group = _run_group([specs[i] for i in idx], device, naive)
         for i, r in zip(idx, group):
-            results[i] = r
+            results[i] = replace(r, matmul=precision)
     return results

@@ -142,7 +142,9 @@ class TrainSettings(_Frozen):
         description="largest decay of the weights' moving average (0: none)",
     )
     matmul: MatmulPrecision = Field(
-        "fp32", description="CUDA float32 matmul precision of training and sampling (CPU: fp32)"
+        "fp32",
+        description="precision of the policy's matmuls in training and sampling: fp32, tf32 "
+        "(CUDA), bf16, or auto (tf32 on CUDA, bf16 on a CPU with native bf16, else fp32)",
     )
 
 
@@ -706,6 +708,9 @@ class TrialResult:
     artifacts: dict[str, np.ndarray] = field(default_factory=dict)
     placement: dict[str, Any] = field(default_factory=dict)
     """Where the cohort ran (set by the orchestrator's task): gpu_ids, pid, start, end."""
+    matmul: str = ""
+    """The precision the policy's matmuls ran in (train.matmul resolved on this device); empty
+    for a trial with no network (the surrogate)."""
 
     @property
     def trial_id(self) -> str:

@@ -390,7 +390,10 @@ def finish_trial_run(store: Store, run_id: str, result: TrialResult) -> None:
     """Logs a result and only then marks the run FINISHED, so FINISHED means fully logged."""
     from mlflow.entities import RunTag
 
-    log_metrics(store.client, run_id, _metrics(result), [RunTag("device", result.device)])
+    tags = [RunTag("device", result.device)]
+    if result.matmul:
+        tags.append(RunTag("matmul", result.matmul))
+    log_metrics(store.client, run_id, _metrics(result), tags)
     with tempfile.TemporaryDirectory() as tmp:
         write_trial_artifacts(result, Path(tmp))
         store.client.log_artifacts(run_id, tmp)
