@@ -28,6 +28,8 @@ def test_auto_precision_is_resolved_and_recorded():
     auto = spec.model_copy(update={"train": spec.train.model_copy(update={"matmul": "auto"})})
     r = run_cohort([auto])[0]
     assert r.matmul == resolve("auto", "cpu") and auto.trial_id != spec.trial_id
+    # The precision is how a trial computes, not what it learns from: the same random streams.
+    assert auto.data_id == spec.trial_id == spec.data_id
 
 
 def test_a_trial_gives_the_same_result_alone_and_in_a_cohort():

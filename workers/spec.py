@@ -542,13 +542,18 @@ class TrialSpec(_Frozen):
 
     @property
     def data_id(self) -> str:
-        """The trial id of this spec seen as the state (the observation group at its defaults):
-        every random stream of a sim trial derives from it (allocation, demonstrations, mining,
-        training seeds, evaluation), so a pixel trial learns from the demonstrations its state
-        twin learns from and is evaluated at the same conditions. A state trial's own id."""
-        if self.observation == ObservationSettings():
+        """The trial id of this spec seen as the state in fp32 (the observation group at its
+        defaults, train.matmul fp32): every random stream of a sim trial derives from it
+        (allocation, demonstrations, mining, training seeds, evaluation), so a pixel trial
+        learns from the demonstrations its state twin learns from, a bf16 trial from its fp32
+        twin's, and each is evaluated at the same conditions. A state fp32 trial's own id."""
+        twin = {
+            "observation": ObservationSettings(),
+            "train": self.train.model_copy(update={"matmul": "fp32"}),
+        }
+        if self.observation == twin["observation"] and self.train == twin["train"]:
             return self.trial_id
-        return self.model_copy(update={"observation": ObservationSettings()}).trial_id
+        return self.model_copy(update=twin).trial_id
 
     @property
     def method_record(self) -> Method:

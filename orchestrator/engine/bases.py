@@ -55,8 +55,10 @@ BASES: tuple[Base, ...] = (
     _base(
         "franka_stack_cpu",
         "Panda stack sized for the 2-core CPU machine (what `make sweep` runs): the default "
-        "training, fewer evaluation episodes.",
+        "training with its matmuls in bf16 where the CPU computes bf16 natively (train.matmul "
+        "auto), fewer evaluation episodes.",
         **_STACK,
+        train={"matmul": "auto"},
         eval={"episodes_per_region": 16},
     ),
     _base(
