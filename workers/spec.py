@@ -143,8 +143,9 @@ class TrainSettings(_Frozen):
     )
     matmul: MatmulPrecision = Field(
         "fp32",
-        description="precision of the policy's matmuls in training and sampling: fp32, tf32 "
-        "(CUDA), bf16, or auto (tf32 on CUDA, bf16 on a CPU with native bf16, else fp32)",
+        description="precision of the policy's matmuls: fp32, tf32 (CUDA), bf16 (training "
+        "steps; decoding stays fp32), or auto (tf32 on CUDA, bf16 on a CPU with native bf16, "
+        "else fp32)",
     )
 
 
