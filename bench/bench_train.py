@@ -68,7 +68,7 @@ def _row(
     training.CUDA_GRAPH = graph
     datasets = _datasets(cfg, members, windows)
     seeds = list(range(members))
-    with matmul_precision(matmul):
+    with matmul_precision(matmul, device):
         ens_s = _timed(lambda: train_ensemble(cfg, tc, datasets, seeds, device=device))
         n_seq = min(members, sequential)
         one_s = sum(
@@ -110,7 +110,7 @@ def _roofline(cfg: PolicyConfig, members: int, batch: int, device: str, matmul: 
     dtype = torch.bfloat16 if resolve(matmul, device) == "bf16" else torch.float32
     xs = [torch.randn(members, batch, w.shape[2], device=device, dtype=dtype) for w in weights]
     ws = [w.detach().to(device, dtype).transpose(1, 2).contiguous() for w in weights]
-    with matmul_precision(matmul):
+    with matmul_precision(matmul, device):
         for x, w in zip(xs, ws, strict=True):  # warm-up
             torch.bmm(x, w)
         reps = max(3, int(2e10 // flop)) if device == "cpu" else 200

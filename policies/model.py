@@ -50,7 +50,7 @@ _AUTOCAST: ContextVar[bool] = ContextVar("policy_bf16", default=False)
 
 @contextmanager
 def matmul_precision(
-    precision: MatmulPrecision, device: str | torch.device = "cpu"
+    precision: MatmulPrecision, device: str | torch.device
 ) -> Iterator[MatmulPrecision]:
     """The velocity field's matmuls inside the block in `precision` (resolved for `device`,
     which the block yields): 'tf32' on CUDA tensor cores (10-bit mantissa, float32 range and

@@ -231,7 +231,7 @@ def test_bf16_training_keeps_ensemble_equal_to_one_by_one_and_leaves_decoding_in
     datasets, seeds = [_dataset(2, 0), _dataset(3, 1)], [0, 1]
     tc = replace(TC, steps=60)
     fp32 = train_ensemble(CFG, tc, datasets, seeds)
-    with matmul_precision("bf16") as resolved:
+    with matmul_precision("bf16", "cpu") as resolved:
         assert resolved == "bf16"
         bf16 = train_ensemble(CFG, tc, datasets, seeds)
         for m in range(2):
@@ -245,7 +245,7 @@ def test_bf16_training_keeps_ensemble_equal_to_one_by_one_and_leaves_decoding_in
     )
     obs = torch.randn(2, 6, CFG.obs_dim)
     plain = fp32.ensemble.predict_action_chunk(obs, seed=3)
-    with matmul_precision("bf16"):
+    with matmul_precision("bf16", "cpu"):
         assert torch.equal(fp32.ensemble.predict_action_chunk(obs, seed=3), plain)
 
 
