@@ -47,7 +47,7 @@ from orchestrator.engine.ledger import (
     read_ledger,
 )
 from orchestrator.engine.preflight import preflight
-from orchestrator.engine.report import record, write_report
+from orchestrator.engine.report import SLUG_FILE_CHARS, _file_slug, record, write_report
 from orchestrator.engine.sweep import sweep_view
 from orchestrator.engine.sweepfile import load_sweep
 from orchestrator.engine.tracking import (
@@ -418,6 +418,22 @@ def test_report_tables_cover_regions_methods_ablations_and_k_star(tmp_path):
     files = {p.name for p in (tmp_path / "out").iterdir()}
     assert {"summary.md", "results.csv", "kstar.csv"} <= files
     assert any(f.startswith("success_vs_K_") for f in files)
+
+
+def test_plot_file_names_stay_short_and_distinct_for_cells_of_many_fields():
+    """The mechanism map crosses enough fields that a cell's slug passes a file name's 255
+    bytes; its plot names keep a prefix and a hash, so two cells differing only at the end
+    still get two files, while a short cell keeps its readable slug."""
+    fields = {
+        "method": "anchor", "policy.bandwidth": 0.06, "difficulty.calibration_yaw": 0.05,
+        "difficulty.grasp_offset": 0.012, "policy.kind": "knn", "difficulty.practice": 0.0,
+        "policy.fourier_scale": 0.0, "train.stage1_steps": None, "train.batch_size": 256,
+        "task": "stack",
+    }  # fmt: skip
+    a, b = (_file_slug({**fields, "eval.success_radius": r}) for r in (0.01, 0.02))
+    assert a != b and len(a) == len(b) == SLUG_FILE_CHARS
+    assert a.startswith("method-anchor_policy.bandwidth-0.06")
+    assert _file_slug({"N": 12}) == "N-12" and _file_slug({}) == "all"
 
 
 def test_k_star_per_budget_reads_k_from_a_zip_group_and_mechanism_rows_get_their_section(tmp_path):

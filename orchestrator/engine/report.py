@@ -9,6 +9,7 @@ metrics.
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import re
 from collections.abc import Mapping, Sequence
@@ -185,6 +186,20 @@ def _slug(cell: Mapping[str, object]) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "-", text)
 
 
+SLUG_FILE_CHARS = 120
+"""Longest cell slug in a plot's file name. A sweep that crosses many fields (the mechanism
+map) spells cells of 250 characters and more, past the 255 bytes a file name may have; those
+keep their first characters and a hash of the whole, so distinct cells keep distinct files."""
+
+
+def _file_slug(cell: Mapping[str, object]) -> str:
+    slug = _slug(cell)
+    if len(slug) <= SLUG_FILE_CHARS:
+        return slug
+    digest = hashlib.sha1(slug.encode()).hexdigest()[:10]
+    return f"{slug[: SLUG_FILE_CHARS - 11]}-{digest}"
+
+
 def _kstar_metrics(rs: Sequence[Record]) -> list[tuple[str, bool]]:
     """(metric, higher is better): success always; the worst-case error where trials have it."""
     return [("S_mean", True)] + ([("err_max", False)] if all("err_max" in r for r in rs) else [])
@@ -224,7 +239,7 @@ def kstar_section(sweep: Sweep, rs: Sequence[Record], folder: Path) -> tuple[lis
                 rows.append(
                     {**_kstar_row(cell, ks, group[0], fitted), "under_trained": _flagged(budget)}
                 )
-            name = f"{metric}_{_slug(cell)}"
+            name = f"{metric}_{_file_slug(cell)}"
             plot_success_vs_k(
                 kstars, folder / f"success_vs_K_{name}.png", f"{metric} vs K, {_slug(cell)}"
             )
