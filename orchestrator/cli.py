@@ -1,4 +1,4 @@
-"""`anchorsweep <command>`: sweep, study, expand, ui, plan, search, optuna-ui.
+"""`anchorsweep <command>`: sweep, study, expand, report, ui, plan, search, optuna-ui.
 
 The same as `python -m orchestrator <command>`; `anchorsweep` is installed with the package.
 
@@ -24,7 +24,7 @@ from orchestrator.engine.driver import orderly_stop
 from orchestrator.engine.errors import BadInput
 from orchestrator.engine.faults import StoreFault, add_debug_flag, write_log
 from orchestrator.engine.preflight import preflight
-from orchestrator.engine.sweep import SweepOptions, run_sweep
+from orchestrator.engine.sweep import SweepOptions, run_sweep, stored_report
 from orchestrator.engine.sweepfile import load_sweep
 from orchestrator.engine.tracking import (
     DEFAULT_URI,
@@ -106,6 +106,14 @@ def _parser() -> argparse.ArgumentParser:
     e = sub.add_parser("expand", help="validate a sweep file and list its trials (writes nothing)")
     e.add_argument("sweep", type=Path)
 
+    r = sub.add_parser(
+        "report",
+        help="write a sweep's report from the trials its store holds finished (runs nothing)",
+    )
+    r.add_argument("sweep", type=Path, help="the sweep file it ran from")
+    r.add_argument("--tracking-uri", help=uri_help)
+    r.add_argument("--reports-dir", type=Path, default=Path("reports"), help="default: reports/")
+
     u = sub.add_parser(
         "ui", help="serve the MLflow dashboard on 127.0.0.1 and print the address of a sweep's runs"
     )
@@ -180,6 +188,18 @@ def _options(args, reports: list[str], trials: int) -> SweepOptions:
         uri, args.cohort_size, args.max_in_flight, args.num_cpus, args.reports_dir,
         args.cohorts_per_gpu,
     )  # fmt: skip
+
+
+def _cmd_report(args) -> int:
+    """An interrupted or running sweep's report so far, without starting Ray or a run."""
+    sweep = load_sweep(args.sweep)
+    uri = resolve_uri(args.tracking_uri)
+    check_uri(uri)
+    preflight(uri, [args.reports_dir / sweep.name], len(sweep.trials))
+    report = stored_report(sweep, uri, args.reports_dir)
+    print(report.markdown)
+    print(f"Report: {report.folder / 'summary.md'}")
+    return 0
 
 
 def _cmd_sweep(args) -> int:
@@ -280,8 +300,8 @@ def _cmd_plan(args) -> int:
 
 
 COMMANDS = {
-    "sweep": _cmd_sweep, "study": _cmd_study, "expand": _cmd_expand, "ui": _cmd_ui,
-    "plan": _cmd_plan,
+    "sweep": _cmd_sweep, "study": _cmd_study, "expand": _cmd_expand, "report": _cmd_report,
+    "ui": _cmd_ui, "plan": _cmd_plan,
 }  # fmt: skip
 
 

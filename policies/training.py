@@ -66,14 +66,17 @@ class StackedAdamW:
     """AdamW (torch.optim.AdamW's update) over stacked (M, ...) tensors with a learning rate per
     member. AdamW is elementwise, so this equals M independent optimizers; torch's would force
     one learning rate on every member, and members may follow different schedules (a member
-    with lr 0 is left exactly as it is)."""
+    with lr 0 is left exactly as it is). Each member's slices go through torch's fused AdamW
+    kernel, one pass over the weights, gradients and moments (where a sequence of elementwise
+    ops made some ten: a sixth of a CPU training step)."""
 
     def __init__(
         self, params: list[Tensor], weight_decay: float, betas=(0.9, 0.999), eps: float = 1e-8
     ) -> None:
         self.params, self.weight_decay, self.betas, self.eps = params, weight_decay, betas, eps
-        # The step count lives on the device, so a captured step reads the current count.
-        self.t = torch.zeros((), dtype=torch.float64, device=params[0].device)
+        # The step count lives on the device, so a captured step reads the current count; the
+        # fused kernel takes one (float32) count per tensor, here all the same.
+        self.t = torch.zeros((), dtype=torch.float32, device=params[0].device)
         self.m = [torch.zeros_like(p) for p in params]
         self.v = [torch.zeros_like(p) for p in params]
 
@@ -81,14 +84,26 @@ class StackedAdamW:
     def step(self, grads: Sequence[Tensor], lr: Tensor) -> None:
         """grads like params; lr (M,)."""
         self.t.add_(1)
-        (b1, b2), t = self.betas, self.t
-        for p, g, m, v in zip(self.params, grads, self.m, self.v, strict=True):
-            lr_p = lr.view(-1, *[1] * (p.dim() - 1))
-            p.mul_(1 - lr_p * self.weight_decay)
-            m.lerp_(g, 1 - b1)
-            v.mul_(b2).addcmul_(g, g, value=1 - b2)
-            denom = (v / (1 - b2**t)).sqrt_().add_(self.eps)
-            p.sub_(lr_p / (1 - b1**t) * m / denom)
+        (b1, b2), steps = self.betas, [self.t] * len(self.params)
+        # The fused kernel reads a gradient as if laid out like its weight; autograd.grad gives
+        # a transposed layer's weight gradient transposed, which it would silently misread.
+        grads = [g.contiguous() for g in grads]
+        for i in range(lr.shape[0]):
+            torch._fused_adamw_(
+                [p[i] for p in self.params],
+                [g[i] for g in grads],
+                [m[i] for m in self.m],
+                [v[i] for v in self.v],
+                [],
+                steps,
+                lr=lr[i],
+                beta1=b1,
+                beta2=b2,
+                weight_decay=self.weight_decay,
+                eps=self.eps,
+                amsgrad=False,
+                maximize=False,
+            )
 
 
 class _Step:

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import pytest
 
+from orchestrator.cli import main as cli_main
 from orchestrator.engine import sweep as sweep_module
 from orchestrator.engine.dispatch import TrialFailure, run_cohorts
 from orchestrator.engine.driver import orderly_stop
@@ -161,6 +162,29 @@ def test_a_sweep_logs_every_trial_reports_and_a_rerun_does_nothing(
     assert again.ran == 0 and "6 finished trials (0 missing" in again.report.markdown
     after = assert_each_trial_exactly_once(tracking_uri, sweep)
     assert {r.info.run_id for r in after} == {r.info.run_id for r in runs}
+
+
+def test_report_writes_what_the_store_holds_of_a_sweep_and_runs_nothing(
+    tmp_path, sqlite_uri, ray_cluster, capsys
+):
+    """`report` on a sweep half of whose trials finished (its file grown since, as after an
+    interrupt): those trials' tables with the rest counted missing, and no run created; a store
+    that never ran the sweep is one line and exit 2."""
+    sweep = _sweep(tmp_path, 2)
+    run_sweep(load_sweep(sweep), SweepOptions(sqlite_uri, reports_dir=tmp_path / "first"))
+    before = _runs(sqlite_uri, sweep, role="sweep") + _runs(sqlite_uri, sweep)
+    sweep.write_text(sweep.read_text().replace("seeds: 2", "seeds: 4"))
+    argv = ["report", str(sweep), "--tracking-uri", sqlite_uri, "--reports-dir", str(tmp_path)]
+    assert cli_main(argv) == 0
+    summary = (tmp_path / load_sweep(sweep).name / "summary.md").read_text()
+    assert "2 finished trials (2 missing or failed)" in summary
+    after = _runs(sqlite_uri, sweep, role="sweep") + _runs(sqlite_uri, sweep)
+    assert {r.info.run_id for r in after} == {r.info.run_id for r in before}
+    capsys.readouterr()
+    other = _sweep(tmp_path, 1)
+    assert cli_main(["report", str(other), "--tracking-uri", sqlite_uri]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no experiment" in err[0] and "--tracking-uri" in err[0]
 
 
 def test_runs_left_running_by_lost_drivers_are_cleaned_up_and_redone(

@@ -122,6 +122,17 @@ def test_cohorts_split_to_fill_device_slots():
     assert sorted(s.seed for c in cohorts for s in c) == list(range(8))
 
 
+def test_cohorts_group_trials_of_one_length_and_start_with_the_longest():
+    """Budgets interleaved in expansion order: each cohort holds one budget, so none trains
+    on for a longer member's steps, and the longest cohorts are dispatched first."""
+    specs = [_spec(N=n, seed=s) for s in range(4) for n in (20, 80)]
+    cohorts = plan_cohorts(specs, "cpu", slots=1, capacity=_fixed(2))
+    assert [[s.N for s in c] for c in cohorts] == [[80, 80]] * 2 + [[20, 20]] * 2
+    assert sorted(s.seed for c in cohorts for s in c) == sorted(s.seed for s in specs)
+    # Expansion order within a length.
+    assert [s.seed for c in cohorts[:2] for s in c] == [0, 1, 2, 3]
+
+
 def test_cohorts_never_mix_incompatible_trials_and_cohort_size_overrides():
     a = [_spec(seed=s) for s in range(3)]
     b = [_spec(seed=s, surrogate={"n_eval": 64}) for s in range(3)]

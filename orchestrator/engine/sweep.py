@@ -15,6 +15,7 @@ from orchestrator.engine.cluster import COHORTS_PER_GPU, Cluster, ray_cluster
 from orchestrator.engine.cohorts import plan_cohorts
 from orchestrator.engine.dispatch import Outcome, TrialFailure, run_bases, run_cohorts
 from orchestrator.engine.driver import POLL_S, checkpoint, log_specs, pause, stamp
+from orchestrator.engine.errors import BadInput
 from orchestrator.engine.faults import kept, store_faults
 from orchestrator.engine.ledger import (
     SWEEP_ROLE,
@@ -35,11 +36,13 @@ from orchestrator.engine.tracking import (
     TrialRun,
     View,
     create_base_run,
+    experiment_exists,
     fail_trial_run,
     finish_base_run,
     finish_trial_run,
     finished_bases,
     open_store,
+    redact,
     trial_metrics,
 )
 from workers.spec import base_key, needs_base
@@ -169,11 +172,8 @@ def _log_reused(inv: Invocation, sweep: Sweep, finished: dict[str, TrialRun]) ->
     return len(reused)
 
 
-def _report(store: Store, inv: Invocation, sweep: Sweep, outcomes, opts) -> tuple[Report, int]:
-    """Every finished trial of the sweep: this run's from its results, earlier or other drivers'
-    (or another sweep's of the study) from the store; and how many were reused."""
-    finished = read_ledger(store, inv.run_id).finished
-    reused = _log_reused(inv, sweep, finished)
+def _records(sweep: Sweep, outcomes: dict, finished: dict[str, TrialRun]) -> list:
+    """Every finished trial of the sweep: from this run's results, else from the store."""
     records = []
     for spec in sweep.specs:
         outcome = outcomes.get(spec.trial_id)
@@ -181,10 +181,33 @@ def _report(store: Store, inv: Invocation, sweep: Sweep, outcomes, opts) -> tupl
             records.append(record(spec, trial_metrics(outcome)))
         elif spec.trial_id in finished:
             records.append(record(spec, finished[spec.trial_id].metrics))
+    return records
+
+
+def _report(store: Store, inv: Invocation, sweep: Sweep, outcomes, opts) -> tuple[Report, int]:
+    """Every finished trial of the sweep: this run's from its results, earlier or other drivers'
+    (or another sweep's of the study) from the store; and how many were reused."""
+    finished = read_ledger(store, inv.run_id).finished
+    reused = _log_reused(inv, sweep, finished)
+    records = _records(sweep, outcomes, finished)
     missing = len(sweep.specs) - len(records)
     report = write_report(sweep, records, opts.reports_dir / sweep.name, missing)
     store.client.log_artifacts(inv.run_id, str(report.folder), "report")
     return report, reused
+
+
+def stored_report(sweep: Sweep, uri: str, reports_dir: Path) -> Report:
+    """The report of the trials the sweep's experiment holds finished, the rest counted missing
+    (an interrupted sweep's, or a running one's so far): runs nothing, writes only the report
+    folder. Trials a study's sweep reused from its other sweeps live in their experiments."""
+    if not experiment_exists(uri, sweep.name):
+        raise BadInput(
+            "sweep", "", f"no experiment {sweep.name!r} in {redact(uri)}: none of it ran there",
+            "pass the --tracking-uri it ran with",
+        )  # fmt: skip
+    store = open_store(uri, sweep.name)
+    records = _records(sweep, {}, read_ledger(store, "").finished)
+    return write_report(sweep, records, reports_dir / sweep.name, len(sweep.specs) - len(records))
 
 
 def sweep_view(sweep: Sweep) -> View:

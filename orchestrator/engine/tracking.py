@@ -265,6 +265,13 @@ def _experiment_id(client, uri: str, experiment: str, tags: Mapping[str, str]) -
     return found.experiment_id
 
 
+def experiment_exists(uri: str, name: str) -> bool:
+    """Whether the store holds an experiment named `name` (creating none)."""
+    from mlflow import MlflowClient
+
+    return open_once_created(lambda: MlflowClient(uri)).get_experiment_by_name(name) is not None
+
+
 def viewed_experiment(uri: str, name: str | None):
     """The experiment the dashboard opens: `name`, else the sweep's or study's that started a
     run last; None for a store that holds none."""
