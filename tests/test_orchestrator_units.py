@@ -133,6 +133,17 @@ def test_cohorts_group_trials_of_one_length_and_start_with_the_longest():
     assert [s.seed for c in cohorts[:2] for s in c] == [0, 1, 2, 3]
 
 
+def test_cohorts_fill_whole_rounds_of_the_slots():
+    """Three cohorts' worth on two cores would end on one cohort beside an idle core: the
+    costliest is halved instead, so the last round runs two half cohorts."""
+    specs = [_spec(seed=s) for s in range(12)]
+    cohorts = plan_cohorts(specs, "cpu", slots=2, capacity=_fixed(4))
+    assert [len(c) for c in cohorts] == [4, 4, 2, 2]
+    assert sorted(s.seed for c in cohorts for s in c) == list(range(12))
+    assert len(plan_cohorts(specs, "cpu", slots=3, capacity=_fixed(4))) == 3
+    assert len(plan_cohorts(specs[:1], "cpu", slots=2, capacity=_fixed(4))) == 1
+
+
 def test_cohorts_never_mix_incompatible_trials_and_cohort_size_overrides():
     a = [_spec(seed=s) for s in range(3)]
     b = [_spec(seed=s, surrogate={"n_eval": 64}) for s in range(3)]

@@ -39,8 +39,9 @@ def plan_cohorts(
     Within a compatible group, trials are ordered by their stages' sizes (expansion order among
     equals) and spread evenly over the fewest cohorts that fit, so members of one length share a
     cohort and few train on with a learning rate of 0 while a longer one finishes; then, while
-    there are fewer cohorts than device slots, the largest is halved, because two half cohorts
-    on two GPUs finish sooner than one full cohort on one. The longest cohorts go first, so no
+    the cohorts do not fill whole rounds of the device slots, the costliest is halved: a last
+    round of one cohort beside idle slots takes as long as a full round (and two half cohorts
+    on two GPUs finish sooner than one full cohort on one). The longest cohorts go first, so no
     long one starts last beside idle slots.
     """
     groups: dict[tuple, list[TrialSpec]] = {}
@@ -51,7 +52,7 @@ def plan_cohorts(
         trials.sort(key=_demos)
         size = cohort_size or capacity(trials[0].kind, device)
         cohorts.extend(_split(trials, -(-len(trials) // size)))
-    while 0 < len(cohorts) < slots and max(map(len, cohorts)) > 1:
-        i = max(range(len(cohorts)), key=lambda j: len(cohorts[j]))
+    while len(cohorts) % slots and max(map(len, cohorts)) > 1:
+        i = max(range(len(cohorts)), key=lambda j: (len(cohorts[j]) > 1, _cost(cohorts[j])))
         cohorts[i : i + 1] = _split(cohorts[i], 2)
     return sorted(cohorts, key=_cost, reverse=True)
