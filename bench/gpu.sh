@@ -38,8 +38,12 @@ for step in ${STEPS:-bench_sim bench_train profile_cohort bench_sweep sweeps/anc
     if [[ $name == *.yaml ]]; then
         # The report goes to $R/<sweep name>_gpu/, named like the JSON results.
         stem=$($PY -c "import sys; from orchestrator.engine.sweepfile import load_sweep; print(load_sweep(sys.argv[1]).name)" "$name")
+        store="sqlite:///$R/mlflow_gpu.db"
+        # Cut short (STEP_TIMEOUT): the report of the trials that finished; rerunning the step
+        # on the same machine resumes from the store.
         timeout "${STEP_TIMEOUT:-1200}" $PY -m orchestrator sweep "$name" $args \
-            --tracking-uri "sqlite:///$R/mlflow_gpu.db" --reports-dir "$R" || echo "$step exited $?"
+            --tracking-uri "$store" --reports-dir "$R" ||
+            { echo "$step exited $?"; $PY -m orchestrator report "$name" --tracking-uri "$store" --reports-dir "$R" >/dev/null; }
         if [[ -n $stem && -d $R/$stem ]]; then
             rm -rf "$R/${stem}_gpu" && mv "$R/$stem" "$R/${stem}_gpu" && echo "Report moved to $R/${stem}_gpu/"
         fi
