@@ -68,7 +68,7 @@ class StackedAdamW:
     one learning rate on every member, and members may follow different schedules (a member
     with lr 0 is left exactly as it is). Each member's slices go through torch's fused AdamW
     kernel, one pass over the weights, gradients and moments (where a sequence of elementwise
-    ops made some ten: a sixth of a CPU training step)."""
+    ops made some ten: a fifth of a CPU training step)."""
 
     def __init__(
         self, params: list[Tensor], weight_decay: float, betas=(0.9, 0.999), eps: float = 1e-8
