@@ -73,29 +73,36 @@ class StackedAdamW:
     def __init__(
         self, params: list[Tensor], weight_decay: float, betas=(0.9, 0.999), eps: float = 1e-8
     ) -> None:
-        self.params, self.weight_decay, self.betas, self.eps = params, weight_decay, betas, eps
+        self.weight_decay, self.betas, self.eps = weight_decay, betas, eps
         # The step count lives on the device, so a captured step reads the current count; the
         # fused kernel takes one (float32) count per tensor, here all the same.
         self.t = torch.zeros((), dtype=torch.float32, device=params[0].device)
         self.m = [torch.zeros_like(p) for p in params]
         self.v = [torch.zeros_like(p) for p in params]
+        self._steps = [self.t] * len(params)
+        # Member i's views of the weights and moments, made once: the kernel updates them in
+        # place, so they stay the stacked tensors' slices for the whole run.
+        self._members = [
+            ([p[i] for p in params], [m[i] for m in self.m], [v[i] for v in self.v])
+            for i in range(params[0].shape[0])
+        ]
 
     @torch.no_grad()
     def step(self, grads: Sequence[Tensor], lr: Tensor) -> None:
         """grads like params; lr (M,)."""
         self.t.add_(1)
-        (b1, b2), steps = self.betas, [self.t] * len(self.params)
+        b1, b2 = self.betas
         # The fused kernel reads a gradient as if laid out like its weight; autograd.grad gives
         # a transposed layer's weight gradient transposed, which it would silently misread.
         grads = [g.contiguous() for g in grads]
-        for i in range(lr.shape[0]):
+        for i, (p, m, v) in enumerate(self._members):
             torch._fused_adamw_(
-                [p[i] for p in self.params],
+                p,
                 [g[i] for g in grads],
-                [m[i] for m in self.m],
-                [v[i] for v in self.v],
+                m,
+                v,
                 [],
-                steps,
+                self._steps,
                 lr=lr[i],
                 beta1=b1,
                 beta2=b2,
