@@ -240,26 +240,26 @@ def _count(trials, state) -> int:
 
 def _driver_mid_search(tmp_path: Path, uri: str, cluster, log: str, complete: int):
     """A driver of the slow ACA study (12 trials, sqlite storage in tmp_path) in a subprocess,
-    returned with its argv and storage once the study holds `complete` finished trials and
-    one running."""
+    returned with its argv, its storage and the study's trials once it holds `complete`
+    finished trials and one running."""
     storage = f"sqlite:///{tmp_path}/optuna.db"
     argv = _slow_aca_argv(storage, uri, tmp_path, 12)
     proc = _driver(tmp_path, argv, cluster, log)
-    _wait_for_study(
+    trials = _wait_for_study(
         storage,
         "surrogate-surrogate-N60",
         lambda ts: (
             _count(ts, TrialState.COMPLETE) >= complete and _count(ts, TrialState.RUNNING) >= 1
         ),
     )
-    return proc, argv, storage
+    return proc, argv, storage, trials
 
 
 def test_sigkill_of_the_driver_then_restart_loses_and_duplicates_nothing(
     ray_cluster, sqlite_uri, tmp_path, monkeypatch, capsys
 ):
     name, target = "surrogate-surrogate-N60", 12
-    first, argv, storage = _driver_mid_search(tmp_path, sqlite_uri, ray_cluster, "first.log", 2)
+    first, argv, storage, _ = _driver_mid_search(tmp_path, sqlite_uri, ray_cluster, "first.log", 2)
     first.send_signal(signal.SIGKILL)
     assert first.wait(timeout=30) == -signal.SIGKILL
     at_kill = optuna.load_study(study_name=name, storage=storage).get_trials()  # as it was left
@@ -310,13 +310,13 @@ def test_a_stop_signal_stops_the_search_in_order(ray_cluster, sqlite_uri, tmp_pa
     (failed, their parameters re-enqueued) nor in MLflow, the parent run KILLED; the study
     names its objective; a rerun finishes it."""
     name, target = "surrogate-surrogate-N60", 12
-    proc, argv, storage = _driver_mid_search(tmp_path, sqlite_uri, ray_cluster, "d.log", 1)
+    proc, argv, storage, before = _driver_mid_search(tmp_path, sqlite_uri, ray_cluster, "d.log", 1)
     proc.send_signal(signal.SIGTERM)
-    at_signal = {
-        t.number
-        for t in optuna.load_study(study_name=name, storage=storage).get_trials()
-        if t.state == TrialState.RUNNING
-    }
+    # Running just before the signal or still running just after it: on a slow machine the
+    # driver's handler can fail them all before a read after the signal returns, and a read
+    # before it can miss a trial started in between.
+    after = optuna.load_study(study_name=name, storage=storage).get_trials()
+    at_signal = {t.number for t in [*before, *after] if t.state == TrialState.RUNNING}
     rc = proc.wait(timeout=120)
     log = (tmp_path / "d.log").read_text()
     assert rc == 130, log[-3000:]
