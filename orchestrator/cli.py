@@ -63,9 +63,15 @@ def positive_int(text: str) -> int:
     return value
 
 
+def _store_flags(p: argparse.ArgumentParser, uri_help: str) -> None:
+    """The flags of a command that reads a store and writes reports."""
+    p.add_argument("--tracking-uri", help=uri_help)
+    p.add_argument("--reports-dir", type=Path, default=Path("reports"), help="default: reports/")
+
+
 def _run_flags(p: argparse.ArgumentParser, uri_help: str) -> None:
     """The flags of a command that runs sweeps."""
-    p.add_argument("--tracking-uri", help=uri_help)
+    _store_flags(p, uri_help)
     p.add_argument(
         "--cohort-size", type=positive_int, help="trials per cohort task (default: device capacity)"
     )
@@ -73,7 +79,6 @@ def _run_flags(p: argparse.ArgumentParser, uri_help: str) -> None:
     p.add_argument(
         "--num-cpus", type=positive_int, help="CPUs of a local Ray cluster (default: all)"
     )
-    p.add_argument("--reports-dir", type=Path, default=Path("reports"), help="default: reports/")
     p.add_argument(
         "--cohorts-per-gpu",
         type=positive_int,
@@ -111,8 +116,7 @@ def _parser() -> argparse.ArgumentParser:
         help="write a sweep's report from the trials its store holds finished (runs nothing)",
     )
     r.add_argument("sweep", type=Path, help="the sweep file it ran from")
-    r.add_argument("--tracking-uri", help=uri_help)
-    r.add_argument("--reports-dir", type=Path, default=Path("reports"), help="default: reports/")
+    _store_flags(r, uri_help)
 
     u = sub.add_parser(
         "ui", help="serve the MLflow dashboard on 127.0.0.1 and print the address of a sweep's runs"
@@ -178,24 +182,27 @@ def _print_summary(summary, uri: str) -> None:
     print(_dashboard(uri, summary.name, summary.experiment_id))
 
 
-def _options(args, reports: list[str], trials: int) -> SweepOptions:
-    """The run's options, once its store and its reports folders (`reports`, by name, under
+def _checked_uri(args, reports: list[str], trials: int) -> str:
+    """The store's URI, once it and the reports folders (`reports`, by name, under
     --reports-dir) passed the preflight."""
     uri = resolve_uri(args.tracking_uri)
     check_uri(uri)
     preflight(uri, [args.reports_dir / name for name in reports], trials)
+    return uri
+
+
+def _options(args, reports: list[str], trials: int) -> SweepOptions:
+    """The run's options, once its store and its reports folders passed the preflight."""
     return SweepOptions(
-        uri, args.cohort_size, args.max_in_flight, args.num_cpus, args.reports_dir,
-        args.cohorts_per_gpu,
+        _checked_uri(args, reports, trials), args.cohort_size, args.max_in_flight,
+        args.num_cpus, args.reports_dir, args.cohorts_per_gpu,
     )  # fmt: skip
 
 
 def _cmd_report(args) -> int:
     """An interrupted or running sweep's report so far, without starting Ray or a run."""
     sweep = load_sweep(args.sweep)
-    uri = resolve_uri(args.tracking_uri)
-    check_uri(uri)
-    preflight(uri, [args.reports_dir / sweep.name], len(sweep.trials))
+    uri = _checked_uri(args, [sweep.name], len(sweep.trials))
     report = stored_report(sweep, uri, args.reports_dir)
     print(report.markdown)
     print(f"Report: {report.folder / 'summary.md'}")
