@@ -23,6 +23,18 @@ kernel-by-kernel launches. ANCHORSWEEP_CONTROL_GRAPH=0 turns them off, leaving t
 training graphs. Read at each use, so a benchmark can clear it for a before/after pair."""
 
 
+CAPTURE_FAULT = os.environ.get("ANCHORSWEEP_CAPTURE_FAULT", "0") == "1"
+"""Every capture fails (GraphCaptureError) wherever a graph is asked for, on any device: the
+engine's fallback (a cohort retried in a fresh worker with graphs off) is tested with it where
+no GPU is. With ANCHORSWEEP_CUDA_GRAPH=0 no graph is asked for, so nothing fails."""
+
+
+class GraphCaptureError(RuntimeError):
+    """A CUDA graph capture failed. The process's CUDA state is not trusted after it (torch's
+    current stream and allocator may still point at the abandoned capture), so the engine
+    reruns the cohort in a fresh worker process with graphs off."""
+
+
 class Replayed:
     """fn(*inputs) -> outputs, replayed as a CUDA graph on CUDA when `graph` is true.
 
@@ -31,13 +43,14 @@ class Replayed:
     fn once (a capture only records) and replays it. From then on the inputs are copied into the
     static buffers the graph reads, and the outputs are the same tensors every call, overwritten
     by each replay: copy what must outlive the next call. A capture that fails raises, naming
-    the switches that turn graphs off. Off CUDA, or with graph false, fn runs eagerly every
-    call."""
+    the switches that turn graphs off (GraphCaptureError). Off CUDA, or with graph false, fn
+    runs eagerly every call."""
 
     def __init__(self, fn: Callable, device: torch.device | str, graph: bool, warmup: int = 1):
         self.fn, self.warmup = fn, warmup
         device = torch.device(device)
         self.graph = device.type == "cuda" and graph
+        self._fault = graph and CAPTURE_FAULT
         self._side = torch.cuda.Stream(device) if self.graph else None
         self._calls, self._graph, self._static, self._out = 0, None, None, None
 
@@ -46,6 +59,10 @@ class Replayed:
         return self._graph is not None
 
     def __call__(self, *inputs: torch.Tensor):
+        if self._fault:
+            raise GraphCaptureError(
+                f"CUDA graph capture of {self.fn} failed (ANCHORSWEEP_CAPTURE_FAULT)"
+            )
         if not self.graph:
             return self.fn(*inputs)
         self._calls += 1
@@ -63,9 +80,10 @@ class Replayed:
                 with torch.cuda.graph(graph):
                     self._out = self.fn(*self._static)
             except RuntimeError as exc:
-                # No eager fallback: a failed capture can leave torch's current stream and
-                # allocator pointing at the abandoned capture, so nothing after it is trusted.
-                raise RuntimeError(
+                # No eager fallback here: a failed capture can leave torch's current stream and
+                # allocator pointing at the abandoned capture, so nothing after it in this
+                # process is trusted (the engine retries the cohort in a fresh one).
+                raise GraphCaptureError(
                     f"CUDA graph capture of {self.fn} failed ({exc}); run with "
                     "ANCHORSWEEP_CONTROL_GRAPH=0, or ANCHORSWEEP_CUDA_GRAPH=0 for no graphs"
                 ) from exc

@@ -68,6 +68,9 @@ class Ensemble(nn.Module):
             # Not persistent: a fixed function of the config, so stacked members share it and
             # checkpoints need not carry it.
             self.register_buffer("fourier_freqs", freqs, persistent=False)
+            # The feature columns as a device tensor: indexing by a Python list copies the
+            # index from the host, which a CUDA graph capture refuses.
+            self.register_buffer("fourier_dims", torch.tensor(f.dims), persistent=False)
             self.register_buffer("fourier_low", torch.tensor(f.low), persistent=False)
             self.register_buffer(
                 "fourier_span", torch.tensor(f.high) - torch.tensor(f.low), persistent=False
@@ -154,7 +157,7 @@ class Ensemble(nn.Module):
         (policies.vision.VisionEncoder)."""
         parts = [obs_n]
         if self.cfg.fourier:
-            raw = self.obs_norm.unnormalize(obs_n)[..., list(self.cfg.fourier.dims)]
+            raw = self.obs_norm.unnormalize(obs_n).index_select(-1, self.fourier_dims)
             z = 2 * math.pi * ((raw - self.fourier_low) / self.fourier_span) @ self.fourier_freqs
             parts += [torch.sin(z), torch.cos(z)]
         if self.encoder is not None:

@@ -81,9 +81,12 @@ class StackedAdamW:
         self.v = [torch.zeros_like(p) for p in params]
         self._steps = [self.t] * len(params)
         # Member i's views of the weights and moments, made once: the kernel updates them in
-        # place, so they stay the stacked tensors' slices for the whole run.
+        # place, so they stay the stacked tensors' slices for the whole run. Taken of detached
+        # weights: a view autograd tracks would keep the weight's gradient node alive with the
+        # stream it was made on, and a CUDA graph capture of the step then fails in
+        # autograd.grad (it would make that stream wait on the capturing one).
         self._members = [
-            ([p[i] for p in params], [m[i] for m in self.m], [v[i] for v in self.v])
+            ([p.detach()[i] for p in params], [m[i] for m in self.m], [v[i] for v in self.v])
             for i in range(params[0].shape[0])
         ]
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import torch
 
+from core import graphs
 from core.methods import choose_boundary
 from core.regions import REGION_KEYS
 from core.stats import wilson_interval
@@ -562,9 +563,10 @@ def run_sim_cohort(
     for i, s in enumerate(specs):
         groups[cohort_key(s) if not naive else i].append(i)
     results: list[TrialResult | None] = [None] * len(specs)
+    replayed = ("on" if graphs.CUDA_GRAPH else "off") if device.startswith("cuda") else ""
     for idx in groups.values():
         with matmul_precision(specs[idx[0]].train.matmul, device) as precision:
             group = _run_group([specs[i] for i in idx], device, naive)
         for i, r in zip(idx, group):
-            results[i] = replace(r, matmul=precision)
+            results[i] = replace(r, matmul=precision, graphs=replayed)
     return results

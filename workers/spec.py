@@ -717,6 +717,10 @@ class TrialResult:
     matmul: str = ""
     """The precision the policy's matmuls ran in (train.matmul resolved on this device); empty
     for a trial with no network (the surrogate)."""
+    graphs: str = ""
+    """How its CUDA work ran: 'on' (captured graphs replayed), 'off' (ANCHORSWEEP_CUDA_GRAPH=0),
+    'fallback' (its cohort's capture failed and the engine reran it with graphs off); empty
+    off CUDA unless it fell back."""
 
     @property
     def trial_id(self) -> str:

@@ -8,6 +8,7 @@ writes nothing anywhere (the caller logs what it yields).
 from __future__ import annotations
 
 import os
+import sys
 import time
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
@@ -52,13 +53,32 @@ class BaseOutcome:
     detail: str = ""
 
 
+FALLBACK_ENV = {"ANCHORSWEEP_CUDA_GRAPH": "0"}
+"""The environment of a cohort retried after its CUDA graph capture failed: a runtime_env of
+its own, so Ray starts it in a fresh worker process, with graphs off."""
+
+_tainted = False
+"""This worker process saw a capture fail: its CUDA state is not trusted for another cohort."""
+
+
 def anchorsweep_cohort(specs: list[TrialSpec]) -> list[TrialResult]:
     """The Ray task body; Ray titles the worker process `ray::anchorsweep_cohort` while it runs.
-    Each result records where and when its cohort ran, for the multi-GPU accounting."""
+    Each result records where and when its cohort ran, for the multi-GPU accounting. A worker
+    whose capture failed ends its process at the next cohort it is given, which Ray then
+    reruns in another (a worker death, retried like any other)."""
     import ray
 
+    from core.graphs import GraphCaptureError
+
+    global _tainted
+    if _tainted:
+        os._exit(1)
     start = time.time()
-    results = run_cohort(specs)
+    try:
+        results = run_cohort(specs)
+    except GraphCaptureError:
+        _tainted = True
+        raise
     placement = {
         "gpu_ids": [str(g) for g in ray.get_gpu_ids()], "pid": os.getpid(),
         "node": ray.get_runtime_context().get_node_id(), "start": start, "end": time.time(),
@@ -71,29 +91,47 @@ def anchorsweep_base(spec: TrialSpec) -> tuple[dict[str, float], bytes]:
     return run_base(spec)
 
 
-def _error(e: Exception) -> tuple[str, str]:
-    """(one line, the full text) of a task's error."""
-    detail = str(e).strip() or type(e).__name__
-    return detail.splitlines()[-1][:300], detail
+def _cause(e: BaseException) -> BaseException:
+    """The exception a task raised, unwrapped from Ray's RayTaskError where Ray kept it."""
+    return getattr(e, "cause", None) or e
 
 
-def _outcomes(ray, ref, cohort: list[TrialSpec]) -> list[Outcome]:
+def _error(e: BaseException) -> tuple[str, str]:
+    """(one line, the full text) of a task's error: the line is the raised exception's type and
+    the first line of its message, never a fragment of the traceback Ray wraps it in."""
+    cause = _cause(e)
+    message = next((line.strip() for line in str(cause).splitlines() if line.strip()), "")
+    line = f"{type(cause).__name__}: {message}" if message else type(cause).__name__
+    return line[:300], str(e).strip() or line
+
+
+def _capture_failed(e: BaseException) -> bool:
+    from core.graphs import GraphCaptureError
+
+    return isinstance(_cause(e), GraphCaptureError)
+
+
+def _outcomes(ray, ref, cohort: list[TrialSpec], graphs: str = "") -> list[Outcome] | str:
+    """The cohort's outcomes, or, where its CUDA graph capture failed on the first attempt
+    (graphs empty), the error's one line: the caller retries the cohort with graphs off."""
     try:
         results = ray.get(ref)
     except Exception as e:  # noqa: BLE001 - any task error fails its trials, never the sweep
         error, detail = _error(e)
+        if not graphs and _capture_failed(e):
+            return error
         return [TrialFailure(s, error, detail) for s in cohort]
     if [r.trial_id for r in results] != [s.trial_id for s in cohort]:
         error = "the worker's results do not match its cohort's trials"
         return [TrialFailure(s, error, error) for s in cohort]
-    return results
+    return [replace(r, graphs=graphs) for r in results] if graphs else results
 
 
-def _remote(ray, body, cluster: Cluster):
+def _remote(ray, body, cluster: Cluster, **options):
     # Ray's retries cover worker death only: an exception from the trial code is its outcome,
     # and rerunning seeded, deterministic code would raise it again.
     remote = ray.remote(max_retries=MAX_RETRIES, retry_exceptions=False)(body)
-    return remote.options(**cluster.task_options())
+    return remote.options(**cluster.task_options(), **options)
 
 
 def run_bases(specs: Sequence[TrialSpec], cluster: Cluster) -> Iterator[BaseOutcome]:
@@ -136,9 +174,10 @@ def run_cohorts(
     import ray
 
     task = _remote(ray, anchorsweep_cohort, cluster)
+    fallback = _remote(ray, anchorsweep_cohort, cluster, runtime_env={"env_vars": FALLBACK_ENV})
     limit = max_in_flight or cluster.slots + 1
     source = iter(cohorts)
-    pending: dict = {}
+    pending: dict = {}  # ref -> (cohort, '' or 'fallback')
     exhausted = False
     try:
         while True:
@@ -147,12 +186,22 @@ def run_cohorts(
                 exhausted = cohort is None
                 if cohort:
                     checkpoint()  # the stop may have come while the cohort was claimed
-                    pending[task.remote(list(cohort))] = list(cohort)
+                    pending[task.remote(list(cohort))] = (list(cohort), "")
             if not pending:
                 checkpoint()
                 return
             ref = wait_one(ray, list(pending), LOG_GRACE_S)
-            for outcome in _outcomes(ray, ref, pending.pop(ref)):
+            cohort, graphs = pending.pop(ref)
+            outcomes = _outcomes(ray, ref, cohort, graphs)
+            if isinstance(outcomes, str):
+                print(
+                    f"warning: CUDA graph capture failed in the cohort of {cohort[0].trial_id} "
+                    f"({len(cohort)} trials): {outcomes}; retrying it once with graphs off",
+                    file=sys.stderr, flush=True,
+                )  # fmt: skip
+                pending[fallback.remote(cohort)] = (cohort, "fallback")
+                continue
+            for outcome in outcomes:
                 checkpoint(LOG_GRACE_S)  # between two results: the consumer logged the last
                 yield outcome
     finally:

@@ -400,6 +400,8 @@ def finish_trial_run(store: Store, run_id: str, result: TrialResult) -> None:
     tags = [RunTag("device", result.device)]
     if result.matmul:
         tags.append(RunTag("matmul", result.matmul))
+    if result.graphs:
+        tags.append(RunTag("cuda_graph", result.graphs))
     log_metrics(store.client, run_id, _metrics(result), tags)
     with tempfile.TemporaryDirectory() as tmp:
         write_trial_artifacts(result, Path(tmp))
