@@ -9,7 +9,7 @@ N       ?= 100
 TRIALS  ?= 40
 TASK    ?= stack
 
-.PHONY: sweep study test test-fast smoke ui search optuna-ui plan bench bench-sim bench-render bench-train bench-sweep bench-profile bench-learn bench-gpu lint format clean
+.PHONY: sweep study test test-fast smoke ui search optuna-ui plan bench bench-sim bench-render bench-train bench-sweep bench-profile bench-learn bench-gpu gpu-smoke lint format clean
 
 # torch==2.13.0 first: on the CPU machines it is a local CPU build, which spares a multi-GB CUDA download.
 $(STAMP): pyproject.toml
@@ -74,6 +74,10 @@ bench: bench-sim bench-train bench-sweep
 # the wheels), run `bash bench/gpu.sh` directly.
 bench-gpu: $(STAMP)
 	PY=$(BIN)/python bash bench/gpu.sh
+
+# On one GPU: every row the sweeps ship through the engine with graphs on and off (bench/gpu_smoke.py).
+gpu-smoke: $(STAMP)
+	$(BIN)/python -m bench.gpu_smoke
 
 lint: $(STAMP)
 	$(BIN)/ruff check . && $(BIN)/ruff format --check .

@@ -2,18 +2,21 @@
 
     python -m bench.check_graph      # CUDA only; bench/gpu.sh runs it first
 
-Three checks, each run from the same start with graphs and without:
-- sim: `stack` under the expert (IK in the loop) for 30 control steps in W = 64 worlds with
-  both cameras at 32 x 32; the physics substeps and the frames' trace replay one captured Warp
-  graph. Compares qpos and the frames.
-- control: the same rollout for 60 control steps with the physics graph in both runs, the
-  control step around it replayed as torch graphs (sim.env.ControlStep) or launched kernel by
-  kernel, once under the expert and once under a chunked policy fed through the action
-  tensor, as evaluation runs it. Compares qpos and the recorded actions; then a policy's chunks
-  decoded through Ensemble.chunk_sampler, replayed or not, three calls from one generator. A
-  capture that fails raises (core.graphs.Replayed), which fails the check.
-- training: 60 Stage-1 steps of an ensemble of 4; each step replays one captured torch graph.
-  Compares every loss and parameter.
+Three kinds of check, each run from the same start with graphs and without:
+- sim, one per task: the task under the expert (IK in the loop) for 30 control steps in W = 64
+  worlds with both cameras at 32 x 32; the physics substeps and the frames' trace replay one
+  captured Warp graph. Compares qpos and the frames.
+- control: the same rollout (`stack`) for 60 control steps with the physics graph in both
+  runs, the control step around it replayed as torch graphs (sim.env.ControlStep) or launched
+  kernel by kernel, once under the expert and once under a chunked policy fed through the
+  action tensor, as evaluation runs it. Compares qpos and the recorded actions; then chunks
+  decoded through Ensemble.chunk_sampler, replayed or not, three calls from one generator, for
+  each network the sweeps train (POLICIES), with and without LoRA adapters. A capture that
+  fails raises (core.graphs.Replayed), which fails the check. The retrieval policy (knn) has
+  no graph of its own: its rollouts are the control step's.
+- training, one per row of STAGES: 60 steps of an ensemble of 4 (Stage 1 of each network;
+  Stage 2 as LoRA, as LoRA with the image encoder, as a full fine-tune); each step replays one
+  captured torch graph. Compares every loss and parameter.
 Exits 1 (and says which) when a capture fails or the results differ, so the caller can fall back
 to ANCHORSWEEP_CUDA_GRAPH=0; exits 3 when only the control check fails (fall back to
 ANCHORSWEEP_CONTROL_GRAPH=0). Writes bench/results/graph_check_gpu.json.
@@ -30,9 +33,20 @@ import torch
 import sim.physics
 from bench.common import write
 from core.workspace import to_world
-from policies import ChunkDataset, Ensemble, PolicyConfig, TrainConfig, train_ensemble, training
+from policies import (
+    ChunkDataset,
+    Ensemble,
+    FourierSpec,
+    LoraSpec,
+    PolicyConfig,
+    TrainConfig,
+    VisionSpec,
+    train_ensemble,
+    training,
+)
 from sim.env import OBS_DIM, ControlStep, TabletopEnv
 from sim.expert import ScriptedExpert
+from sim.tasks import TASKS
 
 SIM_TOL = 1e-4
 """qpos tolerance (rad or m): graph replay runs the same kernels in the same order."""
@@ -42,10 +56,12 @@ do: a qpos difference within SIM_TOL moves an edge by a pixel at most."""
 TRAIN_RTOL = 1e-4
 
 
-def _sim(graph: bool, worlds: int = 64, steps: int = 30) -> tuple[np.ndarray, np.ndarray, bool]:
+def _sim(
+    task: str, graph: bool, worlds: int = 64, steps: int = 30
+) -> tuple[np.ndarray, np.ndarray, bool]:
     """qpos (W, nq), frames (W, 2, 32, 32, 3) and whether the physics graph was captured."""
     sim.physics.CUDA_GRAPH = graph
-    env = TabletopEnv("stack", worlds, device="cuda", cameras=("front", "wrist"), image_size=32)
+    env = TabletopEnv(task, worlds, device="cuda", cameras=("front", "wrist"), image_size=32)
     env.reset(to_world(np.random.default_rng(0).random((worlds, 2))))
     expert = ScriptedExpert(env, 0.5, np.arange(worlds))
     for _ in range(steps):
@@ -80,32 +96,74 @@ def _control(graph: bool, policy: bool, worlds: int = 64, steps: int = 60) -> di
     }  # fmt: skip
 
 
+VISION = VisionSpec(cameras=2, size=32, channels=16, keypoints=8, features=16, crop=2)
+POLICIES = {
+    "flow": PolicyConfig(obs_dim=OBS_DIM),
+    "flow+fourier": PolicyConfig(
+        obs_dim=OBS_DIM, fourier=FourierSpec(dims=(0, 1), low=(-1, -1), high=(1, 1), scale=4.0)
+    ),
+    "rgb": PolicyConfig(obs_dim=OBS_DIM, vision=VISION),
+}
+"""The networks the sweeps train: the state MLP, made local with Fourier features, and the
+pixel policy (a CNN over two cameras with random crops feeding the same head)."""
+STAGES = {
+    "flow": ("flow", "all", False), "flow+fourier": ("flow+fourier", "all", False),
+    "rgb": ("rgb", "all", False), "stage2_lora": ("flow", "lora", True),
+    "stage2_fullft": ("flow", "all", True), "rgb_stage2_lora+encoder": ("rgb", "lora+encoder", True),
+}  # fmt: skip
+"""Training checks: (network, what trains, whether it adapts a Stage-1 ensemble as Stage 2
+does; the pretrained base and the ACA methods' fine-tunes train through these same steps)."""
+
+
 def _data(cfg: PolicyConfig, members: int = 4) -> list[ChunkDataset]:
     gen = torch.Generator().manual_seed(0)
+    frames = cfg.input_dim - cfg.obs_dim
     return [
         ChunkDataset(
-            torch.randn(300, OBS_DIM, generator=gen),
+            torch.cat(
+                [
+                    torch.randn(300, cfg.obs_dim, generator=gen),
+                    torch.randint(0, 256, (300, frames), generator=gen).float(),
+                ],
+                dim=1,
+            ),
             torch.randn(300, cfg.horizon, cfg.action_dim, generator=gen),
         )
         for _ in range(members)
     ]
 
 
-def _decode(graph: bool, calls: int = 3) -> np.ndarray:
-    """Chunks (calls, M, B, H, A) of a fresh 4-member ensemble decoded through chunk_sampler."""
-    cfg = PolicyConfig(obs_dim=OBS_DIM)
+def _ensemble(cfg: PolicyConfig, lora: bool = False) -> Ensemble:
     ens = Ensemble.initialise(cfg, [0, 1, 2, 3], _data(cfg)).to("cuda")
+    return ens.with_lora(LoraSpec(rank=4), [0, 1, 2, 3]) if lora else ens
+
+
+def _decode(graph: bool, cfg: PolicyConfig, lora: bool, calls: int = 3) -> np.ndarray:
+    """Chunks (calls, M, B, H, A) of a fresh 4-member ensemble decoded through chunk_sampler."""
+    ens = _ensemble(cfg, lora)
     decode, gen = ens.chunk_sampler(graph), torch.Generator("cuda").manual_seed(0)
-    obs = torch.randn(4, 64, OBS_DIM, device="cuda", generator=gen)
+    state = torch.randn(4, 64, cfg.obs_dim, device="cuda", generator=gen)
+    frames = torch.randint(0, 256, (4, 64, cfg.input_dim - cfg.obs_dim), device="cuda")
+    obs = torch.cat([state, frames.float()], dim=-1)
     return np.stack([decode(obs, generator=gen).cpu().numpy() for _ in range(calls)])
 
 
-def _train(graph: bool) -> tuple[np.ndarray, list[np.ndarray]]:
+def _train(graph: bool, cfg: PolicyConfig, trainable: str, stage2: bool):
+    """Losses (M, steps) and every parameter after 60 steps, from the same start."""
     training.CUDA_GRAPH = graph
-    cfg = PolicyConfig(obs_dim=OBS_DIM)
+    init = None
+    if stage2:  # a Stage-1 ensemble to adapt, the same for both runs
+        training.CUDA_GRAPH = False
+        init = train_ensemble(
+            cfg, TrainConfig(steps=5, warmup_steps=0), _data(cfg), [0, 1, 2, 3], device="cuda"
+        )
+        init = init.ensemble
+        training.CUDA_GRAPH = graph
     res = train_ensemble(
-        cfg, TrainConfig(steps=60, warmup_steps=10), _data(cfg), [0, 1, 2, 3], device="cuda"
-    )
+        cfg, TrainConfig(steps=60, warmup_steps=10), _data(cfg), [0, 1, 2, 3], init=init,
+        trainable=trainable, lora=LoraSpec(rank=4) if trainable != "all" else None,
+        device="cuda",
+    )  # fmt: skip
     return torch.stack(res.losses).numpy(), [
         p.detach().cpu().numpy() for p in res.ensemble.parameters()
     ]
@@ -133,9 +191,9 @@ def _pixels_apart(a: np.ndarray, b: np.ndarray) -> float:
     return float((np.abs(a.astype(int) - b.astype(int)).max(-1) > 8).mean())
 
 
-def check_sim() -> dict:
-    (eager, f_eager, _), (again, f_again, _) = _sim(False), _sim(False)
-    replay, f_replay, captured = _sim(True)
+def check_sim(task: str) -> dict:
+    (eager, f_eager, _), (again, f_again, _) = _sim(task, False), _sim(task, False)
+    replay, f_replay, captured = _sim(task, True)
     diff, repeat, agrees = _against_eager(eager, again, replay)
     frames, frames_repeat = _pixels_apart(f_replay, f_eager), _pixels_apart(f_again, f_eager)
     ok = captured and agrees and frames <= frames_repeat + FRAME_TOL
@@ -158,15 +216,19 @@ def check_control() -> dict:
             out.update({f"{name}_{key}_diff": diff, f"{name}_{key}_eager_repeat_diff": repeat})
             out["ok"] &= replay["captured"] and agrees
         out[f"{name}_captured"] = replay["captured"]
-    eager, replay = _decode(False), _decode(True)
-    out["decode_rel_diff"] = float(np.abs(replay - eager).max() / np.abs(eager).max())
-    out["ok"] &= out["decode_rel_diff"] < TRAIN_RTOL
+    for name, cfg in POLICIES.items():
+        for lora in (False, True):
+            key = f"decode_{name}{'_lora' if lora else ''}_rel_diff"
+            eager, replay = _decode(False, cfg, lora), _decode(True, cfg, lora)
+            out[key] = float(np.abs(replay - eager).max() / np.abs(eager).max())
+            out["ok"] &= out[key] < TRAIN_RTOL
     return out
 
 
-def check_train() -> dict:
-    loss_e, params_e = _train(False)
-    loss_g, params_g = _train(True)
+def check_train(network: str, trainable: str, stage2: bool) -> dict:
+    cfg = POLICIES[network]
+    loss_e, params_e = _train(False, cfg, trainable, stage2)
+    loss_g, params_g = _train(True, cfg, trainable, stage2)
     loss_rel = float(np.abs(loss_g - loss_e).max() / np.abs(loss_e).max())
     param_rel = max(
         float(np.abs(a - b).max() / max(np.abs(a).max(), 1e-12)) for a, b in zip(params_e, params_g)
@@ -179,10 +241,11 @@ def main() -> int:
     if not torch.cuda.is_available():
         print("check_graph: no CUDA device here; CUDA graphs exist only on a GPU")
         return 2
-    rows = [
-        _check("sim", check_sim),
-        _check("control", check_control),
-        _check("train", check_train),
+    rows = [_check(f"sim_{task}", lambda task=task: check_sim(task)) for task in TASKS]
+    rows.append(_check("control", check_control))
+    rows += [
+        _check(f"train_{name}", lambda stage=stage: check_train(*stage))
+        for name, stage in STAGES.items()
     ]
     for r in rows:
         print(r)

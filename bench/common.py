@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import re
 import subprocess
 from importlib import metadata
 from pathlib import Path
@@ -50,11 +51,24 @@ def result_path(name: str, device: str) -> Path:
     return RESULTS / f"{name}_{'gpu' if device.startswith('cuda') else 'cpu'}.json"
 
 
-def write(name: str, device: str, payload: dict) -> Path:
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    path = result_path(name, device)
-    # Whole or not at all: a run killed mid-write keeps the last complete file.
+def results_dir(info: dict) -> Path:
+    """bench/results/<card>_<commit>/ for a device_info: the card as the folders are named
+    (h100, h200; else the device name's first word after the vendor's), the short commit."""
+    words = info["device_name"].lower().replace("nvidia", "").split()
+    card = next(
+        (w for w in words if re.fullmatch(r"[a-z]+\d+[a-z]*", w)), words[0] if words else ""
+    )
+    return RESULTS / f"{card or info['device']}_{info['commit'][:7] or 'unknown'}"
+
+
+def write_json(path: Path, payload: dict) -> Path:
+    """Writes payload whole or not at all: a run killed mid-write keeps the last complete file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps({**device_info(device), **payload}, indent=2))
+    tmp.write_text(json.dumps(payload, indent=2))
     os.replace(tmp, path)
     return path
+
+
+def write(name: str, device: str, payload: dict) -> Path:
+    return write_json(result_path(name, device), {**device_info(device), **payload})

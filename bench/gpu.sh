@@ -2,7 +2,7 @@
 # make bench-gpu: the GPU campaign in one go (bench/README.md says how the wheels get there).
 #   1. bench.check_graph: CUDA graph replay equals kernel-by-kernel launches (else graphs off,
 #      or only the control step's);
-#   2. each of STEPS in order (default: bench_sim bench_train profile_cohort bench_sweep sweeps/anchor_count.yaml):
+#   2. each of STEPS in order (default: gpu_smoke bench_sim bench_train profile_cohort bench_sweep sweeps/anchor_count.yaml):
 #      a bench module, or a sweep file run through the real engine (MLflow in a SQLite store,
 #      report under bench/results/<sweep>_gpu/), each timed into bench/results/steps_gpu.txt;
 #      arguments follow the name with ':' for spaces (sweeps/anchor_count.yaml:--cohorts-per-gpu:2).
@@ -28,7 +28,7 @@ if [[ ${CHECK_GRAPH:-1} == 1 ]]; then
         *) echo "CUDA graphs off for this campaign"; export ANCHORSWEEP_CUDA_GRAPH=0 ;;
     esac
 fi
-for step in ${STEPS:-bench_sim bench_train profile_cohort bench_sweep sweeps/anchor_count.yaml}; do
+for step in ${STEPS:-gpu_smoke bench_sim bench_train profile_cohort bench_sweep sweeps/anchor_count.yaml}; do
     stamp "$step"
     start=$SECONDS
     # Arguments follow the name, ':' for each space: bench_sim:--worlds:1024:8192.

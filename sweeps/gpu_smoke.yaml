@@ -15,7 +15,7 @@ grids:
   - set: {method: aca, policy: {kind: knn, bandwidth: 0.06}}
   - set: {method: anchor, observation: {mode: rgb, image_size: 32}}
   - set: {method: aca, observation: {mode: rgb+state, image_size: 32}}
-  - set: {method: anchor, pretrain: {demos: 20, tcp_offset: 0.02}}
+  - set: {method: anchor, pretrain: {demos: 20, tcp_offset: 0.02, epochs: 5}}
   - set: {task: place}
   - set: {task: push}
   - set: {task: stack_wall}

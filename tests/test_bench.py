@@ -137,3 +137,60 @@ def test_profile_pair_lands_in_its_two_named_files(tmp_path, monkeypatch):
     before = json.loads((tmp_path / "profile_no_control_graph_cpu.json").read_text())
     assert (after["control_graph"], before["control_graph"]) == (True, False)
     assert before["phases_s"] == timings
+
+
+def _smoke_runs(specs, tag="on", shift=0.0):
+    metrics = {"S_1": 0.5, "S_2": 0.75, "S_3": 0.25, "S_train": 1.0}
+    return {
+        s.trial_id: ("FINISHED", {"cuda_graph": tag}, {k: v + shift for k, v in metrics.items()})
+        for s in specs
+    }
+
+
+def test_the_gpu_smoke_runs_every_row_alone_and_in_two_trial_cohorts(tmp_path):
+    from bench.gpu_smoke import PARTS, SWEEP, parts, row_name
+    from orchestrator.cli import COHORTS_PER_GPU
+    from orchestrator.engine.cohorts import plan_cohorts
+    from orchestrator.engine.sweepfile import load_sweep
+
+    specs = load_sweep(SWEEP).specs
+    rows = {row_name(s) for s in specs}
+    # Every policy kind and mode the sweeps use, every method, the base, every task.
+    assert len(rows) == 12 and len(specs) == 36
+    assert {s.policy.kind for s in specs} == {"flow", "knn"}
+    assert {s.observation.mode for s in specs} == {"state", "rgb", "rgb+state"}
+    assert {s.task for s in specs} == {"stack", "place", "push", "stack_wall"}
+    assert {s.method for s in specs} >= {"anchor", "aca", "aca_random", "aca_fullft"}
+    sizes: dict[str, set[int]] = {}
+    files = parts(tmp_path)
+    for part, (_, size) in PARTS.items():
+        part_specs = load_sweep(files[part]).specs
+        for cohort in plan_cohorts(part_specs, "cuda", COHORTS_PER_GPU, size):
+            for s in cohort:
+                sizes.setdefault(row_name(s), set()).add(len(cohort))
+    # Both parts together are the smoke sweep's trials, each row alone and in a pair.
+    both = [s.trial_id for p in files.values() for s in load_sweep(p).specs]
+    assert sorted(both) == sorted(s.trial_id for s in specs)
+    assert sizes == dict.fromkeys(rows, {1, 2})
+
+
+def test_the_gpu_smoke_passes_a_row_only_when_graphs_ran_and_agree():
+    from bench.gpu_smoke import SWEEP, compare
+    from orchestrator.engine.sweepfile import load_sweep
+
+    specs = load_sweep(SWEEP).specs
+    one_episode = 1 / specs[0].eval.episodes_per_region
+    assert all(r["ok"] for r in compare(specs, _smoke_runs(specs), _smoke_runs(specs)))
+    # One episode apart in each region: within tolerance; two: not.
+    near = compare(specs, _smoke_runs(specs), _smoke_runs(specs, shift=one_episode))
+    assert all(r["ok"] for r in near)
+    far = compare(specs, _smoke_runs(specs), _smoke_runs(specs, shift=2 * one_episode))
+    assert not any(r["ok"] for r in far)
+    # A graph run that fell back to eager, or a trial missing from one run, fails its row.
+    fallback = compare(specs, _smoke_runs(specs, tag="fallback"), _smoke_runs(specs))
+    assert not any(r["ok"] for r in fallback)
+    missing = _smoke_runs(specs)
+    del missing[specs[0].trial_id]
+    rows = compare(specs, missing, _smoke_runs(specs))
+    assert [r["ok"] for r in rows].count(False) == 1
+    assert "not FINISHED" in rows[0]["trials"][0]["why"]
