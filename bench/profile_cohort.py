@@ -4,17 +4,20 @@ torch.profiler, the GPU's kernel and host<->device copy time over the whole coho
 
     python -m bench.profile_cohort              # a GPU: the 64 trials of sweeps/bench_sim_gpu.yaml
     python -m bench.profile_cohort --trials 1   # a CPU smoke run on sweeps/bench_sim_cpu.yaml
+    python -m bench.profile_cohort --sweep sweeps/bench_mechanism_gpu.yaml   # the mechanism cohorts
 
-After one untimed warm-up trial the cohort runs plain while nvidia-smi samples utilisation
-(the share of time a kernel ran) and memory every SAMPLE_MS, each sample set against the phase
-running then. On a GPU it then runs again under the profiler, which records device activity
-only (host-side op tracing of a cohort's millions of launches would not fit in memory): the
-sum of kernel and copy durations and the busy share of the run (the union of both). Ray and
-MLflow overhead is bench_sweep's engine row against its cohort row. Writes
-bench/results/profile_<cpu|gpu>.json; with --no-control-graph (the control step launched kernel
-by kernel around the physics graph, and the policy's chunks decoded kernel by kernel: the
-state before sim.env.ControlStep's and Ensemble.chunk_sampler's graphs)
-profile_no_control_graph_<cpu|gpu>.json, the before of a before/after pair.
+The sweep's trials are grouped as the engine groups them (workers.spec.cohort_key: one cohort per
+policy kind, observation mode and so on), each group one cohort. After one untimed warm-up trial
+per cohort the cohorts run plain while nvidia-smi samples utilisation (the share of time a kernel
+ran) and memory every SAMPLE_MS, each sample set against the phase running then. On a GPU it then
+runs again under the profiler, which records device activity only (host-side op tracing of a
+cohort's millions of launches would not fit in memory): the sum of kernel and copy durations and
+the busy share of the run (the union of both). Ray and MLflow overhead is bench_sweep's engine
+row against its cohort row. Writes bench/results/profile_<cpu|gpu>.json (with --sweep,
+profile_<sweep name>_<cpu|gpu>.json); with --no-control-graph (the control step launched kernel
+by kernel around the physics graph, and the policy's chunks decoded kernel by kernel: the state
+before sim.env.ControlStep's and Ensemble.chunk_sampler's graphs) profile_no_control_graph_...,
+the before of a before/after pair.
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ from core import graphs
 from orchestrator.engine.sweepfile import load_sweep
 from workers import sim_cohort
 from workers.cohort import pick_device, run_cohort
+from workers.spec import cohort_key
 
 SAMPLE_MS = 200
 SMI = ["nvidia-smi", "--query-gpu=timestamp,utilization.gpu,memory.used", "--format=csv,noheader,nounits"]  # fmt: skip
@@ -128,8 +132,14 @@ def main(argv: list[str] | None = None) -> None:
     device = pick_device()
     gpu = device.startswith("cuda")
     sweep = load_sweep(args.sweep or SWEEPS / f"bench_sim_{'gpu' if gpu else 'cpu'}.yaml")
+    if args.sweep:
+        name = f"{name}_{sweep.name}"
     specs = sweep.specs[: args.trials]
-    run_cohort([warm_up_spec(specs[0])], device)
+    cohorts: dict[tuple, list] = {}
+    for spec in specs:
+        cohorts.setdefault(cohort_key(spec), []).append(spec)
+    for cohort in cohorts.values():
+        run_cohort([warm_up_spec(cohort[0])], device)
 
     spans: list[tuple[str, float, float]] = []
     listener = lambda *span: spans.append(span)  # noqa: E731
@@ -141,7 +151,7 @@ def main(argv: list[str] | None = None) -> None:
     )  # fmt: skip
     try:
         start = time.perf_counter()
-        results = run_cohort(specs, device)
+        results = [r for cohort in cohorts.values() for r in run_cohort(cohort, device)]
         wall = time.perf_counter() - start
     finally:
         sim_cohort.PHASE_LISTENERS.remove(listener)
@@ -156,6 +166,7 @@ def main(argv: list[str] | None = None) -> None:
         "benchmark": "profile_cohort",
         "sweep": sweep.name,
         "n_trials": len(specs),
+        "cohorts": [len(c) for c in cohorts.values()],
         "control_graph": graphs.CONTROL_GRAPH,
         "wall_s": wall,
         "phases_s": phases,
@@ -167,10 +178,13 @@ def main(argv: list[str] | None = None) -> None:
     profiled = None
     if gpu:
         with profile(activities=[ProfilerActivity.CUDA]) as prof:
-            run_cohort(specs, device)
+            for cohort in cohorts.values():
+                run_cohort(cohort, device)
         profiled = device_time(prof.profiler.kineto_results.events())
 
-    print(f"{len(specs)} trials of {sweep.name} on {device}: {wall:.1f} s")
+    print(
+        f"{len(specs)} trials of {sweep.name} in {len(cohorts)} cohort(s) on {device}: {wall:.1f} s"
+    )
     print(f"{'phase':<10} {'wall s':>8} {'GPU util %':>11} {'memory MiB':>11}")
     for key, seconds in phases.items():
         u = util.get(key[:-2])

@@ -75,6 +75,13 @@ def _run_flags(p: argparse.ArgumentParser, uri_help: str) -> None:
     p.add_argument(
         "--cohort-size", type=positive_int, help="trials per cohort task (default: device capacity)"
     )
+    p.add_argument(
+        "--cohort-seconds",
+        type=positive_int,
+        help="the cost model's target for one cohort, in seconds (default: 90 on a GPU, 900 on "
+        "a CPU): a cohort logs its trials when it ends, so this bounds what a stop or a job's "
+        "time limit loses",
+    )
     p.add_argument("--max-in-flight", type=positive_int, help="cohort tasks submitted at once")
     p.add_argument(
         "--num-cpus", type=positive_int, help="CPUs of a local Ray cluster (default: all)"
@@ -195,7 +202,7 @@ def _options(args, reports: list[str], trials: int) -> SweepOptions:
     """The run's options, once its store and its reports folders passed the preflight."""
     return SweepOptions(
         _checked_uri(args, reports, trials), args.cohort_size, args.max_in_flight,
-        args.num_cpus, args.reports_dir, args.cohorts_per_gpu,
+        args.num_cpus, args.reports_dir, args.cohorts_per_gpu, cohort_seconds=args.cohort_seconds,
     )  # fmt: skip
 
 

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 
 import torch
 from torch import Tensor
@@ -133,6 +133,15 @@ class Memory:
     def size(self) -> int:
         return len(self.conditions)
 
+    @property
+    def device(self) -> torch.device:
+        return self.conditions.device
+
+    def to(self, device: torch.device | str) -> Memory:
+        """The memory on `device`: retrieval is a handful of batched matrix ops per query
+        block, so on a GPU the rollout's decoding stays there (no host round trip per chunk)."""
+        return replace(self, **{f.name: getattr(self, f.name).to(device) for f in fields(self)})
+
 
 def build_memory(
     episodes: Sequence[tuple[Tensor, Tensor]], layout: RetrievalLayout, horizon: int
@@ -196,7 +205,7 @@ def _paths(
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Every demonstration's retrieved chunk re-anchored on the current object or target:
     frames (B, n) -> positions (B, n, H, 3), gripper (B, n, H), rotations (B, n, H, 3)."""
-    i = torch.arange(mem.size)[None].expand_as(frames)
+    i = torch.arange(mem.size, device=frames.device)[None].expand_as(frames)
     on_target = mem.on_target[i, frames]  # (B, n)
     anchor = torch.where(on_target[..., None], target[:, None], obj[:, None])  # (B, n, 3)
     return anchor[:, :, None] + mem.path[i, frames], mem.grip[i, frames], mem.rotation[i, frames]
@@ -232,7 +241,8 @@ class RetrievalPolicy:
 
     @property
     def device(self) -> torch.device:
-        return torch.device("cpu")
+        """Where the memories are, and so where decoding runs."""
+        return self.memories[0].device
 
     def member(self, m: int) -> RetrievalPolicy:
         if not 0 <= m < self.size:
@@ -256,7 +266,7 @@ class RetrievalPolicy:
     def decode(self, obs: Tensor, conditions: Tensor) -> Tensor:
         """obs (M, B, D) and the episodes' conditions (M, B, d) -> chunks (M, B, H, A)."""
         check_tensor(obs, "obs", (self.size, None, self.cfg.input_dim))
-        obs = obs.float().cpu()
+        obs, conditions = obs.float().to(self.device), conditions.to(self.device)
         return torch.stack([self._decode_rows(m, obs[m], conditions[m]) for m in range(self.size)])
 
     def _decode_rows(self, m: int, obs: Tensor, cond: Tensor) -> Tensor:
@@ -302,7 +312,8 @@ class RetrievalPolicy:
         for m, demos in enumerate(probe_episodes):
             e = []
             for o, a in demos:
-                o, a = torch.as_tensor(o).float(), torch.as_tensor(a).float()
+                o = torch.as_tensor(o).float().to(self.device)
+                a = torch.as_tensor(a).float().to(self.device)
                 chunks = self._decode_rows(m, o, self.latched(o))
                 e.append((chunks - chunk_windows(a, self.cfg.horizon)).abs().mean())
             out.append(torch.stack(e) if e else torch.zeros(0))
@@ -315,7 +326,7 @@ class RetrievalPolicy:
         latched: list[Tensor] = []
 
         def decode(obs: Tensor, generator: torch.Generator | None = None) -> Tensor:
-            flat = obs.float().cpu().reshape(-1, obs.shape[-1])
+            flat = obs.float().to(self.device).reshape(-1, obs.shape[-1])
             now = self.layout.condition(flat)
             resting = ~self.layout.lifted(flat)
             if not latched or latched[0].shape != now.shape:
@@ -334,10 +345,10 @@ def loo_errors(
     """(len(bandwidths),) the leave-one-out error of each bandwidth: every LOO_STRIDE-th frame
     of every demonstration is a query answered by the others, its error the mean distance (m)
     between the re-anchored chunk path and the demonstration's own."""
-    total = torch.zeros(len(bandwidths))
+    total = torch.zeros(len(bandwidths), device=mem.device)
     count = 0
     for j, (o, _) in enumerate(episodes):
-        o = torch.as_tensor(o).float()
+        o = torch.as_tensor(o).float().to(mem.device)
         rows = torch.arange(0, len(o), LOO_STRIDE)
         q = o[rows]
         frames = _retrieve(mem, layout.features(q))
@@ -350,7 +361,7 @@ def loo_errors(
             path = torch.einsum("bn,bnhk->bhk", kernel_weights(dist, b), pos)
             total[k] += (path - own).norm(dim=-1).mean(dim=1).sum()
         count += len(rows)
-    return total / max(count, 1)
+    return (total / max(count, 1)).cpu()
 
 
 def fit_bandwidth(

@@ -248,6 +248,17 @@ def test_leave_one_out_pools_repeats_whose_only_difference_is_noise():
     assert math.isfinite(b_spread) and errors.min() < 0.8 * errors[-1]
 
 
+def test_a_knn_memory_moves_whole_and_its_policy_decodes_where_it_is():
+    """On a GPU the rollouts decode beside the memory, with no host copy per chunk: every
+    tensor of the memory moves (meta: a device with no data, available on any machine)."""
+    spec = TrialSpec(N=6, K=0, method="diverse", policy={"kind": "knn", "bandwidth": 0.0})
+    (policy, _), _ = _knn(spec, collect("stack", CONDITIONS, 0.5, 11))
+    moved = policy.memories[0].to("meta")
+    assert {getattr(moved, f.name).device.type for f in dataclasses.fields(moved)} == {"meta"}
+    assert RetrievalPolicy(policy.cfg, policy.layout, [moved], [0.0]).device.type == "meta"
+    assert policy.device.type == "cpu"
+
+
 def test_knn_deviation_is_zero_on_its_own_demo_with_bandwidth_zero_and_grows_away():
     spec = TrialSpec(N=6, K=0, method="diverse", policy={"kind": "knn", "bandwidth": 0.0})
     demos = collect("stack", CONDITIONS, 0.5, 11)

@@ -34,12 +34,12 @@ def bandwidth_of(spec: TrialSpec) -> float | None:
 
 
 def fit_retrieval(
-    spec: TrialSpec, cfg: PolicyConfig, episodes: Sequence
+    spec: TrialSpec, cfg: PolicyConfig, episodes: Sequence, device: str = "cpu"
 ) -> tuple[RetrievalPolicy, float]:
     """The trial's one-member retrieval policy over its demonstrations [(obs, actions)] and the
-    bandwidth it uses."""
+    bandwidth it uses, its memory on `device` (built on the host: a loop over episodes)."""
     layout = retrieval_layout(spec)
-    memory = build_memory(episodes, layout, cfg.horizon)
+    memory = build_memory(episodes, layout, cfg.horizon).to(device)
     b = bandwidth_of(spec)
     if b is None:
         b = fit_bandwidth(memory, layout, episodes)

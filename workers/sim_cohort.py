@@ -213,7 +213,8 @@ def train_stage1(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -> Non
 def fit_retrieval_stage1(trials: Sequence[Trial], cfg: PolicyConfig, device: str) -> None:
     """Every trial's retrieval policy over its own anchor demonstrations (nothing trains)."""
     for t in trials:
-        t.policy, b = fit_retrieval(t.spec, cfg, all_episodes([t.anchor_demos], t.spec.observation))
+        episodes = all_episodes([t.anchor_demos], t.spec.observation)
+        t.policy, b = fit_retrieval(t.spec, cfg, episodes, device)
         t.fitted["knn_bandwidth"] = b
 
 
@@ -355,7 +356,7 @@ def fit_retrieval_stage2(trials: Sequence[Trial], cfg: PolicyConfig, device: str
     (replay or not: a memory without the anchors would forget them)."""
     for t in trials:
         demos = [t.anchor_demos, t.probes.subset(t.picked), t.boundary_demos]
-        t.policy, b = fit_retrieval(t.spec, cfg, all_episodes(demos, t.spec.observation))
+        t.policy, b = fit_retrieval(t.spec, cfg, all_episodes(demos, t.spec.observation), device)
         t.fitted["knn_bandwidth_stage2"] = b
 
 

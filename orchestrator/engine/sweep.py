@@ -13,6 +13,7 @@ from pathlib import Path
 
 from orchestrator.engine.cluster import COHORTS_PER_GPU, Cluster, ray_cluster
 from orchestrator.engine.cohorts import plan_cohorts
+from orchestrator.engine.cost import CostModel, calibrate
 from orchestrator.engine.dispatch import Outcome, TrialFailure, run_bases, run_cohorts
 from orchestrator.engine.driver import POLL_S, checkpoint, log_specs, pause, stamp
 from orchestrator.engine.errors import BadInput
@@ -60,6 +61,8 @@ class SweepOptions:
     reports_dir: Path = Path("reports")
     cohorts_per_gpu: int = COHORTS_PER_GPU
     """Cohort tasks run at once on each GPU (Ray gives each 1 / cohorts_per_gpu of it)."""
+    cohort_seconds: float | None = None
+    """The cost model's target for one cohort (default: orchestrator.engine.cost.TARGET_S)."""
     shared_experiments: tuple[str, ...] = ()
     """The other sweeps of a study, by name: a trial FINISHED in one of their experiments is
     reused here rather than run again, and one they hold is waited for."""
@@ -119,9 +122,14 @@ def _prepare_bases(inv: Invocation, sweep: Sweep, cluster: Cluster, bar) -> None
             finish_base_run(inv.store, run_id, outcome.info, outcome.checkpoint)
 
 
-def _round(inv, todo, cluster: Cluster, opts: SweepOptions, bar, outcomes: dict) -> None:
+def _round(
+    inv, todo, cluster: Cluster, opts: SweepOptions, bar, outcomes: dict, model: CostModel
+) -> None:
     """Runs `todo` once: each cohort is claimed just before it is submitted."""
-    cohorts = plan_cohorts(todo, cluster.device, cluster.slots, opts.cohort_size)
+    cohorts = plan_cohorts(
+        todo, cluster.device, cluster.slots, opts.cohort_size, model=model,
+        target_s=opts.cohort_seconds,
+    )  # fmt: skip
     claimed = (claim(inv, cohort) for cohort in cohorts)
     for outcome in run_cohorts(claimed, cluster, opts.max_in_flight):
         _log(inv, outcome)
@@ -133,7 +141,8 @@ def _run_rounds(inv: Invocation, sweep: Sweep, cluster, opts, bar, outcomes: dic
     """Rounds until every trial is finished somewhere or was attempted here, each logged trial
     added to `outcomes`: a trial that failed here is not retried by this invocation (the next
     one retries it)."""
-    ids = {s.trial_id for s in sweep.specs}
+    by_id = {s.trial_id: s for s in sweep.specs}
+    ids = set(by_id)
     while True:
         checkpoint()
         ledger = read_ledger(inv.store, inv.run_id)
@@ -143,7 +152,14 @@ def _run_rounds(inv: Invocation, sweep: Sweep, cluster, opts, bar, outcomes: dic
         bar.set(len(done), failed, f"{len(busy)} held by another driver" if busy else "")
         todo = [s for s in sweep.specs if s.trial_id not in done | busy | outcomes.keys()]
         if todo:
-            _round(inv, todo, cluster, opts, bar, outcomes)
+            # Priced by what this device measured of the sweep's finished trials (a resumed
+            # sweep's earlier jobs), else by the stated rates.
+            measured = [
+                (by_id[t], r.metrics) for t, r in ledger.finished.items()
+                if t in by_id and r.device == cluster.device
+            ]  # fmt: skip
+            model = CostModel(cluster.device, calibrate(measured, cluster.device))
+            _round(inv, todo, cluster, opts, bar, outcomes, model)
             if any(s.trial_id not in outcomes for s in todo):
                 # Lost a claim race: pause a random while so two drivers fall out of step.
                 pause(random.uniform(0.2, 1.0) * POLL_S)

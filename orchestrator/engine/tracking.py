@@ -126,6 +126,8 @@ class TrialRun:
     """The parent run id of the invocation that created it."""
     metrics: Mapping[str, float]
     experiment_id: str
+    device: str = ""
+    """Where it ran ('cuda', 'cpu'), as its worker said."""
 
 
 def redact(url: str) -> str:
@@ -335,6 +337,7 @@ def trial_runs(store: Store, where: str = "") -> Iterator[TrialRun]:
                 tags.get(TAG_OWNER, ""),
                 dict(run.data.metrics),
                 run.info.experiment_id,
+                tags.get("device", ""),
             )
         token = page.token
         if not token:
