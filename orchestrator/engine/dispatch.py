@@ -68,16 +68,14 @@ def anchorsweep_cohort(specs: list[TrialSpec]) -> list[TrialResult]:
     reruns in another (a worker death, retried like any other)."""
     import ray
 
-    from core.graphs import GraphCaptureError
-
     global _tainted
     if _tainted:
         os._exit(1)
     start = time.time()
     try:
         results = run_cohort(specs)
-    except GraphCaptureError:
-        _tainted = True
+    except Exception as e:
+        _tainted = _capture_failed(e)
         raise
     placement = {
         "gpu_ids": [str(g) for g in ray.get_gpu_ids()], "pid": os.getpid(),
@@ -106,9 +104,11 @@ def _error(e: BaseException) -> tuple[str, str]:
 
 
 def _capture_failed(e: BaseException) -> bool:
-    from core.graphs import GraphCaptureError
-
-    return isinstance(_cause(e), GraphCaptureError)
+    # Looked up, not imported: core.graphs loads torch, which a surrogate worker and the driver
+    # never need; a GraphCaptureError exists only where core.graphs was imported (in the worker
+    # that raised it, and in the driver by unpickling it).
+    graphs = sys.modules.get("core.graphs")
+    return graphs is not None and isinstance(_cause(e), graphs.GraphCaptureError)
 
 
 def _outcomes(ray, ref, cohort: list[TrialSpec], graphs: str = "") -> list[Outcome] | str:
