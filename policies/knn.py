@@ -295,7 +295,7 @@ class RetrievalPolicy:
     def latched(self, obs: Tensor) -> Tensor:
         """(T, D) one episode's rows in order -> (T, d) its condition at each step as a rollout
         reads it: the object's pose at the last step it rested."""
-        steps = torch.arange(len(obs))
+        steps = torch.arange(len(obs), device=obs.device)
         resting = torch.where(~self.layout.lifted(obs), steps, 0)
         return self.layout.condition(obs)[torch.cummax(resting, dim=0).values]
 

@@ -249,14 +249,21 @@ def test_leave_one_out_pools_repeats_whose_only_difference_is_noise():
 
 
 def test_a_knn_memory_moves_whole_and_its_policy_decodes_where_it_is():
-    """On a GPU the rollouts decode beside the memory, with no host copy per chunk: every
-    tensor of the memory moves (meta: a device with no data, available on any machine)."""
-    spec = TrialSpec(N=6, K=0, method="diverse", policy={"kind": "knn", "bandwidth": 0.0})
-    (policy, _), _ = _knn(spec, collect("stack", CONDITIONS, 0.5, 11))
+    """On a GPU the rollouts and the probes' scoring decode beside the memory, with no host
+    copy per chunk: every tensor of the memory moves, and decoding makes none of its own on the
+    host. The meta device (shapes, no data, on any machine) refuses to mix with host tensors as
+    CUDA does."""
+    spec = TrialSpec(N=6, K=0, method="diverse", policy={"kind": "knn", "bandwidth": 0.06})
+    (policy, _), episodes = _knn(spec, collect("stack", CONDITIONS, 0.5, 11))
     moved = policy.memories[0].to("meta")
     assert {getattr(moved, f.name).device.type for f in dataclasses.fields(moved)} == {"meta"}
-    assert RetrievalPolicy(policy.cfg, policy.layout, [moved], [0.0]).device.type == "meta"
-    assert policy.device.type == "cpu"
+    meta = RetrievalPolicy(policy.cfg, policy.layout, [moved], [0.06])
+    assert meta.device.type == "meta" and policy.device.type == "cpu"
+    obs, actions = (x.to("meta") for x in episodes[0])
+    (e,) = meta.deviation([[(obs, actions)]])  # latched conditions, retrieval, re-anchoring
+    assert e.shape == (1,) and e.device.type == "meta"
+    chunks = meta._decode_rows(0, obs, meta.latched(obs))
+    assert chunks.shape == (len(obs), policy.cfg.horizon, actions.shape[1])
 
 
 def test_knn_deviation_is_zero_on_its_own_demo_with_bandwidth_zero_and_grows_away():
