@@ -1,4 +1,4 @@
-"""`anchorsweep <command>`: sweep, study, expand, report, ui, plan, search, optuna-ui.
+"""`anchorsweep <command>`: sweep, study, expand, report, ui, plan, archive, search, optuna-ui.
 
 The same as `python -m orchestrator <command>`; `anchorsweep` is installed with the package.
 
@@ -19,6 +19,7 @@ from collections import Counter
 from pathlib import Path
 
 from orchestrator.engine import plan
+from orchestrator.engine.archive import LIMIT_BYTES, restore_archive, write_archive
 from orchestrator.engine.cluster import COHORTS_PER_GPU
 from orchestrator.engine.driver import orderly_stop
 from orchestrator.engine.errors import BadInput
@@ -84,6 +85,12 @@ def _run_flags(p: argparse.ArgumentParser, uri_help: str) -> None:
     )
     p.add_argument("--max-in-flight", type=positive_int, help="cohort tasks submitted at once")
     p.add_argument(
+        "--resume-from",
+        type=Path,
+        help="an archive (anchorsweep archive) to restore into --tracking-uri's SQLite file "
+        "first, which must not exist: resumes on this machine what a job cut elsewhere left",
+    )
+    p.add_argument(
         "--num-cpus", type=positive_int, help="CPUs of a local Ray cluster (default: all)"
     )
     p.add_argument(
@@ -148,6 +155,14 @@ def _parser() -> argparse.ArgumentParser:
         help="plan from the trials of this regime (a label of the report's regime map)",
     )
 
+    a = sub.add_parser(
+        "archive",
+        help="write a SQLite store as one file that sweep or study --resume-from restores on "
+        "another machine",
+    )
+    a.add_argument("out", type=Path, help="the archive to write (.tar.gz)")
+    a.add_argument("--tracking-uri", help=uri_help)
+
     add_search_commands(sub)
     return p
 
@@ -199,7 +214,13 @@ def _checked_uri(args, reports: list[str], trials: int) -> str:
 
 
 def _options(args, reports: list[str], trials: int) -> SweepOptions:
-    """The run's options, once its store and its reports folders passed the preflight."""
+    """The run's options, once its store (restored from --resume-from first) and its reports
+    folders passed the preflight."""
+    if args.resume_from:
+        restored = restore_archive(args.resume_from, resolve_uri(args.tracking_uri))
+        print(
+            f"restored {args.resume_from.name}: {restored['artifacts']} artifacts", file=sys.stderr
+        )
     return SweepOptions(
         _checked_uri(args, reports, trials), args.cohort_size, args.max_in_flight,
         args.num_cpus, args.reports_dir, args.cohorts_per_gpu, cohort_seconds=args.cohort_seconds,
@@ -304,6 +325,20 @@ def _cmd_ui(args) -> int:
     os.execv(mlflow, [*cmd, "--host", "127.0.0.1", "--port", str(args.port)])
 
 
+def _cmd_archive(args) -> int:
+    """The store as one file that `--resume-from` restores on another machine."""
+    uri = resolve_uri(args.tracking_uri)
+    check_uri(uri)
+    out = write_archive(uri, args.out)
+    print(f"Archive: {args.out} ({out['bytes'] / 2**20:.1f} MiB, {out['artifacts']} artifacts)")
+    if out["bytes"] > LIMIT_BYTES:
+        print(
+            f"warning: the archive is over {LIMIT_BYTES // 2**20} MiB; a job's way out may cap "
+            "file sizes", file=sys.stderr,
+        )  # fmt: skip
+    return 0
+
+
 def _cmd_plan(args) -> int:
     try:
         source = str(args.source) if args.source else None
@@ -315,7 +350,7 @@ def _cmd_plan(args) -> int:
 
 COMMANDS = {
     "sweep": _cmd_sweep, "study": _cmd_study, "expand": _cmd_expand, "report": _cmd_report,
-    "ui": _cmd_ui, "plan": _cmd_plan,
+    "ui": _cmd_ui, "plan": _cmd_plan, "archive": _cmd_archive,
 }  # fmt: skip
 
 
