@@ -14,7 +14,7 @@ from core.stats import wilson_interval
 from core.workspace import to_world
 from sim.dataset import collect
 from sim.expert import Difficulty
-from sim.tasks import TASK_NAMES
+from sim.tasks import TASKS
 from workers.cohort import pick_device
 
 DIFFICULTIES = {
@@ -43,7 +43,7 @@ def main() -> None:
     cases += [(args.difficulty_sigma, d) for d in args.difficulties if d != "plain"]
     rows = []
     print(f"{'task':<6} {'sigma':>5} {'difficulty':<14} {'success':>8} {'95% CI':>16}")
-    for task in TASK_NAMES:
+    for task in TASKS:
         for sigma, name in cases:
             ok = collect(
                 task, p, sigma, seed=0, device=device, max_attempts=1,

@@ -52,6 +52,8 @@ class Task:
 
 
 TASKS: dict[str, Task] = {}
+"""Every task by name. Sites read it when they check a name, never a copy made at import, so a
+task registered from anywhere before a spec is validated is accepted everywhere."""
 
 
 def register(task: Task) -> Task:
@@ -129,10 +131,7 @@ register(
     )
 )
 
-TASK_NAMES = tuple(TASKS)
-
-
 def get_task(name: str) -> Task:
     if name not in TASKS:
-        raise ValueError(f"task: unknown task {name!r}; use one of {', '.join(TASK_NAMES)}")
+        raise ValueError(f"task: unknown task {name!r}; use one of {', '.join(TASKS)}")
     return TASKS[name]

@@ -18,7 +18,7 @@ from policies import ChunkDataset, PolicyConfig, TrainConfig, train_ensemble
 from sim.dataset import rollout_expert
 from sim.env import OBS_DIM, TabletopEnv
 from sim.evaluate import rollout_policy
-from sim.tasks import TASK_NAMES
+from sim.tasks import TASKS
 
 # Value-dependent ops: each reads the device (a sync) or sizes its output from the data.
 HOST_READS = {"_local_scalar_dense", "nonzero", "masked_select", "unique", "_unique2"}
@@ -77,7 +77,7 @@ def test_the_check_flags_what_a_capture_cannot_hold(replayed_calls, fn, flagged)
     assert replayed_calls == [(fn.__qualname__, flagged)]
 
 
-@pytest.mark.parametrize("task", TASK_NAMES)
+@pytest.mark.parametrize("task", list(TASKS))
 def test_the_graphed_rollouts_and_training_read_nothing_back_to_the_host(replayed_calls, task):
     """Collection's and evaluation's control steps, chunk decoding, and Stage-1 and Stage-2
     steps: each captured function ran, and none read the device or built a tensor from Python."""

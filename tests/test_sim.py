@@ -13,7 +13,7 @@ from sim.dataset import Demos, collect, rollout_expert
 from sim.env import ACTION_DIM, OBS_DIM, OBS_LAYOUT, ControlStep, TabletopEnv, make_model
 from sim.evaluate import evaluate
 from sim.expert import ScriptedExpert
-from sim.tasks import TASK_NAMES, get_task
+from sim.tasks import TASKS, get_task
 
 CENTRE = np.array([[0.55, 0.0]])
 
@@ -32,7 +32,7 @@ def test_model_compiles_and_tcp_matches_fact_sheet():
     assert mjm.nu == 8 and mjm.neq == 1
 
 
-@pytest.mark.parametrize("task", TASK_NAMES)
+@pytest.mark.parametrize("task", list(TASKS))
 def test_every_task_resets_and_steps_in_mujoco_warp(task):
     env = TabletopEnv(task, 2, backend="warp")
     obs = env.reset(np.repeat(CENTRE, 2, axis=0))
@@ -109,7 +109,7 @@ def test_ik_reaches_targets_across_the_workspace():
     assert (env.tcp_pos - goal).norm(dim=1).max() < 0.005
 
 
-@pytest.mark.parametrize("task", TASK_NAMES)
+@pytest.mark.parametrize("task", list(TASKS))
 @pytest.mark.parametrize("sigma, threshold", [(0.0, 0.98), (0.5, 0.90)])
 def test_expert_success(task, sigma, threshold):
     demos = collect(task, _grid_conditions(48, seed=1), sigma, seed=3, max_attempts=1)
@@ -284,7 +284,7 @@ def _state(*objs) -> dict[str, torch.Tensor]:
     }
 
 
-@pytest.mark.parametrize("task", TASK_NAMES)
+@pytest.mark.parametrize("task", list(TASKS))
 def test_the_control_step_keeps_its_state_in_place(task):
     """A CUDA graph replays the addresses it captured, so a control step must update the env's
     and the expert's state in place: every state tensor keeps its storage over a rollout while
@@ -324,7 +324,7 @@ def test_bad_registry_input_names_the_field():
         TabletopEnv("stack", 1, backend="bullet")
 
 
-@pytest.mark.parametrize("task", TASK_NAMES)
+@pytest.mark.parametrize("task", list(TASKS))
 def test_expert_handles_yaw_conditions(task):
     """d = 3: the object starts turned; the expert turns the jaw to it (or the push to its face)."""
     p = _grid_conditions(32, d=3, seed=2)

@@ -16,7 +16,7 @@ from pydantic import BaseModel, ValidationError
 
 from orchestrator import cli
 from orchestrator.engine import sweepfile
-from orchestrator.engine.bases import BASE_NAMES, get_base
+from orchestrator.engine.bases import BASES, get_base, register
 from orchestrator.engine.errors import BadInput
 from orchestrator.engine.sweepfile import expand, load_sweep
 from workers.spec import TrialSpec
@@ -54,7 +54,7 @@ def test_theory_check_runs_on_the_surrogate():
     assert {s.d for s in specs} == {1, 2, 3}
 
 
-@pytest.mark.parametrize("name", BASE_NAMES)
+@pytest.mark.parametrize("name", list(BASES))
 def test_bases_are_valid_and_handed_out_as_copies(name):
     TrialSpec.model_validate(get_base(name))
     first = get_base(name)
@@ -62,6 +62,12 @@ def test_bases_are_valid_and_handed_out_as_copies(name):
     first.setdefault("train", {})["hidden"] = -1
     assert get_base(name)["N"] != -1
     assert get_base(name).get("train", {}).get("hidden") != -1
+
+
+def test_a_base_name_is_registered_once():
+    with pytest.raises(ValueError, match="base: 'franka_stack' is registered twice"):
+        register("franka_stack", "another", N=10)
+    assert get_base("franka_stack")["N"] == 100
 
 
 def _write(tmp_path: Path, text: str, name: str = "s.yaml") -> Path:

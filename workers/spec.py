@@ -10,7 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Annotated, Any, Literal
 
@@ -29,7 +29,7 @@ from core.methods import METHODS, Method, method
 from policies.config import STAGE1, STAGE2, LoraSpec, MatmulPrecision, PolicyConfig
 from policies.kinds import POLICY_KINDS, policy_kind
 from sim.difficulty import MAX_CALIBRATION_YAW, PLAIN
-from sim.tasks import TASK_NAMES
+from sim.tasks import TASKS
 from workers.observation_modes import OBSERVATION_MODES, ObservationMode, observation_mode
 
 LATER_FIELDS = (
@@ -69,6 +69,17 @@ def _record_name(registry: Mapping[str, Any], what: str) -> Any:
         return name
 
     return Annotated[str, AfterValidator(known)]
+
+
+def task_names(kind: str) -> tuple[str, ...]:
+    """The tasks a trial of `kind` may run, read from sim.tasks.TASKS at each call so that a task
+    registered after import (an extension's) is accepted like the built-in ones."""
+    return ("surrogate",) if kind == "surrogate" else tuple(TASKS)
+
+
+def _modes(test: Callable[[ObservationMode], bool]) -> str:
+    """The observation modes whose record passes `test`, as a hint lists them."""
+    return ", ".join(m.name for m in OBSERVATION_MODES.values() if test(m))
 
 
 MethodField = _record_name(METHODS, "method")
@@ -316,10 +327,9 @@ CAMERAS = ("front", "wrist")
 
 
 class ObservationSettings(_Frozen):
-    """What the policy sees (docs/pixels.md), a mode of workers.observation_modes. 'state': the
-    low-dimensional state, object pose included. 'rgb': camera frames and the robot's own state
-    (joints, gripper, TCP, its commands), no object or target pose, so where the object is must
-    come from the pixels. 'rgb+state': the frames and the whole state."""
+    """What the policy sees (docs/pixels.md): `mode` names a record of
+    workers.observation_modes.OBSERVATION_MODES, which fields of the state it keeps and whether
+    it renders camera frames; the other settings shape the frames and their encoder."""
 
     mode: ModeField = "state"
     cameras: tuple[Literal[CAMERAS], ...] = Field(CAMERAS, min_length=1)
@@ -469,7 +479,7 @@ class TrialSpec(_Frozen):
 
     @model_validator(mode="after")
     def _check(self) -> TrialSpec:
-        tasks = ("surrogate",) if self.kind == "surrogate" else TASK_NAMES
+        tasks = task_names(self.kind)
         if self.task not in tasks:
             raise ValueError(f"task: unknown task {self.task!r}; use one of {', '.join(tasks)}")
         if self.layout not in LAYOUTS:
@@ -516,12 +526,14 @@ class TrialSpec(_Frozen):
             )
         if self.observation.pixels and not k.pixels:
             raise ValueError(
-                f"observation.mode: policy kind {k.name!r} reads the state; use mode state"
+                f"observation.mode: policy kind {k.name!r} reads the state; use a mode without "
+                f"frames ({_modes(lambda m: not m.renders)})"
             )
         if self.policy.fourier_scale and not self.observation.mode_record.sees("object_pos"):
             raise ValueError(
                 f"policy.fourier_scale: observation mode {self.observation.mode!r} does not "
-                "observe the object's position; use mode rgb+state or fourier_scale 0"
+                "observe the object's position; use a mode that does "
+                f"({_modes(lambda m: m.sees('object_pos'))}) or fourier_scale 0"
             )
         if self.pretrain.demos and not k.trains:
             raise ValueError(

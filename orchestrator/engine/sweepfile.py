@@ -38,7 +38,7 @@ import yaml
 from pydantic import BaseModel, ValidationError
 
 from analysis.regimes import REGIME_FIELDS
-from orchestrator.engine.bases import BASE_NAMES, get_base
+from orchestrator.engine.bases import BASES, get_base
 from orchestrator.engine.errors import BadInput
 from workers.spec import TrialSpec, flatten
 
@@ -426,11 +426,11 @@ def _cell_text(cell: Mapping[str, Any], seed: int) -> str:
 def _resolve(data: dict[str, Any], r: _Reader) -> tuple[str, dict[str, Any], dict[str, Any]]:
     """(base name, the base's fields, the 'set' overrides), both flat."""
     base = data.get("base")
-    if base not in BASE_NAMES:
+    if base not in BASES:
         raise r.fail(
             "base",
             f"unknown base {base!r}" if base else "missing",
-            f"use one of {', '.join(BASE_NAMES)} (orchestrator/engine/bases.py)",
+            f"use one of {', '.join(BASES)} (orchestrator/engine/bases.py)",
         )
     return base, flatten(get_base(base)), r.flat_mapping("set", data.get("set") or {})
 

@@ -14,7 +14,7 @@ from pydantic import ValidationError
 
 from core.layouts import LAYOUTS
 from core.methods import method as method_record
-from orchestrator.engine.bases import BASE_NAMES, get_base
+from orchestrator.engine.bases import BASES, get_base
 from orchestrator.engine.errors import BadInput
 from orchestrator.engine.sweepfile import SPEC_KEYS, validation_problem
 from orchestrator.search.space import (
@@ -26,7 +26,7 @@ from orchestrator.search.space import (
     SearchSpace,
     merge,
 )
-from workers.spec import TASK_NAMES
+from workers.spec import task_names
 
 
 @dataclass(frozen=True)
@@ -54,14 +54,12 @@ def study_name(base: str, task: str, N: int) -> str:
 def base_name(task: str, base: str | None) -> str:
     """The named base a search runs (--base, else the task's default); BadInput if it cannot
     run the task."""
-    tasks = (*TASK_NAMES, "surrogate")
+    tasks = (*task_names("sim"), *task_names("surrogate"))
     if task not in tasks:
         raise BadInput("--task", "", f"unknown task {task!r}", f"use one of {', '.join(tasks)}")
     name = base or ("surrogate" if task == "surrogate" else "franka_stack")
-    if name not in BASE_NAMES:
-        raise BadInput(
-            "--base", "", f"unknown base {name!r}", f"use one of {', '.join(BASE_NAMES)}"
-        )
+    if name not in BASES:
+        raise BadInput("--base", "", f"unknown base {name!r}", f"use one of {', '.join(BASES)}")
     if (get_base(name)["kind"] == "surrogate") != (task == "surrogate"):
         fix = "use --base surrogate" if task == "surrogate" else "use a sim base (franka_stack)"
         raise BadInput("--base", "", f"base {name!r} does not run task {task!r}", fix)
