@@ -27,7 +27,8 @@ class Task:
     """Largest xy distance (m) of the object centre from the target that counts as success."""
     episode_s: float
     """Episode length (s) before time-out: about 1.3x the expert's slowest successful
-    demonstration at the default noise, so a policy as slow as the slowest demo still fits."""
+    demonstration at the default noise, so a policy as slow as the slowest demo still fits
+    (`python -m bench.episode_s TASK` measures it)."""
     fixtures: str
     """MJCF of the static fixtures (world-attached geoms)."""
     hold_s: float = 0.5
@@ -63,8 +64,9 @@ def register(task: Task) -> Task:
     return task
 
 
-def _block(x: float, y: float) -> str:
-    """The MJCF of `stack`'s target block, a 5 cm box 4 cm tall, centred at (x, y)."""
+def block(x: float, y: float) -> str:
+    """The MJCF of `stack`'s target block, a 5 cm box 4 cm tall, centred at (x, y): the fixtures
+    of a task made from STACK with its target moved (`replace(STACK, target=(x, y), ...)`)."""
     return (
         '<geom name="target" class="fixture" type="box" size="0.025 0.025 0.02" '
         f'pos="{x} {y} 0.02" rgba="0.2 0.5 0.8 1"/>'
@@ -80,7 +82,7 @@ STACK = register(
         place_z=0.04 + 0.02,
         success_radius=0.02,
         episode_s=10.0,
-        fixtures=_block(0.52, 0.27),
+        fixtures=block(0.52, 0.27),
     )
 )
 register(
@@ -124,12 +126,13 @@ register(
         name="stack_wall",
         target=(0.52, 0.36),
         episode_s=13.0,
-        fixtures=_block(0.52, 0.36)
+        fixtures=block(0.52, 0.36)
         + '<geom name="wall" class="fixture" type="box" size="0.015 0.01 0.15" '
         'pos="0.52 0.24 0.15" rgba="0.5 0.5 0.5 1"/>',
         detour=0.25,
     )
 )
+
 
 def get_task(name: str) -> Task:
     if name not in TASKS:
