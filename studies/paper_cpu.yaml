@@ -1,8 +1,8 @@
 # Every experiment of the paper at CPU size (`make study`, the default): the stack task only,
 # N in {12, 25, 50}, two seeds and 16 evaluation episodes per region (the franka_stack_cpu base),
 # the CPU-sized sweeps under sweeps/study_cpu/ beside the shipped theory check and CPU regime
-# map. Sized to finish in about half an hour on a 2-core CPU, most of it the regime map; its
-# verdicts are low-power.
+# map. 26 min 46 s on a 2-core CPU at commit bc4c006 (bench/README.md), most of it the regime
+# map; its verdicts are low-power.
 description: >-
   The paper's experiments at CPU size - stack only, N in {12, 25, 50}, two seeds, 16 evaluation
   episodes per region; the surrogate theory check and the CPU-sized regime map.

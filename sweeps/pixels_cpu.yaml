@@ -1,4 +1,5 @@
-# State against pixels at CPU size (the 2-core machine, about 30 minutes with --cohort-size 1):
+# State against pixels at CPU size (the 2-core machine: 37 minutes with --cohort-size 1 at
+# commit cc5f303, bench/README.md):
 # the same demonstrations seen as the state or as both cameras at 32x32 with the robot's own
 # state ('rgb'), diverse (K = 0) against K = 6 anchors at N = 25, Stage 1 at the default 200
 # epochs. The GPU-sized table is pixels.yaml.
