@@ -31,8 +31,9 @@ STEP_FLOOR = {"cuda": 1e-3, "cpu": 0.0}
 replay; on a CPU every member's step is its own work."""
 RATES: dict[str, dict[str, dict[str, float]]] = {
     # One H100 at 55c628f (bench/results/h100_55c628f: the anchor-count sweep's 59-trial
-    # cohorts, the mechanism map's knn cohorts, the pixel sweep's state trials); knn decodes on
-    # the CPU there, so its evaluation costs 8x the flow policy's.
+    # cohorts, the mechanism map's knn cohorts, the pixel sweep's state trials). knn decoded on
+    # the host then (8x the flow policy's evaluation); it decodes on the GPU since, so this rate
+    # overstates it and its cohorts end early until a sweep's own trials recalibrate it.
     "cuda": {
         "flow/state": {"collect": 1e-5, "train": 8e-5, "eval": 2.4e-6},
         "knn/state": {"collect": 3.6e-5, "train": 0.0, "eval": 1.9e-5},
