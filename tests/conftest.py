@@ -1,18 +1,24 @@
-"""Shared fixtures: one local Ray cluster per session, and a real MLflow server on PostgreSQL.
+"""Shared fixtures: one local Ray cluster per session, a real MLflow server on PostgreSQL, and a
+private PostgreSQL cluster a test may restart.
 
 The PostgreSQL at 127.0.0.1:5432 (trust auth, user postgres) gets a fresh database per session,
-dropped afterwards, so concurrent sessions never collide.
+dropped afterwards, so concurrent sessions never collide. The private cluster is the same
+installation's binaries (initdb, pg_ctl) on a free port, in the test's own folder.
 """
 
 from __future__ import annotations
 
+import glob
+import os
 import secrets
 import shutil
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 import urllib.request
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -151,3 +157,69 @@ def fill_disk_after(monkeypatch):
         monkeypatch.setattr(module, "finish_trial_run", finish)
 
     return fill
+
+
+def _pg_bin(name: str) -> str:
+    """A PostgreSQL server binary: on PATH, else where Debian's packages put it (CI and this
+    machine's kind install the server there, off PATH). Missing is a failure, not a skip."""
+    found = shutil.which(name) or next(
+        iter(sorted(glob.glob(f"/usr/lib/postgresql/*/bin/{name}"))), None
+    )
+    if found is None:
+        raise RuntimeError(f"{name} not found: install the PostgreSQL server (postgresql package)")
+    return found
+
+
+@dataclass(frozen=True)
+class PrivatePostgres:
+    """A PostgreSQL cluster of the test's own, on a free port: `uri` to its `postgres` database;
+    stop, start and restart as an operator does them (pg_ctl -m fast)."""
+
+    data: Path
+    port: int
+    user: str | None
+    """The unprivileged account the server runs as where the tests run as root (initdb
+    refuses root)."""
+
+    @property
+    def uri(self) -> str:
+        return f"postgresql+psycopg2://postgres@127.0.0.1:{self.port}/postgres"
+
+    def ctl(self, *args: str) -> None:
+        opts = f"-p {self.port} -k {self.data} -c listen_addresses=127.0.0.1"
+        cmd = [_pg_bin("pg_ctl"), "-D", str(self.data), "-l", str(self.data / "server.log")]
+        subprocess.run(
+            [*cmd, "-o", opts, "-w", *args], check=True, capture_output=True, user=self.user
+        )
+
+    def stop(self) -> None:
+        self.ctl("-m", "fast", "stop")
+
+    def start(self) -> None:
+        self.ctl("start")
+
+    def restart(self) -> None:
+        self.ctl("-m", "fast", "restart")
+
+
+@pytest.fixture
+def private_postgres():
+    """A fresh PostgreSQL cluster (trust auth, user postgres) on a free port, removed after.
+    Its folder is made directly in the temporary folder: the server's account must reach it,
+    and pytest's own folders are the test user's alone."""
+    user = "postgres" if os.geteuid() == 0 else None
+    data = Path(tempfile.mkdtemp(prefix="anchorsweep-pg-"))
+    if user is not None:
+        shutil.chown(data, user)
+    init = [_pg_bin("initdb"), "-D", str(data), "-U", "postgres", "--auth=trust", "-N"]
+    subprocess.run(init, check=True, capture_output=True, user=user)
+    pg = PrivatePostgres(data, _free_port(), user)
+    pg.start()
+    try:
+        yield pg
+    finally:
+        subprocess.run(
+            [_pg_bin("pg_ctl"), "-D", str(data), "-m", "immediate", "stop"],
+            capture_output=True, user=user,
+        )  # fmt: skip
+        shutil.rmtree(data, ignore_errors=True)

@@ -202,3 +202,14 @@ def claim(inv: Invocation, cohort: list[TrialSpec]) -> list[TrialSpec]:
             inv.claims[tid] = made[tid]
             held.append(spec)
     return held
+
+
+def kept(store: Store | None, ids: set[str], logged: int | None = None) -> str:
+    """What the store keeps of trials `ids` after a fault: those FINISHED, read back where the
+    store still reads, else the `logged` ones this invocation finished, where it counted."""
+    try:
+        logged = len(ids & {r.trial_id for r in trial_runs(store) if r.status == "FINISHED"})
+    except Exception:  # noqa: BLE001 - the store may be gone altogether (or never opened)
+        if logged is None:
+            return "every trial FINISHED before it is kept"
+    return f"{logged} trials FINISHED and kept"

@@ -17,7 +17,7 @@ from orchestrator.engine.cost import CostModel, calibrate
 from orchestrator.engine.dispatch import Outcome, TrialFailure, run_bases, run_cohorts
 from orchestrator.engine.driver import POLL_S, checkpoint, log_specs, pause, stamp
 from orchestrator.engine.errors import BadInput
-from orchestrator.engine.faults import kept, store_faults
+from orchestrator.engine.faults import store_faults
 from orchestrator.engine.ledger import (
     SWEEP_ROLE,
     Invocation,
@@ -25,9 +25,11 @@ from orchestrator.engine.ledger import (
     clean,
     end_lost_parents,
     invocation,
+    kept,
     read_ledger,
 )
 from orchestrator.engine.progress import StudyProgress, SweepProgress
+from orchestrator.engine.redaction import redact
 from orchestrator.engine.report import METRICS, Report, record, write_report
 from orchestrator.engine.sweepfile import Sweep
 from orchestrator.engine.tracking import (
@@ -43,7 +45,6 @@ from orchestrator.engine.tracking import (
     finish_trial_run,
     finished_bases,
     open_store,
-    redact,
     trial_metrics,
 )
 from workers.spec import base_key, needs_base

@@ -34,6 +34,8 @@ from orchestrator.engine.driver import (
     with_installed_driver,
 )
 from orchestrator.engine.errors import BadInput
+from orchestrator.engine.faults import RidingClient
+from orchestrator.engine.redaction import redact
 from workers.spec import TrialResult, TrialSpec, base_key, base_params
 
 # MLflow prints a "View run" line to stdout whenever a run ends, which would shred the bar.
@@ -66,7 +68,8 @@ logging, and MLflow lets no run's start move."""
 class Store:
     """An open tracking store and the experiment of one sweep."""
 
-    client: object
+    client: RidingClient
+    """An MlflowClient whose calls ride out a store that is away for a while."""
     uri: str
     experiment_id: str
     shared_ids: tuple[str, ...] = ()
@@ -130,16 +133,6 @@ class TrialRun:
     """Where it ran ('cuda', 'cpu'), as its worker said."""
 
 
-def redact(url: str) -> str:
-    """The URL with any password masked (nothing printed or logged carries credentials)."""
-    from sqlalchemy.engine import make_url
-
-    try:
-        return make_url(url).render_as_string(hide_password=True)
-    except Exception:  # noqa: BLE001 - an unparseable URL is shown by its scheme only
-        return url.split(":", 1)[0] + "://..."
-
-
 def resolve_uri(flag: str | None) -> str:
     """--tracking-uri, else MLFLOW_TRACKING_URI, else the local SQLite default (a plain
     postgresql:// URL gets the installed driver). A flag given empty stays empty, for check_uri
@@ -165,7 +158,7 @@ def check_uri(uri: str) -> None:
         raise BadInput(
             "--tracking-uri",
             "",
-            f"{uri!r} has no known scheme",
+            f"{redact(uri)!r} has no known scheme",
             f"use one of {', '.join(s + '://' for s in _SCHEMES)}",
         )
     if scheme == "sqlite":
@@ -186,7 +179,7 @@ def check_uri(uri: str) -> None:
             raise BadInput(
                 "--tracking-uri",
                 "",
-                f"no MLflow server answers at {uri} ({e})",
+                redact(f"no MLflow server answers at {uri} ({e})"),
                 "start it (mlflow server) or fix the URL",
             ) from None
 
@@ -206,7 +199,9 @@ def _check_database(uri: str) -> None:
             if "No module named" in first
             else "check host, port and database"
         )
-        raise BadInput("--tracking-uri", "", f"cannot connect to {uri} ({first})", fix) from None
+        raise BadInput(
+            "--tracking-uri", "", redact(f"cannot connect to {uri} ({first})"), fix
+        ) from None
 
 
 def is_server(uri: str) -> bool:
@@ -231,7 +226,7 @@ def open_store(
     the `shared` ones (the study's other sweeps, by name)."""
     from mlflow import MlflowClient
 
-    client = open_once_created(lambda: MlflowClient(uri))
+    client = RidingClient.open(lambda: open_once_created(lambda: MlflowClient(uri)))
     own = _experiment_id(client, uri, experiment, dict(tags or {}))
     others = (_experiment_id(client, uri, name, {}) for name in shared if name != experiment)
     return Store(client, uri, own, tuple(others))
@@ -248,14 +243,17 @@ def _experiment_id(client, uri: str, experiment: str, tags: Mapping[str, str]) -
         location = None if root is None else (root / experiment).as_uri()
         try:
             client.create_experiment(experiment, artifact_location=location, tags=tags)
-        except MlflowException:  # another driver created it first
-            pass
-        found = client.get_experiment_by_name(experiment)
+        except MlflowException:
+            found = client.get_experiment_by_name(experiment)
+            if found is None:  # no other driver created it first: the creation itself failed
+                raise
+        else:
+            found = client.get_experiment_by_name(experiment)
     if found.lifecycle_stage == "deleted":
         raise BadInput(
             "--tracking-uri",
             "",
-            f"experiment {experiment!r} is deleted in {uri}",
+            f"experiment {experiment!r} is deleted in {redact(uri)}",
             "restore it in the MLflow UI, or rename the sweep ('name:')",
         )
     for key, value in tags.items():
@@ -294,7 +292,10 @@ def viewed_experiment(uri: str, name: str | None):
     if found is None:
         names = [e.name for e in client.search_experiments(max_results=20)]
         raise BadInput(
-            "--experiment", "", f"no experiment {name!r} in {uri}", f"use one of {', '.join(names)}"
+            "--experiment",
+            "",
+            f"no experiment {name!r} in {redact(uri)}",
+            f"use one of {', '.join(names)}",
         )
     return found
 
@@ -492,7 +493,7 @@ def release_claims(store: Store, owner: str, status: str) -> None:
 
     backend = store.client._tracking_client.store
     if isinstance(backend, SqlAlchemyStore):
-        _release_in_database(backend, owner, status)
+        store.client.ride(_release_in_database, backend, owner, status)
         return
     query = f"tags.`{TAG_OWNER}` = '{owner}' and attributes.status = 'RUNNING'"
     runs = [r.run_id for r in trial_runs(store, query)]

@@ -22,6 +22,7 @@ from orchestrator.engine.dispatch import TrialFailure, run_cohorts
 from orchestrator.engine.driver import POLL_S, Heartbeat, checkpoint, driver_id, pause
 from orchestrator.engine.faults import store_faults
 from orchestrator.engine.progress import SweepProgress
+from orchestrator.engine.redaction import redact
 from orchestrator.engine.tracking import open_store
 from orchestrator.search.drivers import recover, tell_failed
 from orchestrator.search.options import SearchOptions
@@ -44,7 +45,6 @@ from orchestrator.search.storage import (
     count_trials,
     open_storage,
     open_study,
-    redact,
     requeue,
 )
 from workers.cohort import cohort_capacity

@@ -16,6 +16,7 @@ from orchestrator.engine.driver import (
     log_specs,
     stamp,
 )
+from orchestrator.engine.redaction import redact
 from orchestrator.engine.tracking import (
     TAG_ERROR,
     TAG_NOTE,
@@ -23,7 +24,6 @@ from orchestrator.engine.tracking import (
     View,
     describe_split,
     git_commit,
-    redact,
 )
 from orchestrator.search.options import SearchOptions
 from orchestrator.search.storage import ATTR_DRIVER, ATTR_ERROR, ATTR_FP, METRIC_KEYS

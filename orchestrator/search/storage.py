@@ -5,6 +5,7 @@ any other."""
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import warnings
 from collections.abc import Iterator
@@ -13,7 +14,8 @@ from pathlib import Path
 
 from orchestrator.engine.driver import HEARTBEAT_S, STALE_S, open_once_created
 from orchestrator.engine.errors import BadInput
-from orchestrator.engine.tracking import redact
+from orchestrator.engine.faults import Outage
+from orchestrator.engine.redaction import redact
 from orchestrator.search.options import SearchOptions
 from orchestrator.search.space import differences
 
@@ -42,7 +44,7 @@ def check_storage(url: str, flag: str = "--storage") -> None:
     try:
         u = make_url(url)
     except ArgumentError:
-        raise BadInput(flag, "", f"{url!r} is not a database URL", _STORAGE_FIX) from None
+        raise BadInput(flag, "", f"{redact(url)!r} is not a database URL", _STORAGE_FIX) from None
     backend = u.get_backend_name()
     if backend not in ("sqlite", "postgresql", "mysql"):
         raise BadInput(flag, "", f"unsupported database {backend!r} in {redact(url)}", _STORAGE_FIX)
@@ -80,13 +82,31 @@ def no_experimental_warnings() -> Iterator[None]:
         yield
 
 
+def _riding_storage(outage: Outage):
+    """Optuna's RDBStorage, every storage and heartbeat call of it riding out `outage` (a
+    database restarting or failing over, as MLflow's client does: orchestrator.engine.faults)."""
+    from optuna.storages import BaseStorage, RDBStorage
+    from optuna.storages._heartbeat import BaseHeartbeat
+
+    def riding(method):
+        @functools.wraps(method)
+        def call(self, *args, **kwargs):
+            return outage.call(method, self, *args, **kwargs)
+
+        return call
+
+    names = {n for base in (BaseStorage, BaseHeartbeat) for n in vars(base) if n[0] != "_"}
+    own = {n: riding(getattr(RDBStorage, n)) for n in names if callable(getattr(RDBStorage, n))}
+    return type("RidingRDBStorage", (RDBStorage,), own)
+
+
 def open_storage(url: str):
     """Optuna's RDB storage with heartbeats on: a lost driver's trials go stale, then requeue."""
-    from optuna.storages import RDBStorage
-
     engine = {}
     if not url.startswith("sqlite"):
         engine = {"pool_pre_ping": True, "connect_args": {"connect_timeout": 5}}
+    outage = Outage()
+    RDBStorage = _riding_storage(outage)  # noqa: N806 - a class
 
     def storage():
         with no_experimental_warnings():
@@ -98,7 +118,7 @@ def open_storage(url: str):
                 heartbeat_stale_trial_callback=requeue,
             )
 
-    return open_once_created(storage)
+    return outage.call(open_once_created, storage)
 
 
 def check_sampler(name: str) -> None:

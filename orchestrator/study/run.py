@@ -19,8 +19,8 @@ from dataclasses import dataclass, replace
 from orchestrator.engine.cluster import ray_cluster
 from orchestrator.engine.dispatch import TrialFailure
 from orchestrator.engine.driver import stamp
-from orchestrator.engine.faults import kept, store_faults
-from orchestrator.engine.ledger import end_lost_parents, invocation
+from orchestrator.engine.faults import store_faults
+from orchestrator.engine.ledger import end_lost_parents, invocation, kept
 from orchestrator.engine.progress import StudyProgress
 from orchestrator.engine.sweep import SweepOptions, SweepSummary, run_sweep
 from orchestrator.engine.tracking import Store, open_store, trial_runs
