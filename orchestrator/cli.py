@@ -24,7 +24,8 @@ from orchestrator.engine.cluster import COHORTS_PER_GPU
 from orchestrator.engine.driver import orderly_stop
 from orchestrator.engine.errors import BadInput
 from orchestrator.engine.faults import StoreFault, add_debug_flag, write_log
-from orchestrator.engine.preflight import preflight
+from orchestrator.engine.preflight import add_reports_dir, preflight
+from orchestrator.engine.redaction import redact
 from orchestrator.engine.sweep import SweepOptions, run_sweep, stored_report
 from orchestrator.engine.sweepfile import load_sweep
 from orchestrator.engine.tracking import (
@@ -32,7 +33,6 @@ from orchestrator.engine.tracking import (
     artifact_root,
     check_uri,
     is_server,
-    redact,
     resolve_uri,
     view_url,
     viewed_experiment,
@@ -40,9 +40,12 @@ from orchestrator.engine.tracking import (
 from orchestrator.search import add_search_commands
 from orchestrator.study.file import load_study
 from orchestrator.study.run import run_study
+from workers.cohort import cohort_capacity
 
 DEFAULT_PORT = 5000
 FAULT_EXIT = 3
+UI_URI_ENV = "MLFLOW_BACKEND_STORE_URI"
+"""Where `mlflow ui` reads --backend-store-uri from when the flag is not given."""
 """The exit code of a run that a fault of its store ended."""
 
 
@@ -64,17 +67,35 @@ def positive_int(text: str) -> int:
     return value
 
 
+MAX_COHORT = max(
+    cohort_capacity(kind, device) for kind in ("sim", "surrogate") for device in ("cuda", "cpu")
+)
+"""The largest --cohort-size: the most trials a cohort task holds on any device."""
+
+
+def cohort_size(text: str) -> int:
+    value = positive_int(text)
+    if value > MAX_COHORT:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is over the most trials a cohort task holds, {MAX_COHORT}; use at most "
+            f"{MAX_COHORT}, or leave it out for the device's capacity"
+        )
+    return value
+
+
 def _store_flags(p: argparse.ArgumentParser, uri_help: str) -> None:
     """The flags of a command that reads a store and writes reports."""
     p.add_argument("--tracking-uri", help=uri_help)
-    p.add_argument("--reports-dir", type=Path, default=Path("reports"), help="default: reports/")
+    add_reports_dir(p)
 
 
 def _run_flags(p: argparse.ArgumentParser, uri_help: str) -> None:
     """The flags of a command that runs sweeps."""
     _store_flags(p, uri_help)
     p.add_argument(
-        "--cohort-size", type=positive_int, help="trials per cohort task (default: device capacity)"
+        "--cohort-size",
+        type=cohort_size,
+        help=f"trials per cohort task, at most {MAX_COHORT} (default: device capacity)",
     )
     p.add_argument(
         "--cohort-seconds",
@@ -149,7 +170,7 @@ def _parser() -> argparse.ArgumentParser:
         type=Path,
         help="a finished sweep (its reports/) or a results .jsonl",
     )
-    pl.add_argument("--reports-dir", type=Path, default=Path("reports"), help="default: reports/")
+    add_reports_dir(pl)
     pl.add_argument(
         "--regime",
         help="plan from the trials of this regime (a label of the report's regime map)",
@@ -320,9 +341,11 @@ def _cmd_ui(args) -> int:
     print(f"MLflow dashboard: {where}  ({named}store {redact(uri)}; Ctrl-C stops it)", flush=True)
     mlflow = str(Path(sys.executable).with_name("mlflow"))
     root = artifact_root(uri)
-    cmd = [mlflow, "ui", "--backend-store-uri", uri, "--default-artifact-root", root.as_uri()]
-    cmd += ["--artifacts-destination", str(root)]
-    os.execv(mlflow, [*cmd, "--host", "127.0.0.1", "--port", str(args.port)])
+    cmd = [mlflow, "ui", "--default-artifact-root", root.as_uri()]
+    cmd += ["--artifacts-destination", str(root), "--host", "127.0.0.1", "--port", str(args.port)]
+    # The store's URI through the environment MLflow reads it from, not argv: a command line is
+    # anyone's to read (ps), and the URI may carry a password.
+    os.execve(mlflow, cmd, {**os.environ, UI_URI_ENV: uri})
 
 
 def _cmd_archive(args) -> int:

@@ -262,7 +262,7 @@ def test_the_experiment_carries_its_description_and_opens_in_its_view(
 
     Invocation.start(store, "parent", {}).end("FINISHED")  # the experiment that ran last
     served = []
-    monkeypatch.setattr(os, "execv", lambda exe, argv: served.append(argv))
+    monkeypatch.setattr(os, "execve", lambda exe, argv, env: served.append((argv, env)))
     monkeypatch.chdir(tmp_path)
     main(["ui", "--tracking-uri", sqlite_uri, "--port", "5123"])
     url = view_url("http://127.0.0.1:5123", store.experiment_id)
@@ -271,7 +271,8 @@ def test_the_experiment_carries_its_description_and_opens_in_its_view(
         "&workflowType=machine_learning"
     )
     assert capsys.readouterr().out.startswith(f"MLflow dashboard: {url}  (experiment 'view_demo'")
-    (argv,) = served
+    ((argv, env),) = served
+    assert sqlite_uri not in argv and env["MLFLOW_BACKEND_STORE_URI"] == sqlite_uri
     root = Path(sqlite_uri.removeprefix("sqlite:///")).parent / "mlartifacts"
     assert argv[argv.index("--default-artifact-root") + 1] == root.as_uri()
     assert argv[argv.index("--port") + 1] == "5123"

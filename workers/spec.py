@@ -57,6 +57,16 @@ MAX_EPISODES = 100_000
 """The most evaluation episodes per region (the GPU default is 200)."""
 MAX_SEED = 2**32 - 1
 """The largest seed: every library seed (numpy, torch, MuJoCo's) takes an unsigned 32-bit one."""
+MIN_LR, MAX_LR = 1e-7, 1.0
+"""A learning rate's range: below 1e-7 even MAX_STEPS steps move no weight, and above 1 AdamW
+diverges at once."""
+MIN_RADIUS = 1e-4
+"""The tightest tolerance (m) an episode or a demonstration is scored at: a tenth of a
+millimetre, well above the simulator's contact resolution (a subnormal one scores nothing)."""
+MIN_BANDWIDTH, MAX_BANDWIDTH = 1e-3, 100.0
+"""A positive knn bandwidth's range, in unit condition coordinates: below it the kernel's
+exp(-d^2 / 2b^2) underflows for every demonstration but the nearest (use 0), above it the
+kernel is flat over the unit box (use inf)."""
 
 
 def _record_name(registry: Mapping[str, Any], what: str) -> Any:
@@ -92,6 +102,13 @@ class _Frozen(BaseModel):
     # record NaN errors; pydantic refuses them in one message before any bound is looked at.
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
+    @field_validator("*", mode="after")
+    @classmethod
+    def _no_negative_zero(cls, v: Any) -> Any:
+        # -0.0 == 0.0 is the same setting, but it dumps as '-0.0' and would hash to another
+        # trial id; a value that is not -0.0 is returned as it is, so no id changes.
+        return 0.0 if isinstance(v, float) and v == 0 and math.copysign(1, v) < 0 else v
+
 
 class TrainSettings(_Frozen):
     """Flow-matching policy and its two training stages. Every default but the stage lengths is
@@ -114,7 +131,9 @@ class TrainSettings(_Frozen):
     stage1_epochs: float = Field(
         200, gt=0, le=MAX_EPOCHS, description="Stage-1 length, in epochs of its data"
     )
-    stage1_lr: float = Field(STAGE1.lr, gt=0, description="Stage-1 peak learning rate")
+    stage1_lr: float = Field(
+        STAGE1.lr, ge=MIN_LR, le=MAX_LR, description="Stage-1 peak learning rate"
+    )
     warmup_steps: int = Field(
         STAGE1.warmup_steps,
         ge=0,
@@ -136,7 +155,9 @@ class TrainSettings(_Frozen):
         le=MAX_STEPS,
         description="Stage-2 length in optimizer steps, whatever N (None: epochs)",
     )
-    stage2_lr: float = Field(STAGE2.lr, gt=0, description="Stage-2 peak learning rate")
+    stage2_lr: float = Field(
+        STAGE2.lr, ge=MIN_LR, le=MAX_LR, description="Stage-2 peak learning rate"
+    )
     stage2_replay: bool = Field(
         True,
         description="Stage 2 also trains on the anchor demonstrations (else on the boundary's alone)",
@@ -144,12 +165,12 @@ class TrainSettings(_Frozen):
     min_steps: int = Field(500, ge=1, le=MAX_STEPS, description="fewest optimizer steps of a stage")
     batch_size: int = Field(STAGE1.batch_size, ge=1, le=65_536)
     weight_decay: float = Field(
-        STAGE1.weight_decay, ge=0, description="AdamW decoupled weight decay"
+        STAGE1.weight_decay, ge=0, le=1, description="AdamW decoupled weight decay"
     )
     ema_decay: float = Field(
         STAGE1.ema_decay,
         ge=0,
-        lt=1,
+        le=0.9999,  # closer to 1, the average never leaves its initial weights
         description="largest decay of the weights' moving average (0: none)",
     )
     matmul: MatmulPrecision = Field(
@@ -166,6 +187,7 @@ class DecodeSettings(_Frozen):
     noise_scale: float = Field(
         PolicyConfig.noise_scale,
         ge=0,
+        le=10,
         description="std of the initial noise (0: deterministic; 1: as trained)",
     )
     flow_steps: int = Field(
@@ -175,7 +197,7 @@ class DecodeSettings(_Frozen):
 
 class LoraSettings(_Frozen):
     rank: int = Field(LoraSpec.rank, ge=1, le=1024)
-    alpha: float = Field(LoraSpec.alpha, gt=0)
+    alpha: float = Field(LoraSpec.alpha, ge=1e-3, le=1e4, description="LoRA scale alpha / rank")
 
 
 class EvalSettings(_Frozen):
@@ -199,7 +221,7 @@ class EvalSettings(_Frozen):
     )
     success_radius: float | None = Field(
         None,
-        gt=0,
+        ge=MIN_RADIUS,
         le=0.2,
         description="xy tolerance (m) an episode is scored at (None: the task's own)",
     )
@@ -211,7 +233,7 @@ class EvalSettings(_Frozen):
     )
     accept_radius: float | None = Field(
         None,
-        gt=0,
+        ge=MIN_RADIUS,
         le=0.2,
         description="xy tolerance (m) a demonstration is accepted at (None: the task's own)",
     )
@@ -389,8 +411,11 @@ class PolicySettings(_Frozen):
     @model_validator(mode="after")
     def _check(self) -> PolicySettings:
         b = self.bandwidth
-        if isinstance(b, float) and b < 0:
-            raise ValueError(f"bandwidth: {b} must be >= 0, 'inf' or 'auto'")
+        if isinstance(b, float) and not (b == 0 or MIN_BANDWIDTH <= b <= MAX_BANDWIDTH):
+            raise ValueError(
+                f"bandwidth: {b} is neither 0 nor in {MIN_BANDWIDTH}..{MAX_BANDWIDTH}; use 0 "
+                "(the nearest demo), a width in that range, 'inf' or 'auto'"
+            )
         if b != "auto" and not policy_kind(self.kind).bandwidth:
             raise ValueError(
                 f"bandwidth: policy kind {self.kind!r} has no bandwidth; drop it or use kind knn"
@@ -405,10 +430,10 @@ class PolicySettings(_Frozen):
 class SurrogateSettings(_Frozen):
     """The analytic surrogate trial (the theory check of docs/architecture.md)."""
 
-    L: float = Field(1.0, gt=0, description="Lipschitz constant of the target f*")
+    L: float = Field(1.0, ge=1e-3, le=1e3, description="Lipschitz constant of the target f*")
     estimator: Literal["nearest", "kernel"] = "nearest"
     threshold: float = Field(
-        0.25, gt=0, description="error below which a point counts as a success"
+        0.25, ge=1e-6, le=1e3, description="error below which a point counts as a success"
     )
     n_eval: int = Field(2048, ge=16, le=1_000_000, description="dense evaluation points")
 
@@ -433,8 +458,10 @@ class TrialSpec(_Frozen):
     k: int = Field(..., ge=0, le=MAX_N, description="mined boundary conditions")
     d: int = Field(2, ge=1, le=3, description="condition dimension (2: x, y; 3 adds yaw)")
     allocation: Literal["uniform", "noise_aware"] = "uniform"
-    radius: float = Field(0.1, gt=0, le=1, description="expansion radius, in units of P's side")
-    sigma: float = Field(0.5, ge=0, description="expert noise scale (surrogate: noise std)")
+    radius: float = Field(0.1, ge=1e-3, le=1, description="expansion radius, in units of P's side")
+    sigma: float = Field(
+        0.5, ge=0, le=10, description="expert noise scale (surrogate: noise std; 10 swamps any L)"
+    )
     seed: int = Field(0, ge=0, le=MAX_SEED)
     train: TrainSettings = TrainSettings()
     decode: DecodeSettings = DecodeSettings()

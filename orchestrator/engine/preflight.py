@@ -9,6 +9,7 @@ above it, where it would be created.
 
 from __future__ import annotations
 
+import argparse
 import os
 import shutil
 from collections.abc import Iterable
@@ -83,3 +84,18 @@ def preflight(uri: str, reports: Iterable[Path], trials: int) -> None:
     for report in reports:
         folder = writable_folder("--reports-dir", report, "the reports folder")
         check_free("--reports-dir", folder, SLACK_BYTES, "the reports")
+
+
+def folder(text: str) -> Path:
+    """A folder flag's value (argparse type); an empty one is refused, not taken for the working
+    directory, which Path("") is."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("is empty; name a folder, or leave the flag out")
+    return Path(text)
+
+
+def add_reports_dir(parser) -> None:
+    """`--reports-dir` on an argparse parser of a command that writes reports."""
+    parser.add_argument(
+        "--reports-dir", type=folder, default=Path("reports"), help="default: reports/"
+    )

@@ -91,6 +91,9 @@ def _expanded_size(root: yaml.Node) -> tuple[int, int]:
     return len(sizes), total
 
 
+MERGE_TAG = "tag:yaml.org,2002:merge"
+
+
 class _UniqueKeyLoader(yaml.SafeLoader):
     """YAML's safe loader, refusing a key given twice in one mapping (YAML keeps the last one
     silently, so a sweep would run what its author did not write) and aliases that expand past
@@ -110,6 +113,10 @@ class _UniqueKeyLoader(yaml.SafeLoader):
     def construct_mapping(self, node, deep=False):
         seen: dict[object, int] = {}
         for key_node, _ in node.value:
+            if key_node.tag == MERGE_TAG:
+                # `<<: *base` (YAML 1.1): its keys are the defaults that the mapping's own keys
+                # override, so they are no duplicates; SafeLoader merges them.
+                continue
             key = self.construct_object(key_node, deep=deep)
             line = key_node.start_mark.line + 1
             if key in seen:
@@ -118,8 +125,12 @@ class _UniqueKeyLoader(yaml.SafeLoader):
         return super().construct_mapping(node, deep=deep)
 
 
-NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
-"""A sweep's or a study's name: it names an MLflow experiment and a reports folder."""
+NAME = re.compile(r"^[A-Za-z0-9_.-]{1,100}$")
+"""A sweep's or a study's name: it names an MLflow experiment and a reports folder, so it is
+a file name (a study's reports folder adds 'study_') well within a file system's 255 bytes."""
+MAX_DESCRIPTION = 10_000
+"""The longest description: it goes into the experiment's description tag, which a store
+keeps in a column of bounded size (MLflow's tag values)."""
 
 
 @dataclass(frozen=True)
@@ -291,6 +302,10 @@ SWEEP_FILE = YamlFile("sweep file", "sweeps/", "sweeps/smoke.yaml", TOP_KEYS)
 def read_yaml(path: Path, kind: YamlFile = SWEEP_FILE) -> tuple[str, dict[str, Any]]:
     """(text, mapping) of a YAML input file; every problem a BadInput naming the file."""
     where = str(path)
+    if path.is_dir():
+        raise BadInput(
+            where, "", "is a directory", f"name a {kind.noun} in it, e.g. {kind.example}"
+        )
     if not path.is_file():
         raise BadInput(
             where, "", f"no such {kind.noun}", f"check the path ({kind.noun}s live in {kind.home})"
@@ -464,19 +479,42 @@ def _expand(r: _Reader, fixed: dict[str, Any], groups, seeds: list[int]) -> list
     return trials
 
 
+def check_name(where: str, name: Any) -> None:
+    """Refuses a name that is not a slug of 1 to 100 letters, digits, '_', '-' and '.'."""
+    if not isinstance(name, str) or not NAME.match(name):
+        shown = repr(_shown(name) if isinstance(name, str) else name)
+        raise BadInput(
+            where, "name", f"{shown} is not a plain name of at most 100 characters",
+            "use up to 100 letters, digits, '_', '-', '.'",
+        )  # fmt: skip
+
+
+def check_description(where: str, desc: Any) -> str | None:
+    """The description (None where 'description:' has nothing after it), text of at most
+    MAX_DESCRIPTION characters."""
+    if desc is not None and not isinstance(desc, str):
+        raise BadInput(
+            where,
+            "description",
+            f"expected text, got a {type(desc).__name__}",
+            "quote it as one string",
+        )
+    if desc is not None and len(desc) > MAX_DESCRIPTION:
+        raise BadInput(
+            where, "description", f"{len(desc):,} characters, over the limit of {MAX_DESCRIPTION:,}",
+            "shorten it, and keep notes in the file's comments",
+        )  # fmt: skip
+    return desc
+
+
 def load_sweep(path: str | Path) -> Sweep:
     """Reads, validates and expands one sweep file (see the module docstring)."""
     path = Path(path)
     r = _Reader(path)
     text, data = read_yaml(path)
     name = data.get("name", path.stem)
-    if not isinstance(name, str) or not NAME.match(name):
-        raise r.fail("name", f"{name!r} is not a plain name", "use letters, digits, '_', '-', '.'")
-    desc = data.get("description")  # None where 'description:' has nothing after it
-    if desc is not None and not isinstance(desc, str):
-        raise r.fail(
-            "description", f"expected text, got a {type(desc).__name__}", "quote it as one string"
-        )
+    check_name(str(path), name)
+    desc = check_description(str(path), data.get("description"))
     base, base_fields, overrides = _resolve(data, r)
     top = _groups(data, r)
     top_seeds = r.seeds(data.get("seeds"))

@@ -5,15 +5,15 @@ and printing its summary, and cmd_optuna_ui serving optuna-dashboard on 127.0.0.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
-from pathlib import Path
 
 from orchestrator.engine.driver import orderly_stop, with_installed_driver
 from orchestrator.engine.errors import BadInput
 from orchestrator.engine.faults import add_debug_flag
-from orchestrator.engine.preflight import preflight
-from orchestrator.engine.tracking import check_uri, redact, resolve_uri
+from orchestrator.engine.preflight import add_reports_dir, preflight
+from orchestrator.engine.redaction import redact
+from orchestrator.engine.sweepfile import MAX_SEEDS, MAX_TRIALS
+from orchestrator.engine.tracking import check_uri, resolve_uri
 from orchestrator.search.loop import SearchSummary, run_search
 from orchestrator.search.options import SearchOptions, base_name, build_plan, study_name
 from orchestrator.search.report import kstar_table, report_folder
@@ -25,10 +25,15 @@ DEFAULT_UI_PORT = 8080
 
 def options_from_args(args: argparse.Namespace) -> SearchOptions:
     """Every check that can fail, in flag order, before anything is written or started."""
-    if args.trials < 1:
-        raise BadInput("--trials", "", f"TRIALS = {args.trials} is below 1", "pass --trials 40")
-    if args.seeds < 1:
-        raise BadInput("--seeds", "", f"{args.seeds} seeds: need at least 1", "pass --seeds 2")
+    if not 1 <= args.trials <= MAX_TRIALS:
+        raise BadInput(
+            "--trials", "", f"TRIALS = {args.trials} is not in 1..{MAX_TRIALS:,}",
+            "pass --trials 40, or run a longer search as several resumed ones",
+        )  # fmt: skip
+    if not 1 <= args.seeds <= MAX_SEEDS:
+        raise BadInput(
+            "--seeds", "", f"{args.seeds} seeds: need 1..{MAX_SEEDS}", "pass --seeds 2"
+        )  # fmt: skip
     if args.batch is not None and args.batch < 1:
         raise BadInput("--batch", "", f"{args.batch} is below 1", "leave it out for the default")
     check_sampler(args.sampler)
@@ -84,7 +89,7 @@ def cmd_search(args: argparse.Namespace) -> int:
 
 
 def cmd_optuna_ui(args: argparse.Namespace) -> int:
-    """Serves optuna-dashboard for the storage on 127.0.0.1 (replaces this process)."""
+    """Serves optuna-dashboard for the storage on 127.0.0.1 until interrupted."""
     try:
         args.storage = with_installed_driver(args.storage)
         check_storage(args.storage)
@@ -95,8 +100,12 @@ def cmd_optuna_ui(args: argparse.Namespace) -> int:
         f"Optuna dashboard: http://127.0.0.1:{args.port}  (storage {redact(args.storage)}; Ctrl-C stops it)",
         flush=True,
     )
-    exe = str(Path(sys.executable).with_name("optuna-dashboard"))
-    os.execv(exe, [exe, args.storage, "--host", "127.0.0.1", "--port", str(args.port)])
+    # Served from this process, not a command line of its own, where the storage URL and any
+    # password in it would be anyone's to read (ps).
+    from optuna_dashboard import run_server
+
+    run_server(args.storage, host="127.0.0.1", port=args.port)
+    return 0
 
 
 def add_search_commands(subparsers) -> None:
@@ -157,7 +166,7 @@ def add_search_commands(subparsers) -> None:
     s.add_argument("--seed", type=int, default=0, help="sampler seed (default 0)")
     s.add_argument("--study", help="study name (default: <base>-<task>-N<N>)")
     s.add_argument("--num-cpus", type=int, help="CPUs of a local Ray cluster (default: all)")
-    s.add_argument("--reports-dir", type=Path, default=Path("reports"), help="default: reports/")
+    add_reports_dir(s)
     add_debug_flag(s)
     s.set_defaults(func=cmd_search)
     u = subparsers.add_parser(

@@ -26,10 +26,11 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from orchestrator.engine.errors import BadInput
 from orchestrator.engine.sweepfile import (
-    NAME,
     Sweep,
     Trial,
     YamlFile,
+    check_description,
+    check_name,
     load_sweep,
     read_yaml,
     validation_problem,
@@ -174,8 +175,8 @@ def load_study(path: str | Path) -> Study:
     text, data = read_yaml(path, STUDY_FILE)
     f = _validated(path, data)
     name = f.name or path.stem
-    if not NAME.match(name):
-        raise BadInput(str(path), "name", f"{name!r} is not a plain name", "set 'name:'")
+    check_name(str(path), name)
+    check_description(str(path), f.description)
     sweeps = []
     for experiment, file in f.sweeps.items():
         sweep = load_sweep(os.path.normpath(path.parent / file))
