@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import logging
 import os
+import subprocess
+import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 
-from orchestrator.engine.driver import keep_stop_handlers
+from orchestrator.engine.driver import keep_stop_handlers, proc_stat
 
 COHORTS_PER_GPU = 2
 """Cohort tasks sharing each GPU in a sweep unless --cohorts-per-gpu says otherwise. Two, so that
@@ -85,12 +87,29 @@ def ray_cluster(num_cpus: int | None = None, cohorts_per_gpu: int = 1) -> Iterat
         return
     quiet = {"logging_level": logging.WARNING, "log_to_driver": False}
     restore = keep_stop_handlers()
+    reaper = None
     if address:
         ray.init(address=address, **quiet)
     else:
+        reaper = _start_reaper()
         ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, **quiet)
     restore()
     try:
         yield describe(ray, cohorts_per_gpu)
     finally:
         ray.shutdown()
+        if reaper is not None:  # the cluster is down: nothing is left for it to end
+            reaper.kill()
+            reaper.wait()
+
+
+def _start_reaper() -> subprocess.Popen:
+    """The watcher that ends this driver's local cluster if the driver dies without ending it
+    (orchestrator.engine.reaper), in a session of its own, so that a Ctrl-C at the terminal
+    reaches the driver alone."""
+    me = os.getpid()
+    stat = proc_stat(me)
+    return subprocess.Popen(
+        [sys.executable, "-m", "orchestrator.engine.reaper", str(me), stat[1] if stat else ""],
+        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, start_new_session=True,
+    )  # fmt: skip
