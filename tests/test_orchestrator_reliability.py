@@ -470,3 +470,82 @@ def test_a_full_disk_mid_sweep_ends_it_in_one_line_keeping_what_finished(
     monkeypatch.undo()
     assert run_sweep(load_sweep(sweep), opts).ran == 2
     assert_each_trial_exactly_once(sqlite_uri, sweep)
+
+
+def _nothing_running(uri: str, sweep: Path) -> None:
+    """No run of the sweep, trial or invocation, is RUNNING."""
+    for role in ("trial", "sweep"):
+        assert [
+            r.info.run_id for r in _runs(uri, sweep, role=role) if r.info.status == "RUNNING"
+        ] == []
+
+
+@pytest.mark.slow
+def test_a_postgresql_restart_mid_sweep_is_ridden_out_and_a_long_outage_ends_it_exit_3(
+    tmp_path, private_postgres, ray_cluster
+):
+    """`pg_ctl -m fast restart` mid-sweep: the driver goes on and finishes every trial once.
+    The database stopped for longer than the retry window: exit 3 with the one line, and the
+    rerun completes what is missing, each trial once, nothing left RUNNING."""
+    from orchestrator.engine.faults import RETRY_S
+
+    uri = private_postgres.uri
+    sweep = _sweep(tmp_path, 12, n_eval=20_000)
+    first = _driver(tmp_path, sweep, uri, ray_cluster, "--cohort-size", "1")
+    _wait_finished(uri, sweep, 3, first)
+    down = time.monotonic()
+    private_postgres.restart()
+    down_s = time.monotonic() - down
+    _finish(first, tmp_path)
+    assert "the store is unreachable" in (tmp_path / "driver.log").read_text()  # it was hit
+    assert_each_trial_exactly_once(uri, sweep)
+    _nothing_running(uri, sweep)
+    assert down_s < RETRY_S
+
+    sweep = _sweep(tmp_path, 12, n_eval=20_000)
+    second = _driver(tmp_path, sweep, uri, ray_cluster, "--cohort-size", "1", log="long.log")
+    _wait_finished(uri, sweep, 3, second)
+    private_postgres.stop()
+    stopped = time.monotonic()
+    try:
+        rc = second.wait(timeout=RETRY_S + 60)
+    finally:
+        private_postgres.start()
+    # Waited the window out once, not once for each call its end makes.
+    assert RETRY_S <= time.monotonic() - stopped < RETRY_S + 20
+    log = (tmp_path / "long.log").read_text()
+    assert rc == 3, log[-3000:]
+    (line,) = [x for x in log.splitlines() if x.startswith("error:")]
+    assert line.startswith("error: the store failed: the store is unreachable (")
+    assert "trials FINISHED and kept; rerun to resume once it is fixed (traceback in" in line
+    assert "Traceback" not in log
+    assert run_sweep(load_sweep(sweep), SweepOptions(uri, reports_dir=tmp_path)).failures == ()
+    assert_each_trial_exactly_once(uri, sweep)
+    _nothing_running(uri, sweep)
+
+
+@pytest.mark.slow
+def test_a_killed_drivers_local_ray_cluster_ends_within_seconds(tmp_path, sqlite_uri):
+    """SIGKILL of a driver that started its own Ray cluster: every process it had started
+    (the raylet, the GCS, workers, and the agents that would otherwise wait a minute on the
+    dead GCS) is gone within a few seconds."""
+    from orchestrator.engine.reaper import alive, descendants
+
+    sweep = _sweep(tmp_path, 60, n_eval=100_000)
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+    cmd = [sys.executable, "-m", "orchestrator", "sweep", str(sweep), "--tracking-uri", sqlite_uri]
+    cmd += ["--num-cpus", "1", "--cohort-size", "1"]
+    with open(tmp_path / "driver.log", "w") as out:
+        driver = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=out, stderr=out)
+    _wait_started(sqlite_uri, sweep, driver)
+    left = descendants(driver.pid)
+    names = {Path(f"/proc/{p}/cmdline").read_bytes().split(b"\0")[0] for p in left}
+    assert any(b"raylet" in n for n in names) and any(b"Agent" in n for n in names), names
+    driver.kill()
+    driver.wait()
+    killed = time.monotonic()
+    while (living := [p for p, start in left.items() if alive(p, start)]) and (
+        time.monotonic() - killed < 10
+    ):
+        time.sleep(0.2)
+    assert living == [], [Path(f"/proc/{p}/cmdline").read_bytes()[:80] for p in living]
