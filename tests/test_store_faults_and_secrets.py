@@ -130,6 +130,30 @@ def test_an_outage_shorter_than_the_window_is_ridden_out_and_a_longer_one_raises
         assert len(calls) == 1
 
 
+def test_optuna_storage_calls_ride_out_a_dropped_connection(monkeypatch, tmp_path):
+    """The search's study storage retries as MLflow's client does (the restart test drives the
+    latter against a real PostgreSQL)."""
+    from optuna.storages import RDBStorage
+
+    from orchestrator.search.storage import open_storage
+
+    monkeypatch.setattr(faults, "BACKOFF_S", (0.01,))
+    dropped = exc.OperationalError(
+        "SELECT", {}, psycopg2.OperationalError("server closed the connection")
+    )
+    real, calls = RDBStorage.get_all_studies, []
+
+    def flaky(self):
+        calls.append(1)
+        if len(calls) < 3:
+            raise dropped
+        return real(self)
+
+    monkeypatch.setattr(RDBStorage, "get_all_studies", flaky)
+    assert open_storage(f"sqlite:///{tmp_path}/optuna.db").get_all_studies() == []
+    assert len(calls) == 3
+
+
 CLOSED = f"postgresql+psycopg2://postgres:{SECRET}@127.0.0.1:{_free_port()}/x"
 
 
