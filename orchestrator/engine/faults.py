@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import errno
 import functools
-import itertools
 import logging
 import os
 import re
@@ -74,7 +73,8 @@ _PASSING_TYPE_NAMES = frozenset(
     {"OperationalError", "InterfaceError", "DisconnectionError", "AdminShutdown",
      "CannotConnectNow", "ConnectionException", "ConnectionFailure"}
 )  # fmt: skip
-"""The names of the types below, for a type read from a message."""
+"""The names of _passing_types() and of psycopg2's subclasses of them, as a message names them
+(SQLite's are left out: its OperationalError is also every bad statement's)."""
 
 
 def _passing_types() -> tuple[type, ...]:
@@ -122,7 +122,7 @@ def _passing(x: BaseException, text: str) -> bool:
         return "database is locked" in text.lower()
     wrapped = _WRAPPED_TYPE.match(text)
     if wrapped and wrapped[1] in _PASSING_TYPE_NAMES:
-        return not text.startswith("(sqlite3.") or "database is locked" in text.lower()
+        return True
     if isinstance(x, _passing_types()) and not isinstance(getattr(x, "orig", None), sqlite3.Error):
         return True
     return any(key in text.lower() for key in _PASSING_TEXTS)
@@ -173,7 +173,8 @@ class Outage:
 
     def call(self, fn: Callable[..., T], *args, **kwargs) -> T:
         """fn(*args, **kwargs), ridden out as the class says; any other error at once."""
-        for attempt in itertools.count():
+        waits = iter(BACKOFF_S)
+        while True:
             try:
                 result = fn(*args, **kwargs)
             except Exception as e:
@@ -186,11 +187,10 @@ class Outage:
                 left = self.since + RETRY_S - now
                 if left <= 0:
                     raise
-                time.sleep(min(BACKOFF_S[min(attempt, len(BACKOFF_S) - 1)], left))
+                time.sleep(min(next(waits, BACKOFF_S[-1]), left))
             else:
                 self.since = None
                 return result
-        raise AssertionError("itertools.count() does not end")
 
 
 class RidingClient:
