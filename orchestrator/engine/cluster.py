@@ -9,6 +9,7 @@ import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from pathlib import Path
 
 from orchestrator.engine.driver import keep_stop_handlers, proc_stat
 
@@ -107,9 +108,15 @@ def _start_reaper() -> subprocess.Popen:
     """The watcher that ends this driver's local cluster if the driver dies without ending it
     (orchestrator.engine.reaper), in a session of its own, so that a Ctrl-C at the terminal
     reaches the driver alone."""
-    me = os.getpid()
-    stat = proc_stat(me)
+    stat = proc_stat(os.getpid())
+    # The package this driver runs from, first on the path: the watcher runs the same code
+    # whichever folder the driver was started in.
+    root = str(Path(__file__).resolve().parents[2])
+    code = (
+        "import sys; sys.path.insert(0, sys.argv[1]); from orchestrator.engine.reaper import watch"
+    )
+    code += "; watch(int(sys.argv[2]), sys.argv[3])"
     return subprocess.Popen(
-        [sys.executable, "-m", "orchestrator.engine.reaper", str(me), stat[1] if stat else ""],
+        [sys.executable, "-c", code, root, str(os.getpid()), stat[1] if stat else ""],
         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, start_new_session=True,
     )  # fmt: skip

@@ -3,10 +3,9 @@
 A driver killed outright (SIGKILL, the OOM killer) takes Ray's raylet and GCS server with it,
 but not the agents the raylet starts (DashboardAgent, RuntimeEnvAgent): they see the raylet
 gone within a second and then wait a minute on a report to the dead GCS before they exit. So
-the driver starts this watcher beside its cluster (`python -m orchestrator.engine.reaper PID
-START`): it notes the driver's descendants every POLL_S, and once the driver is dead it sends
-each one still alive (the same process: its start time is checked) SIGTERM, and SIGKILL to any
-left GRACE_S later. The driver ends the watcher once it shut its cluster down itself. Linux
+the driver starts this watcher beside its cluster (orchestrator.engine.cluster): it notes the
+driver's descendants every POLL_S, and once the driver is dead it sends each one still alive
+(the same process: its start time is checked) SIGTERM, and SIGKILL to any left GRACE_S later. The driver ends the watcher once it shut its cluster down itself. Linux
 (/proc) only; elsewhere it returns at once.
 """
 
@@ -15,7 +14,6 @@ from __future__ import annotations
 import os
 import signal
 import socket
-import sys
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -78,7 +76,3 @@ def watch(pid: int, started: str) -> None:
     while time.monotonic() < end and any(alive(p, s) for p, s in seen.items()):
         time.sleep(0.1)
     _signal(seen, signal.SIGKILL)
-
-
-if __name__ == "__main__":
-    watch(int(sys.argv[1]), sys.argv[2])
