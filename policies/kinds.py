@@ -1,5 +1,5 @@
 """The policy kinds a trial may learn with, each a record of what it can do; every site asks
-the record (workers.spec validates against it, workers.sim_cohort fits and decodes by it).
+the record (workers.settings validates against it, workers.sim_cohort fits and decodes by it).
 
 Torch-free, like policies.config, so the driver validates specs without loading torch.
 - `flow`: the flow-matching action-chunk MLP (policies.policy): trained, pools every condition

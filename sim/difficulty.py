@@ -1,8 +1,10 @@
 """The record of a demonstration's sources of difficulty beyond the expert's sigma.
 
-Torch-free, so trial specs read its defaults (workers.spec.DifficultySettings) without loading
-the simulator. The expert (sim.expert) takes the strategy, operator, pause and offset fields;
-the collection (sim.dataset.collect) takes the reset jitter and the practice.
+Torch-free, so trial specs read it without loading the simulator: each field is declared once,
+here, with its default, its bounds and its description (`knob`), which the record checks and
+from which workers.settings generates the spec's DifficultySettings. The expert (sim.expert)
+takes the strategy, operator, pause and offset fields; the collection (sim.dataset.collect)
+takes the reset jitter and the practice.
 
 - strategies: one of `modes` transit routes, bowing sideways by up to `mode_separation`, the
   first with probability 1 - mode_prob;
@@ -27,7 +29,7 @@ the collection (sim.dataset.collect) takes the reset jitter and the practice.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -43,35 +45,51 @@ MAX_CALIBRATION_YAW = 0.2
 world (sim.env's calibration_yaw: a property of the robot, so not a field of the record below)."""
 
 
+def knob(default: float | None, low: float, high: float, description: str):
+    """A field of Difficulty: its default (None: the field's own rule, see its description), the
+    closed range [low, high] a set value must lie in, and what it means."""
+    return field(default=default, metadata={"ge": low, "le": high, "description": description})
+
+
 @dataclass(frozen=True)
 class Difficulty:
     """A demonstration's sources of difficulty beyond sigma (see the module docstring); every
     default leaves the demonstrations as the plain expert makes them."""
 
-    modes: int = 1
-    mode_prob: float = 0.5
-    mode_separation: float = 0.06
-    operator_noise: float = 0.0
-    operators: int = 1
-    pause_prob: float = 0.0
-    grasp_offset: float = 0.0
-    place_offset: float = 0.0
-    reset_jitter: float | None = None
-    practice: float = 0.0
-    wrap_yaw: float | None = None
+    modes: int = knob(1, 1, 4, "strategies the expert picks among, once per demonstration")
+    mode_prob: float = knob(0.5, 0, 1, "probability of a strategy other than the first")
+    mode_separation: float = knob(
+        0.06, 0, 0.15, "lateral spread (m) of the strategies' transport routes"
+    )
+    operator_noise: float = knob(
+        0.0, 0, 0.05, "scale (m) of heavy-tailed per-demo free-space offsets"
+    )
+    operators: int = knob(1, 1, 16, "operators, each with a style, one drawn per demonstration")
+    pause_prob: float = knob(
+        0.0, 0, 1, "probability that a demonstration holds still mid-transport"
+    )
+    grasp_offset: float = knob(
+        0.0, 0, 0.03, "std (m per axis) of the per-demo grasp point offset, never corrected"
+    )
+    place_offset: float = knob(
+        0.0, 0, 0.03, "std (m per axis) of the per-demo place point offset, never corrected"
+    )
+    reset_jitter: float | None = knob(
+        None, 0, 0.03, "std (m) of a repeated condition's re-placement (None: 5 mm times sigma)"
+    )
+    practice: float = knob(
+        0.0, 0, 4, "alpha: a demo's noise times (1 + earlier demos at its condition)^-alpha"
+    )
+    wrap_yaw: float | None = knob(
+        None, -math.pi / 4, math.pi / 4,
+        "object yaw (rad) where the grasp turns a quarter (None: the range's edges)",
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
-        if self.modes < 1 or self.operators < 1:
-            raise ValueError(f"modes/operators: {self.modes}/{self.operators} must be >= 1")
-        for name in ("mode_prob", "pause_prob"):
-            if not 0 <= getattr(self, name) <= 1:
-                raise ValueError(f"{name}: {getattr(self, name)} must be in [0, 1]")
-        lengths = ("mode_separation", "operator_noise", "grasp_offset", "place_offset", "practice")
-        for name in (*lengths, *(("reset_jitter",) if self.reset_jitter is not None else ())):
-            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
-                raise ValueError(f"{name}: {getattr(self, name)} must be a finite number >= 0")
-        if self.wrap_yaw is not None and not abs(self.wrap_yaw) <= math.pi / 4:
-            raise ValueError(f"wrap_yaw: {self.wrap_yaw} must be in [-pi/4, pi/4] (rad)")
+        for f in fields(self):
+            value, low, high = getattr(self, f.name), f.metadata["ge"], f.metadata["le"]
+            if value is not None and not low <= value <= high:  # NaN fails too
+                raise ValueError(f"{f.name}: {value} must be in [{low:g}, {high:g}]")
 
     def route_offsets(self) -> np.ndarray:
         """(modes,) the strategies' sideways bows (m): symmetric about the straight route."""

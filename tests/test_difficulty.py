@@ -1,6 +1,9 @@
 """Difficulty: the expert's strategies, operator noise and pauses, and perception noise, as
 trial-spec fields reaching collection and evaluation."""
 
+import dataclasses
+import typing
+
 import numpy as np
 import pytest
 import torch
@@ -175,3 +178,24 @@ def test_the_gates_expert_sees_what_the_policy_sees():
     ref = sim_cohort.expert_reference(trials, 8, "cpu", None)
     assert ref[1] == recipe.success_rate(trials[1].anchor_demos.attempts)
     assert ref[0] < 0.9
+
+
+def test_each_demonstration_knob_is_declared_once_and_both_records_hold_it_alike():
+    """sim.difficulty declares each knob with its bounds; the spec's settings are generated from
+    it, so a value at an edge passes both records and one just past it fails both."""
+    from pydantic import ValidationError
+
+    from workers.settings import DifficultySettings
+
+    hints = typing.get_type_hints(Difficulty)
+    for f in dataclasses.fields(Difficulty):
+        info = DifficultySettings.model_fields[f.name]
+        assert (info.default, info.description) == (f.default, f.metadata["description"])
+        step = 1 if hints[f.name] is int else 1e-6
+        for edge, past in ((f.metadata["ge"], -step), (f.metadata["le"], step)):
+            assert getattr(Difficulty(**{f.name: edge}), f.name) == edge
+            assert getattr(DifficultySettings(**{f.name: edge}), f.name) == edge
+            with pytest.raises(ValueError, match=f.name):
+                Difficulty(**{f.name: edge + past})
+            with pytest.raises(ValidationError, match=f.name):
+                DifficultySettings(**{f.name: edge + past})

@@ -17,16 +17,15 @@ from sim.env import OBS_DIM, OBS_LAYOUT
 from workers import pretrain
 from workers.pretrain import CACHE_ENV, base_key, load_or_train_base
 from workers.recipe import policy_config
-from workers.sim_cohort import collect_stage1, start_trials, train_stage1
-from workers.spec import (
+from workers.settings import (
     DecodeSettings,
     DifficultySettings,
     EvalSettings,
     PretrainSettings,
     TrainSettings,
-    TrialSpec,
-    needs_base,
 )
+from workers.sim_cohort import collect_stage1, start_trials, train_stage1
+from workers.spec import TrialSpec, needs_base
 
 TINY = {
     "train": TrainSettings(

@@ -8,7 +8,8 @@ from policies.model import resolve
 from sim.env import ROTATION_ACTIONS
 from workers.cohort import run_cohort
 from workers.recipe import policy_config
-from workers.spec import DecodeSettings, EvalSettings, TrainSettings, TrialSpec
+from workers.settings import DecodeSettings, EvalSettings, TrainSettings
+from workers.spec import TrialSpec
 
 TINY = {
     "train": TrainSettings(

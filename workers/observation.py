@@ -1,5 +1,5 @@
 """What a trial's policy sees: its observation mode turned into the env's cameras, the policy's
-VisionSpec and the rows of its datasets and rollouts (workers.spec.ObservationSettings)."""
+VisionSpec and the rows of its datasets and rollouts (workers.settings.ObservationSettings)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from policies import VisionSpec
 from sim.dataset import Demos
 from sim.env import OBS_LAYOUT, OBS_UNITS
 from sim.evaluate import with_pixels
-from workers.spec import ObservationSettings
+from workers.settings import ObservationSettings
 
 _STARTS = dict(
     zip((name for name, _ in OBS_LAYOUT), np.cumsum([0, *(n for _, n in OBS_LAYOUT)]).tolist())

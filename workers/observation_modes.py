@@ -1,5 +1,5 @@
 """The observation modes a trial's policy may see the world in, each a record of what it keeps
-of the env's state and whether it renders camera frames; workers.spec validates against them
+of the env's state and whether it renders camera frames; workers.settings validates against them
 and workers.observation builds the policy's inputs by them.
 
 Torch-free, like policies.kinds, so the driver validates specs without loading torch.

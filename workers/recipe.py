@@ -33,7 +33,8 @@ from workers.observation import (
     state_units,
     vision_spec,
 )
-from workers.spec import ObservationSettings, TrialSpec
+from workers.settings import ObservationSettings
+from workers.spec import TrialSpec
 
 
 def seed(*parts) -> int:

@@ -26,7 +26,7 @@ from orchestrator.search.space import (
     SearchSpace,
     merge,
 )
-from workers.spec import task_names
+from workers.settings import task_names
 
 
 @dataclass(frozen=True)
