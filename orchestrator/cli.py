@@ -11,6 +11,8 @@ interrupted.
 from __future__ import annotations
 
 import argparse
+import importlib.metadata
+import json
 import logging
 import os
 import sys
@@ -27,7 +29,7 @@ from orchestrator.engine.faults import StoreFault, add_debug_flag, write_log
 from orchestrator.engine.preflight import add_reports_dir, preflight
 from orchestrator.engine.redaction import redact
 from orchestrator.engine.sweep import SweepOptions, run_sweep, stored_report
-from orchestrator.engine.sweepfile import load_sweep
+from orchestrator.engine.sweepfile import load_sweep, parse_sets
 from orchestrator.engine.tracking import (
     DEFAULT_URI,
     artifact_root,
@@ -89,9 +91,25 @@ def _store_flags(p: argparse.ArgumentParser, uri_help: str) -> None:
     add_reports_dir(p)
 
 
+def _set_flag(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="lay a spec field over the file's 'set' (repeatable), e.g. train.stage1_epochs=50: "
+        "validated and entering trial ids as the file's values do; a key the file sweeps is "
+        "refused",
+    )
+
+
 def _run_flags(p: argparse.ArgumentParser, uri_help: str) -> None:
     """The flags of a command that runs sweeps."""
     _store_flags(p, uri_help)
+    _set_flag(p)
+    p.add_argument(
+        "--dry-run", action="store_true", help="list the trials, each once; write nothing"
+    )
     p.add_argument(
         "--cohort-size",
         type=cohort_size,
@@ -123,10 +141,29 @@ def _run_flags(p: argparse.ArgumentParser, uri_help: str) -> None:
     add_debug_flag(p)
 
 
+def _json_flag(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--json", action="store_true", help="print one JSON document on stdout instead of text"
+    )
+
+
+def _print_json(document: object) -> None:
+    # default=float: report rows carry numpy scalars, which json cannot write by itself.
+    print(json.dumps(document, indent=2, default=float))
+
+
+def _version() -> str:
+    try:
+        return importlib.metadata.version("anchorsweep")
+    except importlib.metadata.PackageNotFoundError:  # a checkout on sys.path, not installed
+        return "unknown (not installed)"
+
+
 def _parser() -> argparse.ArgumentParser:
     # Usage lines name the command as it was typed: the installed script or the module.
     prog = "anchorsweep" if Path(sys.argv[0]).name == "anchorsweep" else "python -m orchestrator"
     p = _Parser(prog=prog, description=__doc__.splitlines()[0])
+    p.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     uri_help = "MLflow tracking URI (default: $MLFLOW_TRACKING_URI, else sqlite:///mlflow.db)"
 
@@ -138,13 +175,11 @@ def _parser() -> argparse.ArgumentParser:
         "study", help="run a study file's sweeps, then its index beside the paper (resumes)"
     )
     st.add_argument("study", type=Path, help="a YAML file under studies/")
-    st.add_argument(
-        "--dry-run", action="store_true", help="list the study's trials, each once; write nothing"
-    )
     _run_flags(st, uri_help)
 
     e = sub.add_parser("expand", help="validate a sweep file and list its trials (writes nothing)")
     e.add_argument("sweep", type=Path)
+    _json_flag(e)
 
     r = sub.add_parser(
         "report",
@@ -152,6 +187,8 @@ def _parser() -> argparse.ArgumentParser:
     )
     r.add_argument("sweep", type=Path, help="the sweep file it ran from")
     _store_flags(r, uri_help)
+    _set_flag(r)
+    _json_flag(r)
 
     u = sub.add_parser(
         "ui", help="serve the MLflow dashboard on 127.0.0.1 and print the address of a sweep's runs"
@@ -175,6 +212,7 @@ def _parser() -> argparse.ArgumentParser:
         "--regime",
         help="plan from the trials of this regime (a label of the report's regime map)",
     )
+    _json_flag(pl)
 
     a = sub.add_parser(
         "archive",
@@ -192,11 +230,24 @@ def _cell_text(cell) -> str:
     return ", ".join(f"{k}={v}" for k, v in cell.items())
 
 
-def _cmd_expand(args) -> int:
-    sweep = load_sweep(args.sweep)
-    for t in sweep.trials:
-        print(f"{t.spec.trial_id}  seed={t.spec.seed}  {_cell_text(t.cell)}")
+def _print_trials(sweep, as_json: bool = False) -> None:
+    """The sweep's trials on stdout (text, or one JSON document), their count on stderr."""
+    if as_json:
+        trials = [
+            {"trial_id": t.spec.trial_id, "seed": t.spec.seed, "cell": dict(t.cell),
+             "spec": t.spec.model_dump(mode="json")}
+            for t in sweep.trials
+        ]  # fmt: skip
+        _print_json({"name": sweep.name, "base": sweep.base, "set": dict(sweep.sets),
+                     "trials": trials})  # fmt: skip
+    else:
+        for t in sweep.trials:
+            print(f"{t.spec.trial_id}  seed={t.spec.seed}  {_cell_text(t.cell)}")
     print(f"{sweep.name}: {len(sweep.trials)} trials, base {sweep.base}", file=sys.stderr)
+
+
+def _cmd_expand(args) -> int:
+    _print_trials(load_sweep(args.sweep), args.json)
     return 0
 
 
@@ -209,7 +260,7 @@ def _dashboard(uri: str, experiment: str, experiment_id: str | None = None) -> s
     if uri == DEFAULT_URI:
         command = f"make ui EXPERIMENT={experiment}"
     else:
-        ui = f"python -m orchestrator ui --tracking-uri '{redact(uri)}'"
+        ui = f"anchorsweep ui --tracking-uri '{redact(uri)}'"
         command = f"{ui} --experiment {experiment}"
     return f"Dashboard: {command}, then {url}"
 
@@ -250,17 +301,29 @@ def _options(args, reports: list[str], trials: int) -> SweepOptions:
 
 def _cmd_report(args) -> int:
     """An interrupted or running sweep's report so far, without starting Ray or a run."""
-    sweep = load_sweep(args.sweep)
+    sweep = load_sweep(args.sweep, parse_sets(args.set))
     uri = _checked_uri(args, [sweep.name], len(sweep.trials))
     report = stored_report(sweep, uri, args.reports_dir)
+    summary = report.folder / "summary.md"
+    if args.json:
+        _print_json({
+            "sweep": sweep.name, "report": str(summary), "finished": len(report.records),
+            "missing": len(sweep.trials) - len(report.records), "kstar": report.kstar_rows,
+            "regimes": report.regime_rows, "trials": report.records,
+        })  # fmt: skip
+        return 0
     print(report.markdown)
-    print(f"Report: {report.folder / 'summary.md'}")
+    print(f"Report: {summary}")
     return 0
 
 
 def _cmd_sweep(args) -> int:
     """An interrupt, Ctrl-C or SIGTERM, releases the claims and ends the run KILLED."""
-    sweep = load_sweep(args.sweep)  # first: a bad file stops here, before any store or Ray
+    # First: a bad file or --set stops here, before any store or Ray.
+    sweep = load_sweep(args.sweep, parse_sets(args.set))
+    if args.dry_run:
+        _print_trials(sweep)
+        return 0
     opts = _options(args, [sweep.name], len(sweep.trials))
     with orderly_stop():
         summary = run_sweep(sweep, opts)
@@ -314,7 +377,8 @@ def _print_study(summary, uri: str, experiment: str) -> None:
 def _cmd_study(args) -> int:
     """Like sweep: an interrupt ends the study's run and the running sweep's KILLED; rerun to
     resume."""
-    study = load_study(args.study)  # first: a bad file stops here, before any store or Ray
+    # First: a bad file or --set stops here, before any store or Ray.
+    study = load_study(args.study, parse_sets(args.set))
     if args.dry_run:
         _print_study_trials(study)
         return 0
@@ -365,7 +429,7 @@ def _cmd_archive(args) -> int:
 def _cmd_plan(args) -> int:
     try:
         source = str(args.source) if args.source else None
-        print(plan.main(args.N, source, args.reports_dir, args.regime))
+        print(plan.main(args.N, source, args.reports_dir, args.regime, args.json))
     except ValueError as e:
         raise BadInput("plan", "", str(e)) from None
     return 0

@@ -571,7 +571,7 @@ def test_methods_sit_side_by_side_without_what_the_method_decides(tmp_path):
 
 
 def test_progress_prints_plain_lines_where_stderr_is_no_terminal(monkeypatch):
-    """A log file gets a line every LOG_EVERY_S seconds and one at the end, not a silent bar."""
+    """A log file gets a line every LOG_EVERY_S seconds and the last one once, not a silent bar."""
     out = io.StringIO()
     console = Console(file=out, force_terminal=False, width=200)
     monkeypatch.setattr(progress, "LOG_EVERY_S", 0.0)
@@ -579,9 +579,10 @@ def test_progress_prints_plain_lines_where_stderr_is_no_terminal(monkeypatch):
         bar.set(1, 0, note="1 resumed")
         bar.advance(failed=False)
         bar.advance(failed=True)
+        bar.set(2, 1)  # the next round's recount of the same trials
     lines = out.getvalue().strip().splitlines()
     assert lines[0] == "demo: 1 of 3 trials (0 failed), 0 s, 1 resumed"
-    assert lines[-1].startswith("demo: 3 of 3 trials (1 failed)") and len(lines) == 4
+    assert lines[-1].startswith("demo: 3 of 3 trials (1 failed)") and len(lines) == 3
 
 
 def test_the_last_line_opens_the_store_the_sweep_used(capsys, tmp_path):
@@ -596,7 +597,7 @@ def test_the_last_line_opens_the_store_the_sweep_used(capsys, tmp_path):
     local = view_url("http://127.0.0.1:5000", "7")
     for uri, shown in (
         ("sqlite:///mlflow.db", f"make ui EXPERIMENT=s, then {local}"),
-        ("sqlite:///other/m.db", "python -m orchestrator ui --tracking-uri 'sqlite:///other/m.db'"),
+        ("sqlite:///other/m.db", "anchorsweep ui --tracking-uri 'sqlite:///other/m.db'"),
         (
             "postgresql+psycopg2://u:secret@h/db",
             "--tracking-uri 'postgresql+psycopg2://u:***@h/db' --experiment s",

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -70,6 +70,13 @@ class Plan:
     source: str
     measured: str = ""
     """What the sweep measured against the recommendation (diverse sampling ahead), if anything."""
+
+    def to_dict(self) -> dict[str, object]:
+        """The plan as JSON-ready values: every field, the anchors as [K, d] lists."""
+        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        out["anchors_m"] = self.anchors_m.tolist()
+        out["repeats"] = self.repeats.tolist()
+        return out
 
     def to_markdown(self) -> str:
         axes = ["x (m)", "y (m)", "yaw (rad)"][: self.d]
@@ -259,8 +266,10 @@ def main(
     from_sweep: str | None = None,
     reports_dir: Path = Path("reports"),
     regime: str | None = None,
+    as_json: bool = False,
 ) -> str:
-    """`python -m orchestrator plan --N 120 [--from SWEEP] [--reports-dir DIR] [--regime LABEL]`:
-    the plan as Markdown."""
+    """`anchorsweep plan --N 120 [--from SWEEP] [--reports-dir DIR] [--regime LABEL] [--json]`:
+    the plan as Markdown, or as one JSON document."""
     records = load_records(from_sweep, reports_dir) if from_sweep else None
-    return make_plan(N, records, regime).to_markdown()
+    found = make_plan(N, records, regime)
+    return json.dumps(found.to_dict(), indent=2) if as_json else found.to_markdown()

@@ -44,17 +44,26 @@ def _counts(task) -> str:
 
 
 class _Lines:
-    """The plain-line clock: whether a line is due, and the seconds since the start."""
+    """The plain-line clock: whether a line is due, and the seconds since the start. The last
+    line is printed once: the count that completes the sweep, a recount of it (the next round's)
+    and the end would each print it again."""
 
     def __init__(self) -> None:
         self.start = self.last = time.monotonic()
+        self.printed: tuple | None = None
 
-    def due(self, finished: bool) -> bool:
-        return finished or time.monotonic() - self.last >= LOG_EVERY_S
+    def due(self, counts: tuple, finished: bool) -> bool:
+        if finished:
+            return counts != self.printed
+        return time.monotonic() - self.last >= LOG_EVERY_S
 
-    def elapsed(self) -> float:
-        self.last = time.monotonic()
+    def elapsed(self, counts: tuple) -> float:
+        self.last, self.printed = time.monotonic(), counts
         return self.last - self.start
+
+
+def _key(task) -> tuple:
+    return task.completed, task.fields["failed"]
 
 
 class StudyProgress:
@@ -78,7 +87,8 @@ class StudyProgress:
 
     def __exit__(self, *exc) -> None:
         if self.plain:
-            self._line()
+            if self._lines.due(_key(_task(self.bar, self._task)), finished=True):
+                self._line()
         else:
             self.bar.stop()
 
@@ -97,13 +107,13 @@ class StudyProgress:
         failed = self._failed_before + failed_here
         self.bar.update(self._task, completed=self._before + done_here, failed=failed)
         task = _task(self.bar, self._task)
-        if self.plain and self._lines.due(task.completed >= task.total):
+        if self.plain and self._lines.due(_key(task), task.completed >= task.total):
             self._line()
 
     def _line(self) -> None:
         task = _task(self.bar, self._task)
         eta = task.time_remaining
-        text = f"{task.description}: {_counts(task)}, {self._lines.elapsed():.0f} s"
+        text = f"{task.description}: {_counts(task)}, {self._lines.elapsed(_key(task)):.0f} s"
         text += f", ETA {eta:.0f} s" if eta is not None else ""
         if self._sweep is not None:
             text += f"; {task.fields['note']}, {_counts(self._sweep)}"
@@ -137,7 +147,8 @@ class SweepProgress:
         if self._study is not None:
             self._bar.remove_task(self._task)  # the next sweep's bar takes its place
         elif self._plain:
-            self._line()
+            if self._lines.due(_key(_task(self._bar, self._task)), finished=True):
+                self._line()
         else:
             self._bar.stop()
 
@@ -154,14 +165,14 @@ class SweepProgress:
         task = _task(self._bar, self._task)
         if self._study is not None:
             self._study.update(task, int(task.completed), task.fields["failed"])
-        elif self._plain and self._lines.due(task.completed >= task.total):
+        elif self._plain and self._lines.due(_key(task), task.completed >= task.total):
             self._line()
 
     def _line(self) -> None:
         task = _task(self._bar, self._task)
         note = f", {task.fields['note']}" if task.fields["note"] else ""
         self._bar.console.print(
-            f"{task.description}: {_counts(task)}, {self._lines.elapsed():.0f} s{note}",
+            f"{task.description}: {_counts(task)}, {self._lines.elapsed(_key(task)):.0f} s{note}",
             highlight=False,
             soft_wrap=True,
         )

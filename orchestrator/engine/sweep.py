@@ -45,6 +45,7 @@ from orchestrator.engine.tracking import (
     finish_trial_run,
     finished_bases,
     open_store,
+    sqlite_path,
     trial_metrics,
 )
 from workers.spec import base_key, needs_base
@@ -217,9 +218,15 @@ def stored_report(sweep: Sweep, uri: str, reports_dir: Path) -> Report:
     """The report of the trials the sweep's experiment holds finished, the rest counted missing
     (an interrupted sweep's, or a running one's so far): runs nothing, writes only the report
     folder. Trials a study's sweep reused from its other sweeps live in their experiments."""
+    db = sqlite_path(uri)
+    if db is not None and not db.is_file():  # opening it would create a store of 1 MB
+        raise BadInput(
+            "report", "", f"no store {redact(uri)}: the sweep never ran there",
+            "pass the --tracking-uri it ran with",
+        )  # fmt: skip
     if not experiment_exists(uri, sweep.name):
         raise BadInput(
-            "sweep", "", f"no experiment {sweep.name!r} in {redact(uri)}: none of it ran there",
+            "report", "", f"no experiment {sweep.name!r} in {redact(uri)}: none of it ran there",
             "pass the --tracking-uri it ran with",
         )  # fmt: skip
     store = open_store(uri, sweep.name)

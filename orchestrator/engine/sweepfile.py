@@ -29,8 +29,8 @@ import difflib
 import itertools
 import math
 import re
-from collections.abc import Mapping
-from dataclasses import dataclass
+from collections.abc import Collection, Iterable, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -151,6 +151,8 @@ class Sweep:
     trials: tuple[Trial, ...]
     groups: tuple[tuple[str, ...], ...]
     """The swept keys, one tuple per group (an axis alone, or a zip group), in file order."""
+    sets: Mapping[str, Any] = field(default_factory=dict)
+    """The command line's --set values laid over the file's `set` (flat keys)."""
 
     @property
     def specs(self) -> list[TrialSpec]:
@@ -198,32 +200,38 @@ def _takes_bool(key: str) -> bool:
     return ann is bool or bool in getattr(ann, "__args__", ())
 
 
-class _Reader:
-    """Validates one file's structure; every error names this file."""
+def _at(section: str, key: object) -> str:
+    return f"{section}.{key}" if section else str(key)
 
-    def __init__(self, path: Path) -> None:
-        self.where = str(path)
+
+class _Reader:
+    """Validates one file's structure; every error names this file, or --set for a key the
+    command line set (`given`)."""
+
+    def __init__(self, where: str | Path, given: Collection[str] = ()) -> None:
+        self.where = str(where)
+        self.given = frozenset(given)
 
     def fail(self, key: str, problem: str, fix: str = "") -> BadInput:
-        return BadInput(self.where, key, problem, fix)
+        return BadInput("--set" if key in self.given else self.where, key, problem, fix)
 
     def check_key(self, section: str, key: Any) -> str:
         if key == "seed":
             raise self.fail(
-                f"{section}.seed",
+                _at(section, "seed"),
                 "seeds are swept by the top-level 'seeds' key",
                 "write 'seeds: 3' or 'seeds: [0, 1, 2]'",
             )
         if not isinstance(key, str) or key not in SPEC_KEYS:
             near = difflib.get_close_matches(str(key), SPEC_KEYS, n=1)
             hint = f"did you mean '{near[0]}'?" if near else "see TrialSpec in workers/spec.py"
-            raise self.fail(f"{section}.{key}", "not a TrialSpec field", hint)
+            raise self.fail(_at(section, key), "not a TrialSpec field", hint)
         return key
 
     def value(self, section: str, key: str, v: Any) -> Any:
         if isinstance(v, bool) and not _takes_bool(key):
             raise self.fail(
-                f"{section}.{key}", f"{str(v).lower()} is a boolean, not a value for {key}",
+                _at(section, key), f"{str(v).lower()} is a boolean, not a value for {key}",
                 "write a number or a name (quote it if it reads as yes/no/true/false)",
             )  # fmt: skip
         return v
@@ -241,7 +249,7 @@ class _Reader:
             key = self.check_key(section, key)
             if SPEC_KEYS[key] is not None and isinstance(v, Mapping):
                 out.update(self.flat_mapping(section, {f"{key}.{k}": x for k, x in v.items()}))
-            elif section == "set":
+            elif section in ("set", ""):
                 out[key] = self.value(section, key, v)
             else:
                 out[key] = v
@@ -507,15 +515,48 @@ def check_description(where: str, desc: Any) -> str | None:
     return desc
 
 
-def load_sweep(path: str | Path) -> Sweep:
-    """Reads, validates and expands one sweep file (see the module docstring)."""
+def parse_set(item: str) -> tuple[str, Any]:
+    """One `--set KEY=VALUE`: a TrialSpec key (dotted for a nested field) and its value, read
+    as YAML reads a file's value; a BadInput naming --set otherwise."""
+    key, sep, text = item.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise BadInput("--set", "", f"{item!r} is not KEY=VALUE", "write e.g. --set sigma=0.1")
+    r = _Reader("--set", (key,))
+    r.check_key("", key)
+    try:
+        value = yaml.safe_load(text)
+    except yaml.YAMLError:
+        raise BadInput("--set", key, f"{text!r} is no YAML value", "quote it") from None
+    return key, r.value("", key, value)
+
+
+def parse_sets(items: Iterable[str]) -> dict[str, Any]:
+    """The --set values of a command line, flat (dotted keys), each key once."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, value = parse_set(item)
+        flat = _Reader("--set", (key,)).flat_mapping("", {key: value})
+        for k, v in flat.items():
+            if k in out:
+                raise BadInput("--set", k, "given twice", "keep one")
+            out[k] = v
+    return out
+
+
+def load_sweep(path: str | Path, sets: Mapping[str, Any] | None = None) -> Sweep:
+    """Reads, validates and expands one sweep file (see the module docstring). `sets` (flat, as
+    parse_sets gives them) are laid over the file's `set`, as if written there: a trial's id
+    changes as it would for a value of the file, and without them nothing changes."""
     path = Path(path)
-    r = _Reader(path)
+    sets = dict(sets or {})
+    r = _Reader(path, sets)
     text, data = read_yaml(path)
     name = data.get("name", path.stem)
     check_name(str(path), name)
     desc = check_description(str(path), data.get("description"))
     base, base_fields, overrides = _resolve(data, r)
+    overrides |= sets
     top = _groups(data, r)
     top_seeds = r.seeds(data.get("seeds"))
     trials: dict[str, Trial] = {}
@@ -526,6 +567,11 @@ def load_sweep(path: str | Path) -> Sweep:
         groups = top + _groups(grid, r, where)
         seeds = r.seeds(grid["seeds"]) if "seeds" in grid else top_seeds
         swept = [k for keys, _ in groups for k in keys]
+        for key in sets.keys() & {*swept, *extra}:
+            raise BadInput(
+                "--set", key, f"the sweep file {path} varies it (in 'axes', 'zip' or a grid)",
+                f"drop --set {key}, or change the file",
+            )  # fmt: skip
         # A grid's set overrides the top-level one (base < set < the grid's set); a swept key
         # may be set nowhere else.
         for key in swept:
@@ -545,7 +591,9 @@ def load_sweep(path: str | Path) -> Sweep:
         all_groups.update(dict.fromkeys(keys for keys, _ in groups))
         # A key that grids set to different values is swept too: the report's rows tell it.
         all_groups.update(dict.fromkeys((k,) for k in extra if len(grids) > 1))
-    return Sweep(name, path, base, desc or "", text, tuple(trials.values()), tuple(all_groups))
+    return Sweep(
+        name, path, base, desc or "", text, tuple(trials.values()), tuple(all_groups), sets
+    )  # fmt: skip
 
 
 def _grids(data: dict[str, Any], r: _Reader) -> list[tuple[str, dict[str, Any]]]:

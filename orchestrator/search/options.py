@@ -16,7 +16,7 @@ from core.layouts import LAYOUTS
 from core.methods import method as method_record
 from orchestrator.engine.bases import BASES, get_base
 from orchestrator.engine.errors import BadInput
-from orchestrator.engine.sweepfile import SPEC_KEYS, validation_problem
+from orchestrator.engine.sweepfile import parse_set, validation_problem
 from orchestrator.search.space import (
     OBJECTIVES,
     RADIUS_RANGE,
@@ -67,17 +67,10 @@ def base_name(task: str, base: str | None) -> str:
 
 
 def _parse_set(item: str) -> tuple[str, Any]:
-    import yaml
-
-    key, sep, text = item.partition("=")
-    key = key.strip()
-    if not sep or not key:
-        raise BadInput("--set", "", f"{item!r} is not KEY=VALUE", "write e.g. --set sigma=0.1")
+    key = item.partition("=")[0].strip()
     if key in SEARCHED:
         raise BadInput("--set", key, "is set by the search itself", "use --N, --seeds or the space")
-    if key not in SPEC_KEYS:
-        raise BadInput("--set", key, "not a TrialSpec field", "see TrialSpec in workers/spec.py")
-    return key, yaml.safe_load(text)
+    return parse_set(item)
 
 
 def _nested(key: str, value: Any) -> dict[str, Any]:

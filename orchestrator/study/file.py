@@ -18,9 +18,10 @@ from __future__ import annotations
 
 import difflib
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
@@ -169,8 +170,9 @@ def _validated(path: Path, data: dict) -> _File:
         raise BadInput(str(path), key, problem) from None
 
 
-def load_study(path: str | Path) -> Study:
-    """Reads and validates a study file and every sweep file it names (the module docstring)."""
+def load_study(path: str | Path, sets: Mapping[str, Any] | None = None) -> Study:
+    """Reads and validates a study file and every sweep file it names (the module docstring),
+    `sets` (--set, flat) laid over every sweep's `set` (orchestrator.engine.sweepfile.load_sweep)."""
     path = Path(path)
     text, data = read_yaml(path, STUDY_FILE)
     f = _validated(path, data)
@@ -179,7 +181,7 @@ def load_study(path: str | Path) -> Study:
     check_description(str(path), f.description)
     sweeps = []
     for experiment, file in f.sweeps.items():
-        sweep = load_sweep(os.path.normpath(path.parent / file))
+        sweep = load_sweep(os.path.normpath(path.parent / file), sets)
         ok, problem, fix = _NEEDS[experiment]
         if not ok(sweep):
             raise BadInput(str(path), f"sweeps.{experiment}", f"{file}: {problem}", fix)

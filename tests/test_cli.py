@@ -1,0 +1,144 @@
+"""The command line's habits: --set on sweep and study, sweep --dry-run, --json, --version,
+report creating nothing, and errors named by the command or flag that raised them."""
+
+from __future__ import annotations
+
+import importlib.metadata
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orchestrator.cli import main
+from orchestrator.engine.ledger import Invocation
+from orchestrator.engine.sweepfile import load_sweep
+from orchestrator.engine.tracking import create_trial_run, finish_trial_run, open_store
+from workers.spec import TrialResult
+
+SWEEP = "base: surrogate\nset: {method: anchor, surrogate.n_eval: 256}\naxes: {N: [40, 80], K: [2, 4, 8]}\n"  # fmt: skip
+
+
+def _ids(out: str) -> list[str]:
+    return [line.split()[0] for line in out.strip().splitlines()]
+
+
+def _files(folder: Path) -> list[str]:
+    return sorted(p.name for p in folder.iterdir())
+
+
+def _one_line_error(capsys, argv: list[str]) -> str:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err, err
+    return err
+
+
+@pytest.fixture
+def files(tmp_path, monkeypatch):
+    """A sweep file, the same file with sigma = 0.2 written in its set, and a study of each."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "a.yaml").write_text(SWEEP)
+    (tmp_path / "b.yaml").write_text(SWEEP.replace("{method", "{sigma: 0.2, method"))
+    for name in ("a", "b"):
+        (tmp_path / f"study_{name}.yaml").write_text(f"sweeps:\n  theory_check: {name}.yaml\n")
+    return tmp_path
+
+
+def test_set_enters_trial_ids_as_the_files_values_do_and_dry_run_writes_nothing(files, capsys):
+    assert main(["expand", "a.yaml"]) == 0
+    plain = _ids(capsys.readouterr().out)
+    assert main(["sweep", "a.yaml", "--dry-run"]) == 0  # no --set: the same trials
+    assert _ids(capsys.readouterr().out) == plain
+    assert main(["expand", "b.yaml"]) == 0
+    written = _ids(capsys.readouterr().out)
+    assert main(["sweep", "a.yaml", "--dry-run", "--set", "sigma=0.2"]) == 0
+    assert _ids(capsys.readouterr().out) == written and set(written).isdisjoint(plain)
+    assert main(["study", "study_b.yaml", "--dry-run"]) == 0
+    studied = _ids(capsys.readouterr().out)
+    assert main(["study", "study_a.yaml", "--dry-run", "--set", "sigma=0.2"]) == 0
+    assert _ids(capsys.readouterr().out) == studied == written
+    assert load_sweep(files / "a.yaml", {"sigma": 0.2}).sets == {"sigma": 0.2}
+    assert _files(files) == ["a.yaml", "b.yaml", "study_a.yaml", "study_b.yaml"]
+
+
+@pytest.mark.parametrize(
+    "item, shown",
+    [
+        ("sigma", "'sigma' is not KEY=VALUE"),
+        ("sigmaa=0.2", "key 'sigmaa': not a TrialSpec field; did you mean 'sigma'?"),
+        ("K=4", "key 'K': the sweep file a.yaml varies it"),
+        ("sigma=-1", "key 'sigma'"),
+        ("sigma=true", "key 'sigma': true is a boolean"),
+        ("surrogate.n_eval=[", "is no YAML value"),
+    ],
+)
+@pytest.mark.parametrize("command", ["sweep", "study"])
+def test_a_bad_set_is_one_line_naming_the_flag_before_any_store(files, capsys, item, shown, command):
+    target = "a.yaml" if command == "sweep" else "study_a.yaml"
+    err = _one_line_error(capsys, [command, target, "--set", item])
+    assert err.startswith("error: --set: ") and shown in err, err
+    assert _files(files) == ["a.yaml", "b.yaml", "study_a.yaml", "study_b.yaml"]  # no mlflow.db
+
+
+def test_the_same_set_twice_is_refused(files, capsys):
+    err = _one_line_error(capsys, ["sweep", "a.yaml", "--set", "sigma=0.2", "--set", "sigma=0.3"])
+    assert "--set: key 'sigma': given twice" in err
+
+
+def test_expand_json_is_one_document_of_the_trials(files, capsys):
+    assert main(["expand", "a.yaml"]) == 0
+    text = _ids(capsys.readouterr().out)
+    assert main(["expand", "a.yaml", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert [t["trial_id"] for t in doc["trials"]] == text and doc["base"] == "surrogate"
+    assert doc["trials"][0]["cell"] == {"N": 40, "K": 2}
+    assert doc["trials"][0]["spec"]["surrogate"]["n_eval"] == 256
+
+
+def test_plan_json_carries_the_plan(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["plan", "--N", "120", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["N"] == 120 and doc["N_A"] + doc["N_probe"] + doc["N_bd"] == 120
+    assert len(doc["anchors_m"]) == doc["K"] == len(doc["repeats"]) and sum(doc["repeats"]) == doc["N_A"]
+
+
+def test_version_is_the_packages(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["--version"])
+    assert exit_.value.code == 0
+    assert capsys.readouterr().out.split()[-1] == importlib.metadata.version("anchorsweep")
+
+
+def _result(spec) -> TrialResult:
+    metrics = {"S_1": 0.5, "S_2": 0.4, "S_3": 0.3, "S_mean": 0.4}
+    arrays = {"anchors": np.full((spec.K, spec.d), 0.5), "repeats": np.full(spec.K, 2)}
+    arrays |= {"probe_points": np.zeros((6, spec.d)), "deviation": np.arange(6.0)}
+    return TrialResult(spec, metrics, "cpu", 16, {}, {"total_s": 0.1}, arrays)
+
+
+def test_report_json_reads_what_the_store_holds(files, sqlite_uri, capsys):
+    sweep = load_sweep(files / "a.yaml")
+    store = open_store(sqlite_uri, sweep.name)
+    inv = Invocation.start(store, "parent", {})
+    spec = sweep.specs[0]
+    finish_trial_run(store, create_trial_run(store, spec, inv.run_id), _result(spec))
+    inv.end("FINISHED")
+    argv = ["report", "a.yaml", "--tracking-uri", sqlite_uri, "--reports-dir", "out", "--json"]
+    assert main(argv) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert (doc["sweep"], doc["finished"], doc["missing"]) == ("a", 1, len(sweep.specs) - 1)
+    assert doc["trials"][0]["trial_id"] == spec.trial_id and doc["trials"][0]["S_mean"] == 0.4
+    assert Path(doc["report"]).is_file()
+
+
+def test_report_refuses_a_missing_store_and_creates_nothing(files, capsys):
+    err = _one_line_error(capsys, ["report", "a.yaml"])  # the default store, absent here
+    assert err.startswith("error: report: no store sqlite:///mlflow.db"), err
+    assert _files(files) == ["a.yaml", "b.yaml", "study_a.yaml", "study_b.yaml"]
+
+
+def test_report_of_a_sweep_the_store_never_ran_names_the_command(files, sqlite_uri, capsys):
+    err = _one_line_error(capsys, ["report", "a.yaml", "--tracking-uri", sqlite_uri])
+    assert err.startswith("error: report: no experiment 'a'"), err
