@@ -37,7 +37,7 @@ smoke: $(STAMP)
 	$(BIN)/python -m orchestrator sweep sweeps/smoke.yaml
 
 ui: $(STAMP)
-	$(BIN)/python -m orchestrator ui $(if $(EXPERIMENT),--experiment '$(EXPERIMENT)',)
+	$(BIN)/python -m orchestrator ui $(if $(EXPERIMENT),--experiment '$(EXPERIMENT)',) $(if $(PORT),--port $(PORT),)
 
 # On a CPU machine pass BASE=franka_stack_cpu (the default base is sized for a GPU); SET holds
 # spec fields fixed, e.g. SET="layout=spread sigma=0.3".
@@ -45,7 +45,7 @@ search: $(STAMP)
 	$(BIN)/python -m orchestrator search --N $(N) --trials $(TRIALS) --task $(TASK) $(if $(BASE),--base $(BASE),) $(foreach s,$(SET),--set $(s))
 
 optuna-ui: $(STAMP)
-	$(BIN)/python -m orchestrator optuna-ui
+	$(BIN)/python -m orchestrator optuna-ui $(if $(PORT),--port $(PORT),)
 
 plan: $(STAMP)
 	$(BIN)/python -m orchestrator plan --N $(N) $(if $(FROM),--from $(FROM),) $(if $(REGIME),--regime '$(REGIME)',)

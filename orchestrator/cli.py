@@ -14,7 +14,6 @@ import argparse
 import importlib.metadata
 import json
 import logging
-import os
 import sys
 import traceback
 from collections import Counter
@@ -28,6 +27,7 @@ from orchestrator.engine.errors import BadInput
 from orchestrator.engine.faults import StoreFault, add_debug_flag, write_log
 from orchestrator.engine.preflight import add_reports_dir, preflight
 from orchestrator.engine.redaction import redact
+from orchestrator.engine.serving import serve
 from orchestrator.engine.sweep import SweepOptions, run_sweep, stored_report
 from orchestrator.engine.sweepfile import load_sweep, parse_sets
 from orchestrator.engine.tracking import (
@@ -391,8 +391,8 @@ def _cmd_study(args) -> int:
 
 
 def _cmd_ui(args) -> int:
-    """Prints the address of the experiment in its view (its runs with the study's columns),
-    then serves the store (replaces this process); a server's store is served already."""
+    """Serves the store and prints the address of the experiment in its view (its runs with the
+    study's columns) once it answers; a server's store is served already."""
     uri = resolve_uri(args.tracking_uri)
     check_uri(uri)
     base = uri.rstrip("/") if is_server(uri) else f"http://127.0.0.1:{args.port}"
@@ -402,14 +402,14 @@ def _cmd_ui(args) -> int:
     if is_server(uri):
         print(f"MLflow dashboard: {where}  ({named}already served)")
         return 0
-    print(f"MLflow dashboard: {where}  ({named}store {redact(uri)}; Ctrl-C stops it)", flush=True)
+    ready = f"MLflow dashboard: {where}  ({named}store {redact(uri)}; Ctrl-C stops it)"
     mlflow = str(Path(sys.executable).with_name("mlflow"))
     root = artifact_root(uri)
     cmd = [mlflow, "ui", "--default-artifact-root", root.as_uri()]
     cmd += ["--artifacts-destination", str(root), "--host", "127.0.0.1", "--port", str(args.port)]
     # The store's URI through the environment MLflow reads it from, not argv: a command line is
     # anyone's to read (ps), and the URI may carry a password.
-    os.execve(mlflow, cmd, {**os.environ, UI_URI_ENV: uri})
+    return serve(cmd, args.port, ready, env={UI_URI_ENV: uri})
 
 
 def _cmd_archive(args) -> int:

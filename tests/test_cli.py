@@ -5,12 +5,16 @@ from __future__ import annotations
 
 import importlib.metadata
 import json
+import socket
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from orchestrator.cli import main
+from orchestrator.engine import serving
 from orchestrator.engine.ledger import Invocation
 from orchestrator.engine.sweepfile import load_sweep
 from orchestrator.engine.tracking import create_trial_run, finish_trial_run, open_store
@@ -74,7 +78,9 @@ def test_set_enters_trial_ids_as_the_files_values_do_and_dry_run_writes_nothing(
     ],
 )
 @pytest.mark.parametrize("command", ["sweep", "study"])
-def test_a_bad_set_is_one_line_naming_the_flag_before_any_store(files, capsys, item, shown, command):
+def test_a_bad_set_is_one_line_naming_the_flag_before_any_store(
+    files, capsys, item, shown, command
+):
     target = "a.yaml" if command == "sweep" else "study_a.yaml"
     err = _one_line_error(capsys, [command, target, "--set", item])
     assert err.startswith("error: --set: ") and shown in err, err
@@ -101,7 +107,10 @@ def test_plan_json_carries_the_plan(tmp_path, capsys, monkeypatch):
     assert main(["plan", "--N", "120", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["N"] == 120 and doc["N_A"] + doc["N_probe"] + doc["N_bd"] == 120
-    assert len(doc["anchors_m"]) == doc["K"] == len(doc["repeats"]) and sum(doc["repeats"]) == doc["N_A"]
+    assert (
+        len(doc["anchors_m"]) == doc["K"] == len(doc["repeats"])
+        and sum(doc["repeats"]) == doc["N_A"]
+    )
 
 
 def test_version_is_the_packages(capsys):
@@ -142,3 +151,42 @@ def test_report_refuses_a_missing_store_and_creates_nothing(files, capsys):
 def test_report_of_a_sweep_the_store_never_ran_names_the_command(files, sqlite_uri, capsys):
     err = _one_line_error(capsys, ["report", "a.yaml", "--tracking-uri", sqlite_uri])
     assert err.startswith("error: report: no experiment 'a'"), err
+
+
+SLOW_SERVER = """
+import http.server, sys, time
+time.sleep(1.5)  # a server that takes a while to come up, as on a busy machine
+server = http.server.HTTPServer(("127.0.0.1", int(sys.argv[1])), http.server.SimpleHTTPRequestHandler)
+server.handle_request()  # the poll that finds it answering
+"""
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_a_dashboards_address_is_printed_once_its_server_answers(tmp_path, capsys):
+    port = _free_port()
+    started = time.monotonic()
+    code = serving.serve([sys.executable, "-c", SLOW_SERVER, str(port)], port, "READY")
+    assert code == 0 and time.monotonic() - started >= 1.5
+    out, err = capsys.readouterr()
+    assert out == "READY\n" and f"127.0.0.1:{port}" in err
+
+
+def test_a_dashboard_whose_server_dies_prints_no_address(capsys):
+    port = _free_port()
+    assert serving.serve([sys.executable, "-c", "raise SystemExit(4)"], port, "READY") == 4
+    assert capsys.readouterr().out == ""
+
+
+def test_a_busy_port_is_one_line_naming_the_flag_and_starts_nothing(sqlite_uri, capsys):
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        for argv in (["ui", "--tracking-uri", sqlite_uri], ["optuna-ui"]):
+            err = _one_line_error(capsys, [*argv, "--port", str(port)])
+            assert err.startswith(f"error: --port: port {port} on 127.0.0.1 is in use"), err

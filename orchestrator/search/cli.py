@@ -12,6 +12,7 @@ from orchestrator.engine.errors import BadInput
 from orchestrator.engine.faults import add_debug_flag
 from orchestrator.engine.preflight import add_reports_dir, preflight
 from orchestrator.engine.redaction import redact
+from orchestrator.engine.serving import serve
 from orchestrator.engine.sweepfile import MAX_SEEDS, MAX_TRIALS
 from orchestrator.engine.tracking import check_uri, resolve_uri
 from orchestrator.search.loop import SearchSummary, run_search
@@ -88,24 +89,24 @@ def cmd_search(args: argparse.Namespace) -> int:
     return 0 if summary.reached else 1
 
 
-def cmd_optuna_ui(args: argparse.Namespace) -> int:
-    """Serves optuna-dashboard for the storage on 127.0.0.1 until interrupted."""
-    try:
-        args.storage = with_installed_driver(args.storage)
-        check_storage(args.storage)
-    except BadInput as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    print(
-        f"Optuna dashboard: http://127.0.0.1:{args.port}  (storage {redact(args.storage)}; Ctrl-C stops it)",
-        flush=True,
-    )
-    # Served from this process, not a command line of its own, where the storage URL and any
-    # password in it would be anyone's to read (ps).
-    from optuna_dashboard import run_server
+STORAGE_ENV = "ANCHORSWEEP_OPTUNA_STORAGE"
+"""Where optuna-ui hands the storage URL to the dashboard's process."""
 
-    run_server(args.storage, host="127.0.0.1", port=args.port)
-    return 0
+
+def cmd_optuna_ui(args: argparse.Namespace) -> int:
+    """Serves optuna-dashboard for the storage on 127.0.0.1, printing its address once it
+    answers."""
+    args.storage = with_installed_driver(args.storage)
+    check_storage(args.storage)  # a BadInput: exit code 2 in orchestrator.cli.main
+    # The storage URL reaches the server through its environment, not a command line of its
+    # own, where it and any password in it would be anyone's to read (ps).
+    code = (
+        "import os; from optuna_dashboard import run_server; "
+        f"run_server(os.environ[{STORAGE_ENV!r}], host='127.0.0.1', port={args.port})"
+    )
+    where = f"storage {redact(args.storage)}; Ctrl-C stops it"
+    ready = f"Optuna dashboard: http://127.0.0.1:{args.port}  ({where})"
+    return serve([sys.executable, "-c", code], args.port, ready, env={STORAGE_ENV: args.storage})
 
 
 def add_search_commands(subparsers) -> None:
