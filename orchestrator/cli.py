@@ -21,7 +21,7 @@ from pathlib import Path
 
 from orchestrator.engine import plan
 from orchestrator.engine.archive import LIMIT_BYTES, restore_archive, write_archive
-from orchestrator.engine.cluster import COHORTS_PER_GPU
+from orchestrator.engine.cluster import COHORTS_PER_GPU, add_address_flag, check_ray_address
 from orchestrator.engine.driver import orderly_stop
 from orchestrator.engine.errors import BadInput
 from orchestrator.engine.faults import StoreFault, add_debug_flag, write_log
@@ -138,6 +138,7 @@ def _run_flags(p: argparse.ArgumentParser, uri_help: str) -> None:
         default=COHORTS_PER_GPU,
         help=f"cohort tasks sharing each GPU (default: {COHORTS_PER_GPU})",
     )
+    add_address_flag(p)
     add_debug_flag(p)
 
 
@@ -287,15 +288,17 @@ def _checked_uri(args, reports: list[str], trials: int) -> str:
 
 def _options(args, reports: list[str], trials: int) -> SweepOptions:
     """The run's options, once its store (restored from --resume-from first) and its reports
-    folders passed the preflight."""
+    folders passed the preflight and its Ray cluster, if it joins one, answers."""
     if args.resume_from:
         restored = restore_archive(args.resume_from, resolve_uri(args.tracking_uri))
         print(
             f"restored {args.resume_from.name}: {restored['artifacts']} artifacts", file=sys.stderr
         )
+    uri = _checked_uri(args, reports, trials)
     return SweepOptions(
-        _checked_uri(args, reports, trials), args.cohort_size, args.max_in_flight,
-        args.num_cpus, args.reports_dir, args.cohorts_per_gpu, cohort_seconds=args.cohort_seconds,
+        uri, args.cohort_size, args.max_in_flight, args.num_cpus, args.reports_dir,
+        args.cohorts_per_gpu, cohort_seconds=args.cohort_seconds,
+        ray_address=check_ray_address(args.address),
     )  # fmt: skip
 
 

@@ -15,6 +15,8 @@ import pytest
 
 from orchestrator.cli import main
 from orchestrator.engine import serving
+from orchestrator.engine.cluster import check_ray_address
+from orchestrator.engine.errors import BadInput
 from orchestrator.engine.ledger import Invocation
 from orchestrator.engine.sweepfile import load_sweep
 from orchestrator.engine.tracking import create_trial_run, finish_trial_run, open_store
@@ -190,3 +192,60 @@ def test_a_busy_port_is_one_line_naming_the_flag_and_starts_nothing(sqlite_uri, 
         for argv in (["ui", "--tracking-uri", sqlite_uri], ["optuna-ui"]):
             err = _one_line_error(capsys, [*argv, "--port", str(port)])
             assert err.startswith(f"error: --port: port {port} on 127.0.0.1 is in use"), err
+
+
+SMOKE = str(Path(__file__).resolve().parents[1] / "sweeps" / "smoke.yaml")
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["sweep", SMOKE],
+        ["study", "study_a.yaml"],
+        [
+            "search",
+            "--N",
+            "40",
+            "--task",
+            "surrogate",
+            "--trials",
+            "2",
+            "--storage",
+            "sqlite:///o.db",
+        ],
+    ],
+    ids=["sweep", "study", "search"],
+)
+@pytest.mark.parametrize("via", ["RAY_ADDRESS", "--address"])
+def test_an_unreachable_ray_cluster_is_one_line_and_exit_2_before_any_store(
+    files, capsys, monkeypatch, argv, via
+):
+    address = f"127.0.0.1:{_free_port()}"  # nothing listens there
+    if via == "RAY_ADDRESS":
+        monkeypatch.setenv("RAY_ADDRESS", address)
+    else:
+        monkeypatch.delenv("RAY_ADDRESS", raising=False)
+        argv = [*argv, "--address", address]
+    started = time.monotonic()
+    err = _one_line_error(capsys, argv)
+    assert time.monotonic() - started < 10
+    assert err.startswith(f"error: {via}: no Ray cluster answers at {address}"), err
+    assert _files(files) == ["a.yaml", "b.yaml", "study_a.yaml", "study_b.yaml"]  # no store
+
+
+def test_the_ray_address_is_probed_flag_first_and_refused_when_malformed(monkeypatch):
+    with socket.socket() as head:
+        head.bind(("127.0.0.1", 0))
+        head.listen()
+        up = f"127.0.0.1:{head.getsockname()[1]}"
+        monkeypatch.setenv("RAY_ADDRESS", f"127.0.0.1:{_free_port()}")
+        assert check_ray_address(up) == up  # the flag wins over the environment
+        assert check_ray_address(f"ray://{up}") == f"ray://{up}"
+        monkeypatch.setenv("RAY_ADDRESS", up)
+        assert check_ray_address(None) == up
+    monkeypatch.delenv("RAY_ADDRESS")
+    assert check_ray_address(None) is None  # a local cluster
+    assert check_ray_address("auto") == "auto"
+    for bad, shown in (("", "is empty"), ("headnode", "is not host:port")):
+        with pytest.raises(BadInput, match=shown):
+            check_ray_address(bad)

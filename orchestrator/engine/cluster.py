@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import os
+import socket
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -12,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from orchestrator.engine.driver import keep_stop_handlers, proc_stat
+from orchestrator.engine.errors import BadInput
 
 COHORTS_PER_GPU = 2
 """Cohort tasks sharing each GPU in a sweep unless --cohorts-per-gpu says otherwise. Two, so that
@@ -53,6 +55,47 @@ class Cluster:
         return {"num_gpus": 1 / self.cohorts_per_gpu} if self.gpus else {"num_cpus": 1}
 
 
+PROBE_S = 3.0
+"""How long the probe of a cluster's address waits for a TCP connection."""
+
+
+def check_ray_address(flag: str | None) -> str | None:
+    """The Ray cluster a run joins: --address, else RAY_ADDRESS, else None (a local one starts),
+    once its head accepts a TCP connection. Ray's own client retries an absent head for about
+    three minutes; the probe answers in PROBE_S at most, before any store is opened. 'auto' and
+    'local' name no host to probe and are left to Ray."""
+    where = "--address" if flag is not None else "RAY_ADDRESS"
+    address = flag if flag is not None else os.environ.get("RAY_ADDRESS", "")
+    fix = "give the head's host:port (ray start --head prints it), or leave it out for a local cluster"
+    if not address.strip():
+        if flag is not None:
+            raise BadInput(where, "", "is empty", fix)
+        return None
+    if address in ("auto", "local"):
+        return address
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not host or not port.isdigit():
+        raise BadInput(where, "", f"{address!r} is not host:port", fix)
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=PROBE_S).close()
+    except OSError as e:
+        raise BadInput(
+            where, "", f"no Ray cluster answers at {address} ({e.strerror or e})",
+            f"start its head (ray start --head --port {port}), or leave {where} out for a "
+            "local cluster",
+        ) from None  # fmt: skip
+    return address
+
+
+def add_address_flag(p) -> None:
+    """--address on an argparse parser of a command that runs trials on Ray."""
+    p.add_argument(
+        "--address",
+        help="host:port of a Ray cluster's head to join (default: $RAY_ADDRESS, else a local "
+        "cluster on 127.0.0.1)",
+    )
+
+
 def _bind_loopback_only() -> None:
     """Makes a local cluster that Ray starts listen on 127.0.0.1 only.
 
@@ -70,14 +113,17 @@ def describe(ray, cohorts_per_gpu: int = 1) -> Cluster:
 
 
 @contextmanager
-def ray_cluster(num_cpus: int | None = None, cohorts_per_gpu: int = 1) -> Iterator[Cluster]:
+def ray_cluster(
+    num_cpus: int | None = None, cohorts_per_gpu: int = 1, address: str | None = None
+) -> Iterator[Cluster]:
     """Yields the cluster the sweep runs on; shuts down only a cluster (or connection) it made.
 
     An already initialised Ray (a test's shared cluster) is reused as it is. Otherwise
-    RAY_ADDRESS selects an existing cluster, and without it a fresh local one starts: never one
-    found through /tmp/ray, which on a shared machine may belong to someone else.
+    `address` (check_ray_address's), else RAY_ADDRESS, selects an existing cluster, and without
+    either a fresh local one starts: never one found through /tmp/ray, which on a shared machine
+    may belong to someone else.
     """
-    address = os.environ.get("RAY_ADDRESS")
+    address = address or os.environ.get("RAY_ADDRESS")
     if not address:
         _bind_loopback_only()
     import ray

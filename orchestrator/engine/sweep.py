@@ -65,6 +65,9 @@ class SweepOptions:
     """Cohort tasks run at once on each GPU (Ray gives each 1 / cohorts_per_gpu of it)."""
     cohort_seconds: float | None = None
     """The cost model's target for one cohort (default: orchestrator.engine.cost.TARGET_S)."""
+    ray_address: str | None = None
+    """The Ray cluster to join (orchestrator.engine.cluster.check_ray_address); None: RAY_ADDRESS,
+    else a local one."""
     shared_experiments: tuple[str, ...] = ()
     """The other sweeps of a study, by name: a trial FINISHED in one of their experiments is
     reused here rather than run again, and one they hold is waited for."""
@@ -279,7 +282,7 @@ def _invoke(store: Store, sweep: Sweep, opts, study, outcomes: dict, start: floa
     # Ray outside the invocation: a stop releases the claims and ends the parent run before
     # a local cluster shuts down (seconds), so a container killed meanwhile leaves none RUNNING.
     with (
-        ray_cluster(opts.num_cpus, opts.cohorts_per_gpu) as cluster,
+        ray_cluster(opts.num_cpus, opts.cohorts_per_gpu, opts.ray_address) as cluster,
         invocation(store, f"{sweep.name} {stamp()}", tags) as inv,
     ):
         _log_inputs(inv, sweep)

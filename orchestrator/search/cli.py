@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from orchestrator.engine.cluster import add_address_flag, check_ray_address
 from orchestrator.engine.driver import orderly_stop, with_installed_driver
 from orchestrator.engine.errors import BadInput
 from orchestrator.engine.faults import add_debug_flag
@@ -48,6 +49,7 @@ def options_from_args(args: argparse.Namespace) -> SearchOptions:
     check_uri(uri)
     name = args.study or study_name(base, args.task, args.N)
     preflight(uri, [report_folder(args.reports_dir, name)], args.trials * args.seeds)
+    ray_address = check_ray_address(args.address)
     return SearchOptions(
         plan=plan,
         study=name,
@@ -61,6 +63,7 @@ def options_from_args(args: argparse.Namespace) -> SearchOptions:
         batch=args.batch,
         num_cpus=args.num_cpus,
         reports_dir=args.reports_dir,
+        ray_address=ray_address,
     )
 
 
@@ -167,6 +170,7 @@ def add_search_commands(subparsers) -> None:
     s.add_argument("--seed", type=int, default=0, help="sampler seed (default 0)")
     s.add_argument("--study", help="study name (default: <base>-<task>-N<N>)")
     s.add_argument("--num-cpus", type=int, help="CPUs of a local Ray cluster (default: all)")
+    add_address_flag(s)
     add_reports_dir(s)
     add_debug_flag(s)
     s.set_defaults(func=cmd_search)

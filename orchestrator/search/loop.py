@@ -300,7 +300,7 @@ def _search(opts: SearchOptions, storage, study) -> SearchSummary:
     status, search = "KILLED", None  # stays KILLED on KeyboardInterrupt / SIGTERM
     try:
         reconcile_runs(store, study, me)
-        with ray_cluster(opts.num_cpus) as cluster:
+        with ray_cluster(opts.num_cpus, address=opts.ray_address) as cluster:
             search = _Search(opts, study, storage, store, parent, cluster, me)
             with SweepProgress(opts.study, opts.trials) as bar:
                 reached = search.run(bar)

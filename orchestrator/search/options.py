@@ -45,6 +45,8 @@ class SearchOptions:
     """Trials asked together (one cohort); default: cohort capacity // seeds."""
     num_cpus: int | None = None
     reports_dir: Path = Path("reports")
+    ray_address: str | None = None
+    """The Ray cluster to join (orchestrator.engine.cluster.check_ray_address)."""
 
 
 def study_name(base: str, task: str, N: int) -> str:

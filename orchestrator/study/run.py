@@ -81,7 +81,7 @@ def _run(
         client.log_param(inv.run_id, "n_trials", len(trials))
         shared = replace(opts, shared_experiments=names)
         summaries = []
-        with ray_cluster(opts.num_cpus, opts.cohorts_per_gpu):
+        with ray_cluster(opts.num_cpus, opts.cohorts_per_gpu, opts.ray_address):
             with StudyProgress(study.name, len(trials), len(names)) as bar:
                 for i, (_, sweep) in enumerate(study.sweeps):
                     own = {s.trial_id for s in sweep.specs}
