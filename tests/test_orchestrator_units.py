@@ -234,7 +234,7 @@ def test_the_experiment_carries_its_description_and_opens_in_its_view(
 ):
     """MLflow's own means: the experiment's description, its kind (the runs table rather than
     the GenAI pages), a saved view of the trials with the study's columns, best first, and the
-    address that opens it, which `ui` prints before it serves the store."""
+    address that opens it, which `ui` prints once the store's server answers."""
     path = tmp_path / "view_demo.yaml"
     path.write_text(
         "description: K against N.\nbase: surrogate\naxes:\n  N: [40, 80]\n  K: [2, 4]\n"
@@ -262,16 +262,18 @@ def test_the_experiment_carries_its_description_and_opens_in_its_view(
 
     Invocation.start(store, "parent", {}).end("FINISHED")  # the experiment that ran last
     served = []
-    monkeypatch.setattr(os, "execve", lambda exe, argv, env: served.append((argv, env)))
+    monkeypatch.setattr(
+        cli, "serve", lambda argv, port, ready, env: served.append((argv, ready, env)) or 0
+    )
     monkeypatch.chdir(tmp_path)
-    main(["ui", "--tracking-uri", sqlite_uri, "--port", "5123"])
+    assert main(["ui", "--tracking-uri", sqlite_uri, "--port", "5123"]) == 0
     url = view_url("http://127.0.0.1:5123", store.experiment_id)
     assert url.endswith(
         f"/#/experiments/{store.experiment_id}/runs?viewStateShareKey=anchorsweep"
         "&workflowType=machine_learning"
     )
-    assert capsys.readouterr().out.startswith(f"MLflow dashboard: {url}  (experiment 'view_demo'")
-    ((argv, env),) = served
+    ((argv, ready, env),) = served
+    assert ready.startswith(f"MLflow dashboard: {url}  (experiment 'view_demo'")
     assert sqlite_uri not in argv and env["MLFLOW_BACKEND_STORE_URI"] == sqlite_uri
     root = Path(sqlite_uri.removeprefix("sqlite:///")).parent / "mlartifacts"
     assert argv[argv.index("--default-artifact-root") + 1] == root.as_uri()
