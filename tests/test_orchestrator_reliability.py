@@ -28,7 +28,7 @@ from orchestrator.engine.faults import StoreFault
 from orchestrator.engine.ledger import TAG_BEAT, TAG_HOST, TAG_PID
 from orchestrator.engine.sweep import SweepOptions, run_sweep
 from orchestrator.engine.sweepfile import load_sweep
-from orchestrator.engine.tracking import TAG_ROLE, create_trial_run, open_store
+from orchestrator.engine.tracking import TAG_ROLE, create_trial_run, open_store, trial_run_name
 from workers.spec import TrialResult, TrialSpec
 
 TRIALS = "tags.`anchorsweep.role` = 'trial'"
@@ -151,7 +151,10 @@ def test_a_sweep_logs_every_trial_reports_and_a_rerun_does_nothing(
     runs = assert_each_trial_exactly_once(tracking_uri, sweep)
     parent = summary.parent_run_id
     assert {r.data.tags["mlflow.parentRunId"] for r in runs} == {parent}
-    assert {r.info.run_name for r in runs} == {r.data.tags["trial_id"] for r in runs}
+    by_id = {s.trial_id: s for s in load_sweep(sweep).specs}
+    assert {r.info.run_name: r.data.tags["trial_id"] for r in runs} == {
+        trial_run_name(s): tid for tid, s in by_id.items()
+    }
     client = _client(tracking_uri)
     parent_files = {a.path for a in client.list_artifacts(parent)}
     assert {"sweep.yaml", "trials.jsonl", "report"} <= parent_files

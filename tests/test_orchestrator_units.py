@@ -3,6 +3,7 @@ report tables, and the CLI's bad-input contract."""
 
 from __future__ import annotations
 
+import getpass
 import io
 import json
 import os
@@ -17,6 +18,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import mlflow
 import numpy as np
 import pytest
 from rich.console import Console
@@ -166,6 +168,20 @@ def _result(spec: TrialSpec, curves=None) -> TrialResult:
     return TrialResult(spec, metrics, "cpu", 16, curves or {}, {"total_s": 0.1}, arrays)
 
 
+def assert_source_tags(tags) -> None:
+    """MLflow's own source fields, as git and the system give them for this checkout."""
+    from mlflow.utils import mlflow_tags as m
+
+    def git(*args):
+        return subprocess.run(["git", *args], capture_output=True, text=True, check=True).stdout
+
+    assert tags[m.MLFLOW_GIT_COMMIT] == git("rev-parse", "HEAD").strip()
+    assert tags[m.MLFLOW_GIT_BRANCH] == git("rev-parse", "--abbrev-ref", "HEAD").strip()
+    dirty = bool(git("status", "--porcelain", "--untracked-files=no").strip())
+    assert tags[m.MLFLOW_GIT_DIRTY] == str(dirty).lower()
+    assert tags[m.MLFLOW_SOURCE_NAME] == "anchorsweep" and tags[m.MLFLOW_USER] == getpass.getuser()
+
+
 def _children(store):
     return {r.trial_id: r for r in trial_runs(store)}
 
@@ -177,7 +193,7 @@ def test_a_trial_run_holds_params_metrics_curves_tags_and_artifacts(tracking_uri
     run_id = create_trial_run(store, spec, inv.run_id)
     finish_trial_run(store, run_id, _result(spec, {"stage1_loss": [3.0, 2.0, 1.0]}))
     run = store.client.get_run(run_id)
-    assert run.info.status == "FINISHED" and run.info.run_name == spec.trial_id
+    assert run.info.status == "FINISHED" and run.info.run_name == "N40-K4-aca-s0"
     assert run.data.params == {k: str(v) for k, v in spec.flat_params().items()}
     assert run.data.metrics["S_mean"] == 0.4 and run.data.metrics["S_1_lo"] == pytest.approx(0.4)
     history = store.client.get_metric_history(run_id, "stage1_loss")
@@ -188,7 +204,11 @@ def test_a_trial_run_holds_params_metrics_curves_tags_and_artifacts(tracking_uri
     )
     assert tags["trial_id"] == spec.trial_id and tags["method"] == "aca"
     assert tags["task"] == "surrogate" and tags["mlflow.parentRunId"] == inv.run_id
-    assert len(tags["git_commit"]) >= 7
+    assert_source_tags(tags)
+    parent = store.client.get_run(inv.run_id).data.tags
+    assert_source_tags(parent)
+    assert parent["version.mlflow"] == mlflow.__version__ and "version.ray" in parent
+    assert "version.anchorsweep" in parent and "version.mlflow" not in tags  # the parent's only
     names = {a.path for a in store.client.list_artifacts(run_id)}
     assert {"spec.json", "arrays.npz", "anchor_map.png", "deviation_map.png"} <= names
 

@@ -33,9 +33,10 @@ from orchestrator.engine.tracking import (
     TrialRun,
     create_trial_run,
     discard_run,
-    git_commit,
     release_claims,
+    source_tags,
     trial_runs,
+    version_tags,
 )
 from workers.spec import TrialSpec
 
@@ -99,7 +100,7 @@ class Invocation:
         cls, store: Store, run_name: str, tags: dict[str, str], role: str = SWEEP_ROLE
     ) -> Invocation:
         own = {TAG_ROLE: role, TAG_HOST: socket.gethostname(), TAG_PID: str(os.getpid())}
-        own |= {TAG_BEAT: str(time.time()), "git_commit": git_commit()}
+        own |= {TAG_BEAT: str(time.time()), **source_tags(), **version_tags()}
         run = store.client.create_run(store.experiment_id, run_name=run_name, tags=tags | own)
         return cls(store, run.info.run_id)
 

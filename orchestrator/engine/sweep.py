@@ -244,7 +244,8 @@ def sweep_view(sweep: Sweep) -> View:
     note = f"""**Sweep `{sweep.name}`** ({len(sweep.trials)} trials, base `{sweep.base}`, file \
 `{sweep.path}`){": " + sweep.description if sweep.description else "."}
 
-- One run per trial, named by its trial id; its description says how it spends the budget N.
+- One run per trial, named `N<N>-K<K>-<method>-s<seed>` (its trial id is the tag `trial_id`); \
+its description says how it spends the budget N.
 - `S_1`, `S_2`, `S_3` are S@1, S@2, S@3 (MLflow forbids `@`): success over conditions in the \
 nested centred boxes covering 25 %, 50 % and 90 % of the workspace; `S_mean` is their mean; \
 `_lo` / `_hi` columns are Wilson 95 % bounds.

@@ -14,6 +14,7 @@ listed, their order and columns) that view_url names; every run carries a descri
 
 from __future__ import annotations
 
+import getpass
 import json
 import os
 import subprocess
@@ -300,9 +301,29 @@ def viewed_experiment(uri: str, name: str | None):
     return found
 
 
+SOURCE_NAME = "anchorsweep"
+"""Every run's mlflow.source.name: the program that made it (the command's arguments may carry
+a store's password, so they are not logged)."""
+PACKAGES = ("anchorsweep", "mlflow", "ray", "optuna", "torch", "mujoco", "mujoco-warp",
+            "warp-lang", "numpy", "scipy")  # fmt: skip
+"""The distributions whose versions a parent run carries, as tags version.<name>."""
+
+
+def _user() -> str:
+    try:
+        return getpass.getuser()
+    except (KeyError, OSError):  # a container's uid with no passwd entry and no $USER
+        return "unknown"
+
+
 @lru_cache(maxsize=1)
-def git_commit() -> str:
-    """HEAD of the repository this package lives in, '+dirty' when it has local changes."""
+def source_tags() -> dict[str, str]:
+    """MLflow's own fields of a run's source, which its dashboard shows (Source, User, the
+    commit): the repository this package lives in, its HEAD, branch and whether it has local
+    changes, the program and the user. The repository's remote is left out: a URL may carry a
+    token."""
+    from mlflow.utils import mlflow_tags as m
+
     repo = Path(__file__).resolve().parents[2]
     env = {**os.environ, "GIT_OPTIONAL_LOCKS": "0"}  # read-only: never touch the index
 
@@ -310,8 +331,38 @@ def git_commit() -> str:
         out = subprocess.run(["git", *args], cwd=repo, env=env, capture_output=True, text=True)
         return out.stdout.strip() if out.returncode == 0 else ""
 
-    head = git("rev-parse", "HEAD") or "unknown"
-    return head + ("+dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
+    tags = {
+        m.MLFLOW_SOURCE_NAME: SOURCE_NAME,
+        m.MLFLOW_SOURCE_TYPE: "LOCAL",
+        m.MLFLOW_USER: _user(),
+    }
+    head = git("rev-parse", "HEAD")
+    if head:  # an installed copy outside a checkout has no commit to name
+        dirty = git("status", "--porcelain", "--untracked-files=no")
+        tags |= {m.MLFLOW_GIT_COMMIT: head, m.MLFLOW_GIT_DIRTY: str(bool(dirty)).lower()}
+        tags[m.MLFLOW_GIT_BRANCH] = git("rev-parse", "--abbrev-ref", "HEAD")
+    return tags
+
+
+@lru_cache(maxsize=1)
+def version_tags() -> dict[str, str]:
+    """version.<name>: the installed version of each of PACKAGES (those not installed left out),
+    for a parent run: what its trials ran with."""
+    import importlib.metadata
+
+    out = {}
+    for name in PACKAGES:
+        try:
+            out[f"version.{name}"] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+def trial_run_name(spec: TrialSpec) -> str:
+    """A trial run's name, readable in the dashboard's list; its id is the tag trial_id (two
+    trials of a sweep that differ in other fields share a name, never an id)."""
+    return f"N{spec.N}-K{spec.K}-{spec.method}-s{spec.seed}"
 
 
 def trial_runs(store: Store, where: str = "") -> Iterator[TrialRun]:
@@ -363,9 +414,9 @@ def create_trial_run(store: Store, spec: TrialSpec, parent_id: str) -> str:
         "method": spec.method,
         "task": spec.task,
         "kind": spec.kind,
-        "git_commit": git_commit(),
+        **source_tags(),
     }
-    run = store.client.create_run(store.experiment_id, run_name=spec.trial_id, tags=tags)
+    run = store.client.create_run(store.experiment_id, run_name=trial_run_name(spec), tags=tags)
     log_params(store.client, run.info.run_id, spec.flat_params())
     return run.info.run_id
 
@@ -439,7 +490,7 @@ def create_base_run(store: Store, spec: TrialSpec, parent_id: str) -> str:
         TAG_BASE: key,
         "kind": "base",
         "task": spec.task,
-        "git_commit": git_commit(),
+        **source_tags(),
     }
     run = store.client.create_run(store.experiment_id, run_name=f"base-{key}", tags=tags)
     log_params(store.client, run.info.run_id, base_params(spec))

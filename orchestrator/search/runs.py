@@ -23,7 +23,8 @@ from orchestrator.engine.tracking import (
     TAG_ROLE,
     View,
     describe_split,
-    git_commit,
+    source_tags,
+    version_tags,
 )
 from orchestrator.search.options import SearchOptions
 from orchestrator.search.storage import ATTR_DRIVER, ATTR_ERROR, ATTR_FP, METRIC_KEYS
@@ -55,7 +56,8 @@ def start_parent(store, opts: SearchOptions, me: str) -> str:
     tags |= {
         "optuna.storage": redact(opts.storage),
         "sampler": opts.sampler,
-        "git_commit": git_commit(),
+        **source_tags(),
+        **version_tags(),
     }
     tags |= {"trials_target": str(opts.trials), ATTR_FP: opts.plan.fingerprint()}
     run = store.client.create_run(store.experiment_id, run_name=f"search {stamp()}", tags=tags)
