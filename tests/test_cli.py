@@ -249,3 +249,22 @@ def test_the_ray_address_is_probed_flag_first_and_refused_when_malformed(monkeyp
     for bad, shown in (("", "is empty"), ("headnode", "is not host:port")):
         with pytest.raises(BadInput, match=shown):
             check_ray_address(bad)
+
+
+def test_a_sweep_run_with_set_logs_its_values_and_its_trials(
+    files, sqlite_uri, ray_cluster, capsys
+):
+    argv = ["sweep", "a.yaml", "--set", "sigma=0.2", "--tracking-uri", sqlite_uri]
+    assert main([*argv, "--reports-dir", "out"]) == 0
+    from mlflow import MlflowClient
+
+    client = MlflowClient(sqlite_uri)
+    exp = client.get_experiment_by_name("a").experiment_id
+    runs = client.search_runs([exp])
+    (parent,) = [r for r in runs if r.data.tags.get("anchorsweep.role") == "sweep"]
+    assert json.loads(parent.data.tags["sweep_set"]) == {"sigma": 0.2}
+    trials = [r for r in runs if r.data.tags.get("anchorsweep.role") == "trial"]
+    expected = load_sweep(files / "a.yaml", {"sigma": 0.2}).specs
+    assert {r.data.tags["trial_id"] for r in trials} == {s.trial_id for s in expected}
+    assert {r.data.params["sigma"] for r in trials} == {"0.2"}
+    assert "anchorsweep ui --tracking-uri" in capsys.readouterr().out.strip().splitlines()[-1]

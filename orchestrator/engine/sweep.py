@@ -280,6 +280,8 @@ def _invoke(store: Store, sweep: Sweep, opts, study, outcomes: dict, start: floa
     """run_sweep, once the store is open: `outcomes` holds every trial logged here."""
     end_lost_parents(store, SWEEP_ROLE)
     tags = {"sweep_file": str(sweep.path), "sweep_base": sweep.base}
+    if sweep.sets:  # the file alone no longer says what ran
+        tags["sweep_set"] = json.dumps(dict(sweep.sets), sort_keys=True)
     # Ray outside the invocation: a stop releases the claims and ends the parent run before
     # a local cluster shuts down (seconds), so a container killed meanwhile leaves none RUNNING.
     with (
