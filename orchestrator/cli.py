@@ -235,12 +235,15 @@ def _print_trials(sweep, as_json: bool = False) -> None:
     """The sweep's trials on stdout (text, or one JSON document), their count on stderr."""
     if as_json:
         trials = [
-            {"trial_id": t.spec.trial_id, "seed": t.spec.seed, "cell": dict(t.cell),
-             "spec": t.spec.model_dump(mode="json")}
+            {
+                "trial_id": t.spec.trial_id,
+                "seed": t.spec.seed,
+                "cell": dict(t.cell),
+                "spec": t.spec.model_dump(mode="json"),
+            }
             for t in sweep.trials
-        ]  # fmt: skip
-        _print_json({"name": sweep.name, "base": sweep.base, "set": dict(sweep.sets),
-                     "trials": trials})  # fmt: skip
+        ]
+        _print_json({"name": sweep.name, "base": sweep.base, "set": sweep.sets, "trials": trials})
     else:
         for t in sweep.trials:
             print(f"{t.spec.trial_id}  seed={t.spec.seed}  {_cell_text(t.cell)}")

@@ -72,11 +72,13 @@ class Plan:
     """What the sweep measured against the recommendation (diverse sampling ahead), if anything."""
 
     def to_dict(self) -> dict[str, object]:
-        """The plan as JSON-ready values: every field, the anchors as [K, d] lists."""
-        out = {f.name: getattr(self, f.name) for f in fields(self)}
-        out["anchors_m"] = self.anchors_m.tolist()
-        out["repeats"] = self.repeats.tolist()
-        return out
+        """The plan as JSON-ready values: every field, numpy's as Python's (the anchors as
+        [K, d] lists)."""
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        return {
+            k: v.tolist() if isinstance(v, np.ndarray | np.generic) else v
+            for k, v in values.items()
+        }
 
     def to_markdown(self) -> str:
         axes = ["x (m)", "y (m)", "yaw (rad)"][: self.d]
