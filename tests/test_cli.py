@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import importlib.metadata
 import json
+import os
+import signal
 import socket
 import sys
 import time
@@ -268,3 +270,28 @@ def test_a_sweep_run_with_set_logs_its_values_and_its_trials(
     assert {r.data.tags["trial_id"] for r in trials} == {s.trial_id for s in expected}
     assert {r.data.params["sigma"] for r in trials} == {"0.2"}
     assert "anchorsweep ui --tracking-uri" in capsys.readouterr().out.strip().splitlines()[-1]
+
+
+def test_a_stop_while_ray_starts_stops_at_once(monkeypatch):
+    """ray.init may take minutes (a local cluster on a busy machine) and holds nothing to end
+    in order: a SIGTERM then stops at once, and what had started of the cluster is shut down."""
+    import ray
+
+    from orchestrator.engine.cluster import ray_cluster
+    from orchestrator.engine.driver import orderly_stop
+
+    def slow_init(**_):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(30)
+
+    shut = []
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)
+    monkeypatch.setattr(ray, "init", slow_init)
+    monkeypatch.setattr(ray, "shutdown", lambda: shut.append(True))
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    before = signal.getsignal(signal.SIGTERM)
+    started = time.monotonic()
+    with pytest.raises(KeyboardInterrupt), orderly_stop(), ray_cluster(num_cpus=1):
+        pass
+    assert time.monotonic() - started < 5 and shut == [True]
+    assert signal.getsignal(signal.SIGTERM) is before

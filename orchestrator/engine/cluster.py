@@ -12,7 +12,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-from orchestrator.engine.driver import keep_stop_handlers, proc_stat
+from orchestrator.engine.driver import proc_stat, stop_at_once
 from orchestrator.engine.errors import BadInput
 
 COHORTS_PER_GPU = 2
@@ -133,14 +133,20 @@ def ray_cluster(
         yield describe(ray, cohorts_per_gpu)
         return
     quiet = {"logging_level": logging.WARNING, "log_to_driver": False}
-    restore = keep_stop_handlers()
     reaper = None
-    if address:
-        ray.init(address=address, **quiet)
-    else:
-        reaper = _start_reaper()
-        ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, **quiet)
-    restore()
+    try:
+        with stop_at_once():
+            if address:
+                ray.init(address=address, **quiet)
+            else:
+                reaper = _start_reaper()
+                ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, **quiet)
+    except KeyboardInterrupt:
+        ray.shutdown()  # whatever of a local cluster had started
+        if reaper is not None:
+            reaper.kill()
+            reaper.wait()
+        raise
     try:
         yield describe(ray, cohorts_per_gpu)
     finally:

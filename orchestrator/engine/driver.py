@@ -228,18 +228,27 @@ def orderly_stop() -> Iterator[None]:
         _Stop.asked = None
 
 
-def keep_stop_handlers() -> Callable[[], None]:
-    """The SIGINT and SIGTERM handlers now, as a function that puts them back: ray.init
-    installs its own, which exits at once."""
-    previous = {s: signal.getsignal(s) for s in STOP_SIGNALS}
+def _stop_now(signum, frame) -> None:
+    raise KeyboardInterrupt
 
-    def restore() -> None:
-        if threading.current_thread() is threading.main_thread():
-            for s, handler in previous.items():
-                if handler is not None:
-                    signal.signal(s, handler)
 
-    return restore
+@contextmanager
+def stop_at_once() -> Iterator[None]:
+    """While inside, SIGINT and SIGTERM raise KeyboardInterrupt at once, for a step that may take
+    minutes and holds nothing to end in order (ray.init: a local cluster starting, a remote one
+    connecting); a stop asked before raises at its start. On the way out the handlers from
+    before are put back, over those ray.init installs (which exit at once)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    checkpoint()
+    previous = {s: signal.signal(s, _stop_now) for s in STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            if handler is not None:  # None: a handler not installed from Python
+                signal.signal(s, handler)
 
 
 def with_installed_driver(url: str) -> str:
