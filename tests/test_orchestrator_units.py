@@ -67,6 +67,7 @@ from orchestrator.engine.tracking import (
     open_store,
     resolve_uri,
     trial_metrics,
+    trial_run_name,
     trial_runs,
     view_url,
 )
@@ -417,9 +418,9 @@ def test_a_stop_makes_no_claim_and_the_end_releases_every_claim_in_one_statement
     runs = store.client.search_runs([store.experiment_id], "", run_view_type=ViewType.ALL)
     killed = ("KILLED", "deleted")
     assert {r.info.run_name: (r.info.status, r.info.lifecycle_stage) for r in runs} == {
-        specs[0].trial_id: ("FINISHED", "active"),
-        **{s.trial_id: killed for s in specs[1:4]},
-        specs[4].trial_id: ("RUNNING", "active"),  # another invocation's claim
+        trial_run_name(specs[0]): ("FINISHED", "active"),
+        **{trial_run_name(s): killed for s in specs[1:4]},
+        trial_run_name(specs[4]): ("RUNNING", "active"),  # another invocation's claim
         "a": ("KILLED", "active"),
         "b": ("RUNNING", "active"),
     }  # and none for specs[5], asked after the stop
