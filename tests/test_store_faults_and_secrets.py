@@ -224,8 +224,12 @@ def test_a_sweep_and_the_dashboard_on_a_password_uri_leave_it_nowhere(
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
     )  # fmt: skip
     try:
-        line = ui.stdout.readline()
-        assert line.startswith(f"MLflow dashboard: http://127.0.0.1:{port}/") and SECRET not in line
+        seen = []  # what it says before the address: it prints that once the server answers
+        while not seen or not seen[-1].startswith("MLflow dashboard:"):
+            seen.append(ui.stdout.readline())
+            assert seen[-1], f"ui ended without saying where the dashboard is: {seen}"
+        assert seen[-1].startswith(f"MLflow dashboard: http://127.0.0.1:{port}/")
+        assert all(SECRET not in line for line in seen)
         deadline = time.time() + 120
         while True:
             try:
