@@ -3,6 +3,7 @@ data, per task and decoding, with the credibility gate's training-condition succ
 
     python -m bench.bench_learn      # CPU-sized: stack, N = 50, epochs 25..200, 48 episodes
     python -m bench.bench_learn --tasks stack place push --N 50 100 150   # the GPU default
+    python -m bench.bench_learn --policy diffusion --N 24 --data diverse   # another policy kind
 
 Every (N, data, epochs) of one task is a member of one stacked ensemble, each on its own
 schedule (a cosine over its own length, so a short run is a finished run, not a truncated long
@@ -44,6 +45,7 @@ def _spec(task: str, N: int, data: str, epochs: float, args, seed: int) -> Trial
     fields = get_base("franka_stack")
     fields.update(task=task, N=N, seed=seed, layout="center_rect", **DATA[data])
     fields["train"] = {"stage1_epochs": epochs, "min_steps": args.min_steps}
+    fields["policy"] = {"kind": args.policy}
     fields["eval"] = {"episodes_per_region": args.episodes}
     return TrialSpec(**fields)
 
@@ -124,6 +126,7 @@ def main() -> None:
     ap.add_argument("--noise-scales", type=float, nargs="+", default=[0.0, 0.3, 1.0])
     ap.add_argument("--episodes", type=int, default=200 if gpu else 48, help="per region")
     ap.add_argument("--seeds", type=int, default=1)
+    ap.add_argument("--policy", default="flow", help="a policy kind that trains (policies.kinds)")
     ap.add_argument("--name", default="learn", help="results file stem: <name>_<cpu|gpu>.json")
     ap.add_argument(
         "--min-steps",

@@ -35,12 +35,14 @@ from bench.common import write
 from core.workspace import to_world
 from policies import (
     ChunkDataset,
+    DiffusionSpec,
     Ensemble,
     FourierSpec,
     LoraSpec,
     PolicyConfig,
     TrainConfig,
     VisionSpec,
+    ensemble_class,
     train_ensemble,
     training,
 )
@@ -103,13 +105,16 @@ POLICIES = {
         obs_dim=OBS_DIM, fourier=FourierSpec(dims=(0, 1), low=(-1, -1), high=(1, 1), scale=4.0)
     ),
     "rgb": PolicyConfig(obs_dim=OBS_DIM, vision=VISION),
+    "diffusion": PolicyConfig(obs_dim=OBS_DIM, diffusion=DiffusionSpec()),
 }
-"""The networks the sweeps train: the state MLP, made local with Fourier features, and the
-pixel policy (a CNN over two cameras with random crops feeding the same head)."""
+"""The networks the sweeps train: the state MLP, made local with Fourier features, the pixel
+policy (a CNN over two cameras with random crops feeding the same head) and Diffusion Policy's
+U-Net (policies.diffusion)."""
 STAGES = {
     "flow": ("flow", "all", False), "flow+fourier": ("flow+fourier", "all", False),
     "rgb": ("rgb", "all", False), "stage2_lora": ("flow", "lora", True),
     "stage2_fullft": ("flow", "all", True), "rgb_stage2_lora+encoder": ("rgb", "lora+encoder", True),
+    "diffusion": ("diffusion", "all", False), "diffusion_stage2_fullft": ("diffusion", "all", True),
 }  # fmt: skip
 """Training checks: (network, what trains, whether it adapts a Stage-1 ensemble as Stage 2
 does; the pretrained base and the ACA methods' fine-tunes train through these same steps)."""
@@ -134,7 +139,7 @@ def _data(cfg: PolicyConfig, members: int = 4) -> list[ChunkDataset]:
 
 
 def _ensemble(cfg: PolicyConfig, lora: bool = False) -> Ensemble:
-    ens = Ensemble.initialise(cfg, [0, 1, 2, 3], _data(cfg)).to("cuda")
+    ens = ensemble_class(cfg).initialise(cfg, [0, 1, 2, 3], _data(cfg)).to("cuda")
     return ens.with_lora(LoraSpec(rank=4), [0, 1, 2, 3]) if lora else ens
 
 
@@ -217,7 +222,7 @@ def check_control() -> dict:
             out["ok"] &= replay["captured"] and agrees
         out[f"{name}_captured"] = replay["captured"]
     for name, cfg in POLICIES.items():
-        for lora in (False, True):
+        for lora in (False, True) if cfg.diffusion is None else (False,):  # a U-Net has no LoRA
             key = f"decode_{name}{'_lora' if lora else ''}_rel_diff"
             eager, replay = _decode(False, cfg, lora), _decode(True, cfg, lora)
             out[key] = float(np.abs(replay - eager).max() / np.abs(eager).max())

@@ -70,7 +70,9 @@ def _sweep(path: Path, size: int, uri: str, reports: Path, graphs: bool) -> tupl
     if not graphs:
         env["ANCHORSWEEP_CUDA_GRAPH"] = "0"
     cmd = [sys.executable, "-m", "orchestrator", "sweep", str(path), "--tracking-uri", uri]
-    cmd += ["--reports-dir", str(reports), "--cohort-size", str(size)]
+    # One cohort at a time: with two per GPU the planner would halve a pair to fill whole rounds
+    # when the rows are odd in number, and that row would never run as a two-trial cohort.
+    cmd += ["--reports-dir", str(reports), "--cohort-size", str(size), "--cohorts-per-gpu", "1"]
     start = time.perf_counter()
     out = subprocess.run(cmd, env=env, capture_output=True, text=True)
     print(out.stdout[-1500:], out.stderr[-1500:], sep="\n", flush=True)

@@ -9,10 +9,27 @@ from pathlib import Path
 from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
-from policies.config import LoraSpec, PolicyConfig, VisionSpec
+from policies.config import DiffusionSpec, FourierSpec, LoraSpec, PolicyConfig, VisionSpec
+from policies.networks import ensemble_class
 from policies.policy import Ensemble, FlowPolicy
 
 FORMAT = "anchorsweep.policies/2"
+NESTED = {"vision": VisionSpec, "fourier": FourierSpec, "diffusion": DiffusionSpec}
+"""The config's nested specs, rebuilt from their JSON objects."""
+
+
+def _config(fields: dict) -> PolicyConfig:
+    """The PolicyConfig of its JSON fields: JSON has no tuples, and the config's (and its
+    nested specs') sequence fields are tuples."""
+
+    def tuples(d: dict) -> dict:
+        return {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+
+    nested = {
+        k: None if fields.get(k) is None else spec(**tuples(fields[k]))
+        for k, spec in NESTED.items()
+    }
+    return PolicyConfig(**{**tuples(fields), **nested})
 
 
 def save_checkpoint(path: str | Path, policy: FlowPolicy | Ensemble) -> None:
@@ -34,11 +51,7 @@ def load_checkpoint(path: str | Path, device: str = "cpu") -> FlowPolicy | Ensem
         meta = f.metadata() or {}
     if meta.get("format") != FORMAT:
         raise ValueError(f"path: {path} is not a {FORMAT} checkpoint")
-    fields = json.loads(meta["config"])
-    # JSON has no tuples; the config's sequence fields are tuples.
-    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()}
-    vision = fields.pop("vision", None)
-    cfg = PolicyConfig(**fields, vision=None if vision is None else VisionSpec(**vision))
+    cfg = _config(json.loads(meta["config"]))
     lora_fields = json.loads(meta["lora"])
     lora = (
         None
@@ -46,7 +59,7 @@ def load_checkpoint(path: str | Path, device: str = "cpu") -> FlowPolicy | Ensem
         else LoraSpec(**{**lora_fields, "targets": tuple(lora_fields["targets"])})
     )
     tensors = load_file(str(path))
-    ens = Ensemble(cfg, tensors["obs_norm.centre"].shape[0], lora)
+    ens = ensemble_class(cfg)(cfg, tensors["obs_norm.centre"].shape[0], lora)
     ens.load_state_dict(tensors)
     ens.requires_grad_(False).to(device)
     return FlowPolicy(ens) if meta["kind"] == "policy" else ens

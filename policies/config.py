@@ -101,6 +101,47 @@ FOURIER_SEED = 20_261_221
 
 
 @dataclass(frozen=True)
+class DiffusionSpec:
+    """Diffusion Policy's denoiser (Chi et al. 2023, policies.diffusion) in place of the flow
+    MLP: a conditional 1-D temporal conv U-Net over the chunk, each residual block FiLM-modulated
+    by the condition and the diffusion step's embedding, trained to predict the noise (DDPM)
+    and sampled by DDIM in `PolicyConfig.flow_steps` steps.
+
+    The published sizes are down_dims (256, 512, 1024) with a 256-wide step embedding; the
+    defaults here are a CPU's (`workers.spec.PolicySettings`)."""
+
+    down_dims: tuple[int, ...] = (32, 64)
+    """Channels of the U-Net's levels; the chunk is halved in time between consecutive ones."""
+    kernel_size: int = 5
+    """Temporal kernel of the convolutions."""
+    n_groups: int = 8
+    """GroupNorm groups of every convolution block."""
+    train_steps: int = 100
+    """Diffusion steps T of the squared-cosine DDPM schedule the network is trained on."""
+
+    def __post_init__(self) -> None:
+        if not 1 <= len(self.down_dims) <= 4:
+            raise ValueError(f"down_dims: name 1 to 4 levels, got {len(self.down_dims)}")
+        if any(c < self.n_groups or c % self.n_groups for c in self.down_dims):
+            raise ValueError(
+                f"down_dims: every level must be a multiple of n_groups = {self.n_groups}, "
+                f"got {self.down_dims}"
+            )
+        if self.kernel_size < 1 or self.kernel_size % 2 == 0:
+            raise ValueError(f"kernel_size: must be odd and >= 1, got {self.kernel_size}")
+        if self.n_groups < 1:
+            raise ValueError(f"n_groups: must be >= 1, got {self.n_groups}")
+        if not 2 <= self.train_steps <= 10_000:
+            raise ValueError(f"train_steps: must be in 2..10000, got {self.train_steps}")
+
+    @property
+    def step_embed_dim(self) -> int:
+        """Width of the diffusion step's embedding: the first level's (256 at the published
+        size, as there)."""
+        return self.down_dims[0]
+
+
+@dataclass(frozen=True)
 class PolicyConfig:
     """Shapes, normalisation and decoding of one flow-matching action-chunk policy (every
     ensemble member shares them).
@@ -149,6 +190,9 @@ class PolicyConfig:
     """Cameras in the observation and their encoder; None: a state policy."""
     fourier: FourierSpec | None = None
     """Random Fourier features appended to the condition; None: none."""
+    diffusion: DiffusionSpec | None = None
+    """Diffusion Policy's U-Net denoiser in place of the flow MLP (hidden, depth and time_dim
+    then unused; flow_steps counts DDIM steps); None: the flow MLP."""
 
     def __post_init__(self) -> None:
         for name in ("obs_dim", "action_dim", "horizon", "hidden", "depth", "flow_steps"):
@@ -175,6 +219,18 @@ class PolicyConfig:
             raise ValueError("held_actions: at least one action dimension must be learned")
         if self.fourier and any(not 0 <= i < self.obs_dim for i in self.fourier.dims):
             raise ValueError(f"fourier.dims: indices must be in 0..{self.obs_dim - 1}")
+        if self.diffusion:
+            levels = len(self.diffusion.down_dims)
+            if self.horizon % 2 ** (levels - 1):
+                raise ValueError(
+                    f"horizon: {levels} U-Net levels halve the chunk {levels - 1} times, so "
+                    f"horizon must be a multiple of {2 ** (levels - 1)}, got {self.horizon}"
+                )
+            if self.flow_steps > self.diffusion.train_steps:
+                raise ValueError(
+                    f"flow_steps: DDIM takes at most diffusion.train_steps = "
+                    f"{self.diffusion.train_steps} steps, got {self.flow_steps}"
+                )
 
     @property
     def input_dim(self) -> int:

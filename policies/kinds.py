@@ -4,6 +4,9 @@ the record (workers.settings validates against it, workers.sim_cohort fits and d
 Torch-free, like policies.config, so the driver validates specs without loading torch.
 - `flow`: the flow-matching action-chunk MLP (policies.policy): trained, pools every condition
   of its data through one smooth fit.
+- `diffusion`: Diffusion Policy's conditional 1-D conv U-Net denoiser over the action chunk
+  (policies.diffusion), DDPM-trained and DDIM-sampled; trained like the flow policy, as a
+  stacked ensemble.
 - `knn`: condition-local retrieval (policies.knn, VINN-like): no training; each action chunk
   is a kernel-weighted average of the demonstrations nearest in condition space, so its
   pooling radius is an explicit bandwidth (docs/mechanisms.md).
@@ -26,11 +29,31 @@ class PolicyKind:
     """Can act from camera frames."""
     bandwidth: bool
     """Has a pooling bandwidth (policy.bandwidth)."""
+    lora: bool = True
+    """Takes the LoRA methods' Stage 2 (aca, aca_random); without it, only methods whose Stage
+    2 fine-tunes every weight (aca_fullft) or that have none."""
+    base: bool = True
+    """Can start from a pretrained base (pretrain.demos > 0, workers.pretrain)."""
+    unet: bool = False
+    """Denoises with Diffusion Policy's U-Net (the policy.down_dims, kernel_size and
+    diffusion_steps settings apply)."""
 
 
 POLICY_KINDS: dict[str, PolicyKind] = {
     "flow": PolicyKind("flow", trains=True, stage2=True, pixels=True, bandwidth=False),
-    "knn": PolicyKind("knn", trains=False, stage2=True, pixels=False, bandwidth=True),
+    # No LoRA on the U-Net's convolutions (its Stage 2 is a full fine-tune) and no base yet:
+    # a base is keyed without the policy kind (workers.spec.base_key).
+    "diffusion": PolicyKind(
+        "diffusion",
+        trains=True,
+        stage2=True,
+        pixels=True,
+        bandwidth=False,
+        lora=False,
+        base=False,
+        unet=True,
+    ),
+    "knn": PolicyKind("knn", trains=False, stage2=True, pixels=False, bandwidth=True, base=False),
 }
 
 

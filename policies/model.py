@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager, nullcontext
 from contextvars import ContextVar
 from typing import Literal, NamedTuple, get_args
 
@@ -76,14 +76,17 @@ def matmul_precision(
         setattr(matmul, name, before)
 
 
-def policy_autocast(device: torch.device) -> torch.autocast:
+def policy_autocast(device: torch.device) -> AbstractContextManager:
     """bf16 autocast of the block where `matmul_precision` asked for bf16 and gradients are on
     (a training step), else a no-op. Decoding stays in fp32: its batches are a few worlds per
     member, where casting the weights costs more than the bf16 matmul saves (bench/README.md).
     The cache is off: a cached cast of a weight would outlive an optimizer step, or a CUDA
     graph's capture."""
-    on = _AUTOCAST.get() and torch.is_grad_enabled()
-    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=on, cache_enabled=False)
+    if not (_AUTOCAST.get() and torch.is_grad_enabled()):
+        # No autocast object at all: torch refuses to build one for the meta device, on which
+        # tests check that a step creates no host tensors.
+        return nullcontext()
+    return torch.autocast(device.type, dtype=torch.bfloat16, cache_enabled=False)
 
 
 class Streams(NamedTuple):

@@ -43,23 +43,19 @@ from policies.vision import VisionEncoder
 
 class Ensemble(nn.Module):
     """M flow-matching policies with shared shapes; member m only ever touches index m. An
-    observation's width D is cfg.input_dim: the state, then a pixel policy's frames."""
+    observation's width D is cfg.input_dim: the state, then a pixel policy's frames.
+
+    Also the base of the other stacked networks (policies.networks): a subclass replaces the
+    head (`_build_head`, `_init_head`), its loss (`normalised_loss`), its time draw
+    (`draw_time`) and its sampler (`sample`); the condition (state, Fourier features, image
+    encoder), the normalisers, decoding, stacking and the training loop are shared."""
 
     def __init__(self, cfg: PolicyConfig, members: int, lora: LoraSpec | None = None) -> None:
         super().__init__()
         if members < 1:
             raise ValueError(f"members: an ensemble needs at least one, got {members}")
         self.cfg, self.size, self.lora = cfg, members, lora
-        chunk, cond = cfg.horizon * cfg.action_dim, cfg.cond_dim + cfg.time_dim
-        dims = [cond + chunk, *[cfg.hidden] * cfg.depth, chunk]
-        targeted = lora.targeted(cfg.layer_names) if lora else ()
-        self.layers, self.film = nn.ModuleDict(), nn.ModuleDict()
-        for name, d_in, d_out in zip(cfg.layer_names, dims[:-1], dims[1:], strict=True):
-            self.layers[name] = StackedLinear(members, d_in, d_out)
-            if name in targeted:
-                self.layers[name].adapter = LoraAdapter(members, d_in, d_out, cfg.time_dim, lora)
-            if name != "out":
-                self.film[name] = StackedLinear(members, cond, 2 * d_out)
+        self._build_head()
         self.encoder = VisionEncoder(members, cfg.vision) if cfg.vision else None
         if cfg.fourier:
             f = cfg.fourier
@@ -79,9 +75,29 @@ class Ensemble(nn.Module):
         self.action_norm = Normalizer(members, cfg.floors("action"), cfg.held_actions)
         self.reset()
 
+    def _build_head(self) -> None:
+        """The velocity field's stacked layers, FiLM generators and LoRA adapters."""
+        cfg, members, lora = self.cfg, self.size, self.lora
+        chunk, cond = cfg.horizon * cfg.action_dim, cfg.cond_dim + cfg.time_dim
+        dims = [cond + chunk, *[cfg.hidden] * cfg.depth, chunk]
+        targeted = lora.targeted(cfg.layer_names) if lora else ()
+        self.layers, self.film = nn.ModuleDict(), nn.ModuleDict()
+        for name, d_in, d_out in zip(cfg.layer_names, dims[:-1], dims[1:], strict=True):
+            self.layers[name] = StackedLinear(members, d_in, d_out)
+            if name in targeted:
+                self.layers[name].adapter = LoraAdapter(members, d_in, d_out, cfg.time_dim, lora)
+            if name != "out":
+                self.film[name] = StackedLinear(members, cond, 2 * d_out)
+
+    def _init_head(self, m: int, gen: torch.Generator) -> None:
+        """Member m's head weights, drawn from gen (nn.Linear's default distribution)."""
+        for layer in [*self.layers.values(), *self.film.values()]:
+            uniform_init_(layer.weight[m], layer.weight.shape[2], gen)
+            uniform_init_(layer.bias[m], layer.weight.shape[2], gen)
+
     @property
     def device(self) -> torch.device:
-        return self.layers["in"].weight.device
+        return self.obs_norm.centre.device
 
     @classmethod
     def initialise(
@@ -92,9 +108,7 @@ class Ensemble(nn.Module):
         with torch.no_grad():
             for m, (seed, ds) in enumerate(zip(seeds, datasets, strict=True)):
                 gen = torch.Generator().manual_seed(streams(seed).weights)
-                for layer in [*ens.layers.values(), *ens.film.values()]:
-                    uniform_init_(layer.weight[m], layer.weight.shape[2], gen)
-                    uniform_init_(layer.bias[m], layer.weight.shape[2], gen)
+                ens._init_head(m, gen)
                 if ens.encoder is not None:
                     ens.encoder.init_member(m, gen)
                 ens.obs_norm.fit(m, ds.obs[:, : cfg.obs_dim])
@@ -123,7 +137,7 @@ class Ensemble(nn.Module):
         same weights: the same policy, sampled otherwise)."""
         changes = {"noise_scale": noise_scale, "flow_steps": flow_steps}
         cfg = replace(self.cfg, **{k: v for k, v in changes.items() if v is not None})
-        out = Ensemble(cfg, self.size, self.lora).to(self.device)
+        out = type(self)(cfg, self.size, self.lora).to(self.device)
         out.load_state_dict(self.state_dict())
         return out.requires_grad_(False)
 
@@ -142,6 +156,13 @@ class Ensemble(nn.Module):
             )
             p.requires_grad_(trainable == "all" or adapted)
         return [p for p in self.parameters() if p.requires_grad]
+
+    def draw_time(
+        self, shape: tuple[int, ...], generator: torch.Generator | None, device: torch.device
+    ) -> Tensor:
+        """Training times `shape` from `generator` (None: torch's global RNG), on `device`:
+        flow times (policies.flow_matching's sample_time)."""
+        return sample_time(shape, generator, device)
 
     def split(self, obs: Tensor) -> tuple[Tensor, Tensor | None]:
         """Raw obs (M, B, cfg.input_dim) -> the state (M, B, obs_dim) and the frames
@@ -197,7 +218,10 @@ class Ensemble(nn.Module):
         velocity error over the learned (not held) action dimensions."""
         x_t = interpolate(act_n, noise, t)
         cond = self.condition(obs_n, pixels, crop_at)
-        err = self.velocity(cond, x_t, t) - target_velocity(act_n, noise)
+        return self._mean_square(self.velocity(cond, x_t, t) - target_velocity(act_n, noise))
+
+    def _mean_square(self, err: Tensor) -> Tensor:
+        """err (M, B, H, A) -> its mean square over the learned (not held) action dims (M, B, H)."""
         keep = self.action_norm.keep_mask(err)
         return (err.pow(2) * keep).sum(dim=-1) / keep.sum(dim=-1)
 
@@ -278,7 +302,7 @@ class Ensemble(nn.Module):
         """An independent copy of member m as a one-member policy."""
         if not 0 <= m < self.size:
             raise ValueError(f"m: member {m} is out of range 0..{self.size - 1}")
-        one = Ensemble(self.cfg, 1, self.lora).to(self.device)
+        one = type(self)(self.cfg, 1, self.lora).to(self.device)
         one.load_state_dict({k: v[m : m + 1].clone() for k, v in self.state_dict().items()})
         return FlowPolicy(one)
 
@@ -289,9 +313,10 @@ class Ensemble(nn.Module):
         if not parts:
             raise ValueError("policies: nothing to stack")
         for i, p in enumerate(parts):
-            if p.cfg != parts[0].cfg or p.lora != parts[0].lora:
+            if type(p) is not type(parts[0]) or p.cfg != parts[0].cfg or p.lora != parts[0].lora:
                 raise ValueError(f"policies[{i}]: config or LoRA spec differs from policies[0]")
-        out = Ensemble(parts[0].cfg, sum(p.size for p in parts), parts[0].lora).to(parts[0].device)
+        first = parts[0]
+        out = type(first)(first.cfg, sum(p.size for p in parts), first.lora).to(first.device)
         states = [p.state_dict() for p in parts]
         out.load_state_dict({k: torch.cat([s[k] for s in states]) for k in states[0]})
         return out
@@ -327,7 +352,7 @@ class FlowPolicy(nn.Module):
     ) -> tuple[Tensor, dict[str, float]]:
         """batch {'obs': (B, D), 'actions': (B, H, A)} -> (mean loss, metrics); draws t and noise."""
         obs, actions = batch["obs"], batch["actions"]
-        t = sample_time(obs.shape[:1], generator, obs.device)
+        t = self.ensemble.draw_time(obs.shape[:1], generator, obs.device)
         noise = torch.randn(actions.shape, generator=generator, device=obs.device)
         loss = self.compute_loss(obs, actions, t, noise).mean()
         return loss, {"loss": loss.item()}

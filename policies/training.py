@@ -8,7 +8,7 @@ compares against is this same loop called M times.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import torch
@@ -19,6 +19,7 @@ from policies.config import LoraSpec, PolicyConfig, TrainConfig, VisionSpec
 from policies.data import ChunkDataset
 from policies.flow_matching import sample_time
 from policies.model import Trainable, streams
+from policies.networks import ensemble_class
 from policies.policy import Ensemble, FlowPolicy
 
 DRAW_BLOCK = 32
@@ -196,17 +197,19 @@ def _draw(
     steps: int,
     shape: tuple[int, ...],
     vision: VisionSpec | None = None,
+    draw_time: Callable[..., Tensor] = sample_time,
 ) -> list[Tensor]:
     """Per-member draws for `steps` steps, in a fixed order per generator: minibatch indices,
-    flow times, noise, then a pixel policy's crop corners. Returns idx (S, M, B), t (S, M, B),
-    noise (S, M, B, H, A) and, with crops, crop_at (S, M, B, cameras, 2)."""
+    times (`draw_time(shape, generator, device)`: the network's, Ensemble.draw_time), noise,
+    then a pixel policy's crop corners. Returns idx (S, M, B), t (S, M, B), noise
+    (S, M, B, H, A) and, with crops, crop_at (S, M, B, cameras, 2)."""
     B, dev = shape[0], gens[0].device
     crops = vision is not None and vision.crop > 0
     draws = []
     for gen, n in zip(gens, sizes, strict=True):
         member = [
             torch.randint(n, (steps, B), generator=gen, device=dev),
-            sample_time((steps, B), gen, dev),
+            draw_time((steps, B), gen, dev),
             torch.randn((steps, *shape), generator=gen, device=dev),
         ]
         if crops:
@@ -264,7 +267,7 @@ def _start(
     if lora is not None:
         raise ValueError("lora: adapters train only with trainable='lora' (fullft takes None)")
     if init is None:
-        return Ensemble.initialise(cfg, seeds, datasets)
+        return ensemble_class(cfg).initialise(cfg, seeds, datasets)
     # A copy, so fine-tuning never writes into the caller's theta_0.
     return Ensemble.stack([init])
 
@@ -308,7 +311,7 @@ def train_ensemble(
         if step % DRAW_BLOCK == 0:
             # Always a whole block, so a member's draws do not depend on when its ensemble stops.
             shape = (B, cfg.horizon, cfg.action_dim)
-            block = _draw(gens, data.sizes, DRAW_BLOCK, shape, cfg.vision)
+            block = _draw(gens, data.sizes, DRAW_BLOCK, shape, cfg.vision, ens.draw_time)
         idx, t, noise, *crop_at = (x[step % DRAW_BLOCK] for x in block)
         # Kept on the device: reading it every step would be a CPU-GPU sync point.
         losses[step] = step_fn(idx, t, noise, lrs[step], ema_w[step], *crop_at)

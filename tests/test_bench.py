@@ -149,15 +149,15 @@ def _smoke_runs(specs, tag="on", shift=0.0):
 
 def test_the_gpu_smoke_runs_every_row_alone_and_in_two_trial_cohorts(tmp_path):
     from bench.gpu_smoke import PARTS, SWEEP, parts, row_name
-    from orchestrator.cli import COHORTS_PER_GPU
     from orchestrator.engine.cohorts import plan_cohorts
     from orchestrator.engine.sweepfile import load_sweep
+    from policies.kinds import POLICY_KINDS
 
     specs = load_sweep(SWEEP).specs
     rows = {row_name(s) for s in specs}
     # Every policy kind and mode the sweeps use, every method, the base, every task.
-    assert len(rows) == 12 and len(specs) == 36
-    assert {s.policy.kind for s in specs} == {"flow", "knn"}
+    assert len(rows) == 13 and len(specs) == 3 * len(rows)
+    assert {s.policy.kind for s in specs} == set(POLICY_KINDS)
     assert {s.observation.mode for s in specs} == {"state", "rgb", "rgb+state"}
     assert {s.task for s in specs} == {"stack", "place", "push", "stack_wall"}
     assert {s.method for s in specs} >= {"anchor", "aca", "aca_random", "aca_fullft"}
@@ -165,7 +165,7 @@ def test_the_gpu_smoke_runs_every_row_alone_and_in_two_trial_cohorts(tmp_path):
     files = parts(tmp_path)
     for part, (_, size) in PARTS.items():
         part_specs = load_sweep(files[part]).specs
-        for cohort in plan_cohorts(part_specs, "cuda", COHORTS_PER_GPU, size):
+        for cohort in plan_cohorts(part_specs, "cuda", 1, size):
             for s in cohort:
                 sizes.setdefault(row_name(s), set()).add(len(cohort))
     # Both parts together are the smoke sweep's trials, each row alone and in a pair.

@@ -17,11 +17,13 @@ from policies import (
     STAGE1,
     STAGE2,
     ChunkDataset,
+    DiffusionSpec,
     FourierSpec,
     PolicyConfig,
     TrainConfig,
     steps_for_epochs,
 )
+from policies.kinds import policy_kind
 from sim.dataset import Demos, collect
 from sim.difficulty import Difficulty
 from sim.env import ACTION_UNITS, ROTATION_ACTIONS
@@ -48,11 +50,21 @@ def policy_config(spec: TrialSpec) -> PolicyConfig:
         n_action_steps=min(spec.eval.actions_per_chunk, t.horizon),
         flow_steps=dec.flow_steps, noise_scale=dec.noise_scale,
         obs_units=state_units(seen), action_units=ACTION_UNITS, vision=vision_spec(seen),
-        fourier=fourier_spec(spec),
+        fourier=fourier_spec(spec), diffusion=diffusion_spec(spec),
         # Without yaw among the conditions the expert never turns the hand: its rotation
         # deltas are pure noise, which a policy would only learn to replay.
         held_actions=ROTATION_ACTIONS if spec.d == 2 else (),
     )  # fmt: skip
+
+
+def diffusion_spec(spec: TrialSpec) -> DiffusionSpec | None:
+    """The U-Net denoiser of a kind that has one (policies.kinds: unet), else None."""
+    p = spec.policy
+    if not policy_kind(p.kind).unet:
+        return None
+    return DiffusionSpec(
+        down_dims=p.down_dims, kernel_size=p.kernel_size, train_steps=p.diffusion_steps
+    )
 
 
 def fourier_spec(spec: TrialSpec) -> FourierSpec | None:

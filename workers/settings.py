@@ -24,7 +24,7 @@ from pydantic import (
 )
 
 from core.methods import METHODS
-from policies.config import STAGE1, STAGE2, LoraSpec, MatmulPrecision, PolicyConfig
+from policies.config import STAGE1, STAGE2, DiffusionSpec, LoraSpec, MatmulPrecision, PolicyConfig
 from policies.kinds import POLICY_KINDS, policy_kind
 from sim.difficulty import MAX_CALIBRATION_YAW, Difficulty
 from sim.tasks import TASKS
@@ -176,7 +176,10 @@ class DecodeSettings(Frozen):
         description="std of the initial noise (0: deterministic; 1: as trained)",
     )
     flow_steps: int = Field(
-        PolicyConfig.flow_steps, ge=1, le=1000, description="Euler steps from noise to a chunk"
+        PolicyConfig.flow_steps,
+        ge=1,
+        le=1000,
+        description="Euler steps from noise to a chunk (policy kind diffusion: DDIM steps)",
     )
 
 
@@ -334,6 +337,23 @@ class PolicySettings(Frozen):
         description="flow: std (cycles per unit coordinate) of random Fourier features of the "
         "object's position (0: none)",
     )
+    down_dims: tuple[Annotated[int, Field(ge=DiffusionSpec.n_groups, le=4096)], ...] = Field(
+        DiffusionSpec.down_dims,
+        min_length=1,
+        max_length=4,
+        description="diffusion: channels of the U-Net's levels, each a multiple of 8 (a CPU's "
+        "(32, 64) by default; the published size is (256, 512, 1024))",
+    )
+    kernel_size: int = Field(
+        DiffusionSpec.kernel_size, ge=1, le=15, description="diffusion: temporal kernel (odd)"
+    )
+    diffusion_steps: int = Field(
+        DiffusionSpec.train_steps,
+        ge=2,
+        le=10_000,
+        description="diffusion: steps T of the DDPM schedule it trains on (decode.flow_steps "
+        "counts the DDIM steps it samples in)",
+    )
 
     @field_validator("bandwidth", mode="before")
     @classmethod
@@ -357,6 +377,21 @@ class PolicySettings(Frozen):
             raise ValueError(
                 f"fourier_scale: policy kind {self.kind!r} has no network to feed; set it to 0"
             )
+        unet = {"down_dims", "kernel_size", "diffusion_steps"}
+        changed = sorted(k for k in unet if getattr(self, k) != type(self).model_fields[k].default)
+        if changed and not policy_kind(self.kind).unet:
+            raise ValueError(
+                f"{changed[0]}: policy kind {self.kind!r} has no U-Net; drop it or use kind "
+                "diffusion"
+            )
+        g = DiffusionSpec.n_groups
+        if any(c % g for c in self.down_dims):
+            raise ValueError(
+                f"down_dims: each level must be a multiple of {g} (the GroupNorm groups), got "
+                f"{list(self.down_dims)}"
+            )
+        if self.kernel_size % 2 == 0:
+            raise ValueError(f"kernel_size: must be odd (a centred kernel), got {self.kernel_size}")
         return self
 
 

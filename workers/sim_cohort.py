@@ -425,11 +425,17 @@ class Fitting:
     """Teacher-forced e(p) of every member's episodes (policies.scoring's definition)."""
 
 
+NETWORK = Fitting(
+    train_flow_stage1, train_flow_stage2, Ensemble.stack,
+    lambda ens, eps: deviation(ens, eps, seed=0),
+)  # fmt: skip
+"""A stacked network's fitting (policies.Ensemble and its subclasses): the network is the
+config's (policies.networks.ensemble_class), so the flow MLP and the diffusion U-Net train, stack and
+score alike; the U-Net's Stage 2 is the full fine-tune (its kind takes no LoRA methods)."""
+
 FITTINGS: dict[str, Fitting] = {
-    "flow": Fitting(
-        train_flow_stage1, train_flow_stage2, Ensemble.stack,
-        lambda ens, eps: deviation(ens, eps, seed=0),
-    ),
+    "flow": NETWORK,
+    "diffusion": NETWORK,
     "knn": Fitting(
         fit_retrieval_stage1, fit_retrieval_stage2, RetrievalPolicy.stack,
         RetrievalPolicy.deviation,

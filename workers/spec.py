@@ -46,6 +46,7 @@ LATER_FIELDS = (
     ("difficulty", "grasp_offset"), ("difficulty", "place_offset"),
     ("difficulty", "reset_jitter"), ("difficulty", "practice"), ("difficulty", "wrap_yaw"),
     ("policy", "fourier_scale"), ("difficulty", "calibration_yaw"),
+    ("policy", "down_dims"), ("policy", "kernel_size"), ("policy", "diffusion_steps"),
     ("difficulty", None), ("pretrain", None), ("observation", None), ("policy", None),
 )  # fmt: skip
 """(settings group, field) of the fields added after trial ids were first issued; field None:
@@ -177,9 +178,24 @@ class TrialSpec(Frozen):
                 "observe the object's position; use a mode that does "
                 f"({mode_names(lambda m: m.sees('object_pos'))}) or fourier_scale 0"
             )
-        if self.pretrain.demos and not k.trains:
+        if self.pretrain.demos and not k.base:
+            what = "has no pretrained base" if k.trains else "trains nothing to pretrain"
+            raise ValueError(f"pretrain.demos: policy kind {k.name!r} {what}; set it to 0")
+        if self.method_record.stage2 == "lora" and not k.lora:
             raise ValueError(
-                f"pretrain.demos: policy kind {k.name!r} trains nothing to pretrain; set it to 0"
+                f"method: policy kind {k.name!r} has no LoRA Stage 2; use aca_fullft (a full "
+                "fine-tune), anchor or diverse"
+            )
+        if k.unet and self.decode.flow_steps > self.policy.diffusion_steps:
+            raise ValueError(
+                f"decode.flow_steps: DDIM takes at most policy.diffusion_steps = "
+                f"{self.policy.diffusion_steps} steps, got {self.decode.flow_steps}"
+            )
+        levels = len(self.policy.down_dims)
+        if k.unet and self.train.horizon % 2 ** (levels - 1):
+            raise ValueError(
+                f"train.horizon: {levels} levels of policy.down_dims halve the chunk "
+                f"{levels - 1} times; use a horizon that is a multiple of {2 ** (levels - 1)}"
             )
 
     @property
@@ -231,7 +247,9 @@ def _without_later_defaults(
     for group, key in LATER_FIELDS:
         if key is None or key not in fields.get(group, {}) or group not in (groups or (group,)):
             continue
-        if type(getattr(spec, group)).model_fields[key].default == fields[group][key]:
+        # The setting itself, not its JSON (a tuple dumps as a list, unequal to its default).
+        settings = getattr(spec, group)
+        if type(settings).model_fields[key].default == getattr(settings, key):
             del fields[group][key]
     return fields
 

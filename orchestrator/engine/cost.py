@@ -42,6 +42,11 @@ RATES: dict[str, dict[str, dict[str, float]]] = {
     "cpu": {
         "flow/state": {"collect": 1.8e-3, "train": 1.6e-2, "eval": 2.7e-4},
         "knn/state": {"collect": 1.4e-3, "train": 0.0, "eval": 2.4e-4},
+        # The diffusion U-Net at its default size: a batch-256 step measured at 0.30 s on one
+        # core (0.21 s a member in an ensemble of 3), the flow MLP's about 0.02 s; evaluation
+        # 1.5x the flow policy's (bench/results/learn_diffusion_cpu.json beside
+        # learn_flow_cpu.json). Collection is the simulator's, as for flow.
+        "diffusion/state": {"collect": 1.8e-3, "train": 0.3, "eval": 4.2e-4},
     },
 }
 """Seconds per unit of work (workers.cost.trial_work) per device type, cost class and phase."""

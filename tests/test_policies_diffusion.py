@@ -1,0 +1,258 @@
+"""The diffusion policy kind: its schedule, shapes, decoding, ensemble = one by one, a fit that
+learns, checkpoints, device-clean steps, and its spec settings."""
+
+import math
+from dataclasses import replace
+
+import pytest
+import torch
+
+from orchestrator.engine.sweepfile import expand
+from policies import (
+    ChunkDataset,
+    DiffusionEnsemble,
+    DiffusionSpec,
+    LoraSpec,
+    PolicyConfig,
+    TrainConfig,
+    VisionSpec,
+    load_checkpoint,
+    save_checkpoint,
+    train,
+    train_ensemble,
+)
+from policies.diffusion import COSINE_OFFSET, ddim_steps, squared_cosine_alpha_bar
+from workers.cohort import run_cohort
+from workers.recipe import policy_config
+from workers.spec import TrialSpec
+
+CFG = PolicyConfig(
+    obs_dim=5, horizon=8, n_action_steps=2, flow_steps=5, noise_scale=1.0, held_actions=(3,),
+    diffusion=DiffusionSpec(down_dims=(8, 16), kernel_size=3, train_steps=50),
+)  # fmt: skip
+TC = TrainConfig(steps=40, lr=3e-3, warmup_steps=10, batch_size=16)
+
+
+@pytest.fixture(autouse=True)
+def _seeded():
+    """Fake inputs come from torch's global RNG: seed it so every run sees the same ones."""
+    torch.manual_seed(0)
+
+
+def _dataset(n_episodes: int, seed: int, shift: float = 0.0) -> ChunkDataset:
+    gen = torch.Generator().manual_seed(seed)
+    obs = [torch.randn(12, 5, generator=gen) + shift for _ in range(n_episodes)]
+    act = [o[:, :1] + 0.1 * torch.randn(12, 7, generator=gen) + shift for o in obs]
+    return ChunkDataset.from_episodes(obs, act, horizon=8)
+
+
+def test_the_schedule_is_the_squared_cosine_and_ddim_walks_it_to_the_clean_end():
+    abar = squared_cosine_alpha_bar(100)
+
+    def f(t):
+        return math.cos((t + COSINE_OFFSET) / (1 + COSINE_OFFSET) * math.pi / 2) ** 2
+
+    # Unclipped, the betas' products telescope to f(t) / f(0) (Nichol & Dhariwal 2021, eq. 17).
+    for k in (0, 10, 50, 90):
+        assert abar[k] == pytest.approx(f((k + 1) / 100) / f(0), rel=1e-9)
+    assert all(a > b > 0 for a, b in zip(abar, abar[1:], strict=False)) and abar[-1] < 1e-4
+    assert ddim_steps(100, 10) == [(90, 80), *((k, k - 10) for k in range(80, -1, -10))]
+    assert ddim_steps(100, 10)[-1] == (0, -10) and ddim_steps(50, 50)[-1] == (0, -1)
+
+
+def test_shapes_and_decoding_are_deterministic_given_the_generator():
+    ens = DiffusionEnsemble.initialise(CFG, [0, 1, 2], [_dataset(2, s) for s in range(3)])
+    obs = torch.randn(3, 4, 5)
+    chunks = ens.predict_action_chunk(obs, seed=3)
+    assert chunks.shape == (3, 4, 8, 7)
+    sampler = ens.chunk_sampler()
+    assert torch.equal(sampler(obs, generator=torch.Generator().manual_seed(3)), chunks)
+    assert not torch.equal(ens.predict_action_chunk(obs, seed=4), chunks)
+    # Decoded actions stay in the range the member's demonstrations spanned.
+    lo = ens.action_norm.centre - ens.action_norm.span
+    hi = ens.action_norm.centre + ens.action_norm.span
+    assert (chunks >= lo[:, None, None] - 1e-5).all() and (chunks <= hi[:, None, None] + 1e-5).all()
+    # A held dimension is always its training mean.
+    torch.testing.assert_close(
+        chunks[..., 3], ens.action_norm.centre[:, None, None, 3].expand(3, 4, 8)
+    )
+    with pytest.raises(ValueError, match="obs: expected shape"):
+        ens.predict_action_chunk(torch.randn(2, 4, 5))
+
+
+def test_ensemble_members_match_individual_training_bit_for_bit():
+    datasets = [_dataset(2, 0), _dataset(3, 1), _dataset(5, 2, shift=1.0)]
+    seeds = [0, 1, 7]
+    # Own lengths (the first stops mid draw block), schedules and averaging rates.
+    tcs = [replace(TC, steps=25), TC, replace(TC, lr=1e-3, warmup_steps=0, ema_decay=0.99)]
+    ens = train_ensemble(CFG, tcs, datasets, seeds)
+    assert isinstance(ens.ensemble, DiffusionEnsemble)
+    assert [len(x) for x in ens.losses] == [25, TC.steps, TC.steps]
+    for m in range(3):
+        alone = train(CFG, tcs[m], datasets[m], seed=seeds[m])
+        for (name, p), q in zip(
+            ens.ensemble.state_dict().items(), alone.policy.ensemble.state_dict().values(),
+            strict=True,
+        ):  # fmt: skip
+            assert torch.equal(p[m : m + 1], q), name
+        assert ens.losses[m].tolist() == alone.losses
+    weights = ens.ensemble.unet.final[1].weight
+    assert (weights[0] - weights[1]).abs().max() > 0.05  # the members really differ
+
+
+def test_a_tiny_fit_lowers_the_loss_and_is_deterministic():
+    ds = _dataset(3, 0)
+    # The loss on one fixed draw of steps and noise, so the comparison is not the draws'.
+    gen = torch.Generator().manual_seed(9)
+    k = torch.randint(CFG.diffusion.train_steps, (1, len(ds)), generator=gen)
+    noise = torch.randn(1, len(ds), 8, 7, generator=gen)
+
+    def loss(ens: DiffusionEnsemble) -> float:
+        with torch.no_grad():
+            return ens.compute_loss(ds.obs[None], ds.actions[None], k, noise).mean().item()
+
+    a = train(CFG, replace(TC, steps=200), ds, seed=3)
+    # Measured 1.18 -> 0.96 (the noise of the least noisy steps is unpredictable: a high floor).
+    assert loss(a.policy.ensemble) < 0.9 * loss(DiffusionEnsemble.initialise(CFG, [3], [ds]))
+    b = train(CFG, replace(TC, steps=200), ds, seed=3)
+    assert a.losses == b.losses
+    pairs = zip(a.policy.state_dict().values(), b.policy.state_dict().values(), strict=True)
+    assert all(torch.equal(p, q) for p, q in pairs)
+
+
+def test_checkpoints_round_trip_bit_for_bit(tmp_path):
+    ens = train_ensemble(
+        CFG, replace(TC, steps=5, warmup_steps=0), [_dataset(2, s) for s in range(2)], [0, 1]
+    )
+    for obj in (ens.ensemble, ens.ensemble.member(1)):
+        save_checkpoint(tmp_path / "p.safetensors", obj)
+        back = load_checkpoint(tmp_path / "p.safetensors")
+        assert type(back) is type(obj)
+        inner = back.ensemble if hasattr(back, "ensemble") else back
+        assert isinstance(inner, DiffusionEnsemble) and inner.cfg == CFG
+        for (k, v), v2 in zip(obj.state_dict().items(), back.state_dict().values(), strict=True):
+            assert torch.equal(v, v2), k
+    obs = torch.randn(2, 3, 5)
+    assert torch.equal(
+        load_checkpoint(tmp_path / "p.safetensors").predict_action_chunk(obs[1], seed=0),
+        ens.ensemble.member(1).predict_action_chunk(obs[1], seed=0),
+    )
+
+
+def test_a_step_and_a_decode_create_no_host_tensors():
+    """On the meta device, as on CUDA, an op mixing in a host tensor fails: the loss, its
+    gradients and the DDIM loop run there, so a captured CUDA graph of them reads no host
+    memory (the optimizer and averaging are the flow policy's, captured on GPUs already)."""
+    meta = torch.device("meta")
+    ens = DiffusionEnsemble(CFG, 2).to(meta)
+    t = ens.draw_time((2, 4), None, meta)
+    assert t.device == meta and t.dtype == torch.long
+    loss = ens.normalised_loss(
+        torch.zeros(2, 4, 5, device=meta), torch.zeros(2, 4, 8, 7, device=meta), t,
+        torch.zeros(2, 4, 8, 7, device=meta),
+    )  # fmt: skip
+    grads = torch.autograd.grad(loss.sum(), list(ens.parameters()))
+    assert loss.shape == (2, 4, 8) and all(g.device == meta for g in grads)
+    out = ens.sample(torch.zeros(2, 3, 5, device=meta), torch.zeros(2, 3, 8, 7, device=meta))
+    assert out.shape == (2, 3, 8, 7) and out.device == meta
+    with pytest.raises(RuntimeError, match="device"):
+        torch.zeros(2, device=meta) + torch.ones(2)  # what the check above would have caught
+
+
+def test_pixels_condition_the_unet_through_the_image_encoder():
+    vision = VisionSpec(cameras=1, size=16, channels=4, keypoints=4, features=8)
+    cfg = replace(CFG, vision=vision)
+    gen = torch.Generator().manual_seed(0)
+    frames = [torch.randint(0, 256, (12, vision.pixels), generator=gen).float() for _ in range(2)]
+    state = [torch.randn(12, 5, generator=gen) for _ in range(2)]
+    ds = ChunkDataset.from_episodes(
+        [torch.cat([s, f], dim=1) for s, f in zip(state, frames, strict=True)],
+        [torch.randn(12, 7, generator=gen) for _ in range(2)], horizon=8,
+    )  # fmt: skip
+    res = train(cfg, replace(TC, steps=3, warmup_steps=0), ds, seed=0)
+    obs = ds.obs[:4]
+    chunks = res.policy.predict_action_chunk(obs, seed=1)
+    assert chunks.shape == (4, 8, 7)
+    other = obs.clone()
+    other[:, 5:] = 255 - other[:, 5:]
+    assert not torch.equal(res.policy.predict_action_chunk(other, seed=1), chunks)
+
+
+def test_lora_is_refused_with_the_fix():
+    ds = _dataset(2, 0)
+    ens = DiffusionEnsemble.initialise(CFG, [0], [ds])
+    with pytest.raises(ValueError, match="lora: .*fine-tune it whole"):
+        train_ensemble(CFG, TC, [ds], [0], init=ens, trainable="lora")
+    with pytest.raises(ValueError, match="lora: .*fine-tune it whole"):
+        DiffusionEnsemble(CFG, 1, LoraSpec())
+
+
+@pytest.mark.parametrize(
+    ("update", "message"),
+    [
+        ({"policy": {"down_dims": [16, 32]}}, "down_dims: policy kind 'flow' has no U-Net"),
+        ({"policy": {"kind": "diffusion", "down_dims": [12]}}, "down_dims: each level"),
+        ({"policy": {"kind": "diffusion", "down_dims": [0]}}, "greater than or equal to 8"),
+        ({"policy": {"kind": "diffusion", "kernel_size": 4}}, "kernel_size: must be odd"),
+        ({"policy": {"kind": "diffusion"}, "method": "aca"}, "method: .* no LoRA Stage 2"),
+        ({"policy": {"kind": "diffusion"}, "pretrain": {"demos": 10}}, "no pretrained base"),
+        (
+            {
+                "policy": {"kind": "diffusion", "down_dims": [8, 16, 32, 64]},
+                "train": {"horizon": 12},
+            },
+            "train.horizon: 4 levels",
+        ),
+        (
+            {"policy": {"kind": "diffusion", "diffusion_steps": 8}, "decode": {"flow_steps": 10}},
+            "decode.flow_steps: DDIM takes at most",
+        ),
+    ],
+)
+def test_bad_diffusion_settings_are_refused_naming_the_field(update, message):
+    fields = {"task": "stack", "method": "anchor", "N": 20, "K": 4, **update}
+    with pytest.raises(ValueError, match=message):
+        TrialSpec(**fields)
+
+
+def test_the_spec_builds_the_unet_and_unset_fields_keep_trial_ids():
+    plain = TrialSpec(task="stack", method="anchor", N=20, K=4, policy={"kind": "diffusion"})
+    cfg = policy_config(plain)
+    assert cfg.diffusion == DiffusionSpec() and cfg.diffusion.down_dims == (32, 64)
+    sized = plain.model_copy(
+        update={"policy": plain.policy.model_copy(update={"down_dims": (32, 64)})}
+    )
+    assert sized.trial_id == plain.trial_id  # the default, set or not
+    wider = TrialSpec(
+        task="stack", method="aca_fullft", N=20, K=4,
+        policy={"kind": "diffusion", "down_dims": [64, 128], "diffusion_steps": 50},
+    )  # fmt: skip
+    assert policy_config(wider).diffusion == DiffusionSpec(down_dims=(64, 128), train_steps=50)
+    assert wider.flat_params()["policy.down_dims"] == [64, 128]
+    assert policy_config(TrialSpec(task="stack", method="anchor", N=20, K=4)).diffusion is None
+
+
+@pytest.mark.slow
+def test_a_debug_sized_diffusion_sweep_expands_and_runs_every_stage(tmp_path):
+    """A sweep file naming the kind, through `expand` and a franka_debug-sized cohort of a
+    full-fine-tune ACA trial and a diverse one: every stage runs, the gate is reported, and a
+    trial's result does not depend on the trial sharing its cohort."""
+    path = tmp_path / "diffusion_debug.yaml"
+    path.write_text(
+        "name: diffusion_debug\nbase: franka_debug\n"
+        "set: {N: 10, policy.kind: diffusion, policy.down_dims: [8, 16], eval.episodes_per_region: 2}\n"
+        "zip: [{method: [aca_fullft, diverse], K: [2, 0]}]\n"
+    )
+    specs = expand(path)
+    assert [(s.method, s.policy.kind, s.policy.down_dims) for s in specs] == [
+        ("aca_fullft", "diffusion", (8, 16)), ("diverse", "diffusion", (8, 16))
+    ]  # fmt: skip
+    both = run_cohort(specs)
+    for r in both:
+        m = r.metrics
+        assert 0 <= m["S_train"] <= 1 and 0 < m["expert_train"] <= 1
+        assert m["under_trained"] == float(m["S_train"] < m["expert_train"] - 0.1)
+        assert len(r.curves["stage1_loss"]) > 1
+    assert len(both[0].curves["stage2_loss"]) > 1 and both[0].timings["stage2_s"] > 0
+    alone = run_cohort(specs[:1])[0]
+    assert alone.metrics == both[0].metrics and alone.curves == both[0].curves
