@@ -22,6 +22,7 @@ from policies import (
     train_ensemble,
 )
 from policies.diffusion import COSINE_OFFSET, ddim_steps, squared_cosine_alpha_bar
+from tests.test_policies_train import _dataset as toy_dataset
 from workers.cohort import run_cohort
 from workers.recipe import policy_config
 from workers.spec import TrialSpec
@@ -40,10 +41,7 @@ def _seeded():
 
 
 def _dataset(n_episodes: int, seed: int, shift: float = 0.0) -> ChunkDataset:
-    gen = torch.Generator().manual_seed(seed)
-    obs = [torch.randn(12, 5, generator=gen) + shift for _ in range(n_episodes)]
-    act = [o[:, :1] + 0.1 * torch.randn(12, 7, generator=gen) + shift for o in obs]
-    return ChunkDataset.from_episodes(obs, act, horizon=8)
+    return toy_dataset(n_episodes, seed, shift, horizon=CFG.horizon)
 
 
 def test_the_schedule_is_the_squared_cosine_and_ddim_walks_it_to_the_clean_end():

@@ -32,11 +32,11 @@ def _seeded():
     torch.manual_seed(0)
 
 
-def _dataset(n_episodes: int, seed: int, shift: float = 0.0) -> ChunkDataset:
+def _dataset(n_episodes: int, seed: int, shift: float = 0.0, horizon: int = 4) -> ChunkDataset:
     gen = torch.Generator().manual_seed(seed)
     obs = [torch.randn(12, 5, generator=gen) + shift for _ in range(n_episodes)]
     act = [o[:, :1] + 0.1 * torch.randn(12, 7, generator=gen) + shift for o in obs]
-    return ChunkDataset.from_episodes(obs, act, horizon=4)
+    return ChunkDataset.from_episodes(obs, act, horizon=horizon)
 
 
 def _assert_same_member(ens: Ensemble, m: int, single: Ensemble) -> None:
