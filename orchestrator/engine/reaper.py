@@ -5,8 +5,9 @@ but not the agents the raylet starts (DashboardAgent, RuntimeEnvAgent): they see
 gone within a second and then wait a minute on a report to the dead GCS before they exit. So
 the driver starts this watcher beside its cluster (orchestrator.engine.cluster): it notes the
 driver's descendants every POLL_S, and once the driver is dead it sends each one still alive
-(the same process: its start time is checked) SIGTERM, and SIGKILL to any left GRACE_S later. The driver ends the watcher once it shut its cluster down itself. Linux
-(/proc) only; elsewhere it returns at once.
+(the same process: its start time is checked) SIGTERM, and SIGKILL to any left GRACE_S later.
+The driver ends the watcher once it shut its cluster down itself. Linux (/proc) only;
+elsewhere it returns at once.
 """
 
 from __future__ import annotations
