@@ -799,6 +799,7 @@ def test_the_preflight_passes_a_run_it_can_write_and_writes_nothing(tmp_path, mo
 
 
 def _raised(outer: Exception, cause: BaseException) -> Exception:
+    """`outer` raised from `cause`, as MLflow's store wraps a driver's error."""
     try:
         try:
             raise cause

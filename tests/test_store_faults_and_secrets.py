@@ -24,19 +24,9 @@ from orchestrator.cli import main
 from orchestrator.engine import faults
 from orchestrator.engine.faults import Outage, passes, store_fault
 from orchestrator.engine.redaction import redact
+from tests.test_orchestrator_units import _raised
 
 SECRET = "s3cr3t-" + secrets.token_hex(4)
-
-
-def _raised(outer: Exception, cause: BaseException) -> Exception:
-    """`outer` raised from `cause`, as MLflow's store wraps a driver's error."""
-    try:
-        try:
-            raise cause
-        except BaseException as e:
-            raise outer from e
-    except Exception as e:
-        return e
 
 
 @pytest.mark.parametrize(

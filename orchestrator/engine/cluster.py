@@ -141,16 +141,9 @@ def ray_cluster(
             else:
                 reaper = _start_reaper()
                 ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, **quiet)
-    except KeyboardInterrupt:
-        ray.shutdown()  # whatever of a local cluster had started
-        if reaper is not None:
-            reaper.kill()
-            reaper.wait()
-        raise
-    try:
         yield describe(ray, cohorts_per_gpu)
     finally:
-        ray.shutdown()
+        ray.shutdown()  # also whatever of a local cluster had started before a stop in ray.init
         if reaper is not None:  # the cluster is down: nothing is left for it to end
             reaper.kill()
             reaper.wait()
