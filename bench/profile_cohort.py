@@ -150,8 +150,11 @@ def main(argv: list[str] | None = None) -> None:
         if gpu else None
     )  # fmt: skip
     try:
-        start = time.perf_counter()
-        results = [r for cohort in cohorts.values() for r in run_cohort(cohort, device)]
+        start, results, cohort_wall = time.perf_counter(), [], []
+        for cohort in cohorts.values():
+            began = time.perf_counter()
+            results += run_cohort(cohort, device)
+            cohort_wall.append(time.perf_counter() - began)
         wall = time.perf_counter() - start
     finally:
         sim_cohort.PHASE_LISTENERS.remove(listener)
@@ -167,6 +170,7 @@ def main(argv: list[str] | None = None) -> None:
         "sweep": sweep.name,
         "n_trials": len(specs),
         "cohorts": [len(c) for c in cohorts.values()],
+        "cohort_wall_s": cohort_wall,
         "control_graph": graphs.CONTROL_GRAPH,
         "wall_s": wall,
         "phases_s": phases,
@@ -184,6 +188,7 @@ def main(argv: list[str] | None = None) -> None:
 
     print(
         f"{len(specs)} trials of {sweep.name} in {len(cohorts)} cohort(s) on {device}: {wall:.1f} s"
+        f" ({', '.join(f'{len(c)} in {s:.1f} s' for c, s in zip(cohorts.values(), cohort_wall))})"
     )
     print(f"{'phase':<10} {'wall s':>8} {'GPU util %':>11} {'memory MiB':>11}")
     for key, seconds in phases.items():
