@@ -206,7 +206,8 @@ def _parser() -> argparse.ArgumentParser:
         "--from",
         dest="source",
         type=Path,
-        help="a finished sweep (its reports/) or a results .jsonl",
+        help="a finished sweep (its reports/) or a results .jsonl (default: the sweep "
+        "report under --reports-dir written last)",
     )
     add_reports_dir(pl)
     pl.add_argument(
@@ -432,10 +433,14 @@ def _cmd_archive(args) -> int:
     return 0
 
 
+def _warn(line: str) -> None:
+    print(f"warning: {line}", file=sys.stderr)
+
+
 def _cmd_plan(args) -> int:
     try:
         source = str(args.source) if args.source else None
-        print(plan.main(args.N, source, args.reports_dir, args.regime, args.json))
+        print(plan.main(args.N, source, args.reports_dir, args.regime, args.json, _warn))
     except ValueError as e:
         raise BadInput("plan", "", str(e)) from None
     return 0

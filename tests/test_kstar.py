@@ -317,7 +317,11 @@ def test_plan_takes_the_best_measured_anchor_fraction():
     ]
     plan = make_plan(200, recs)
     assert (plan.N_A, plan.N_probe, plan.N_bd) == (160, 27, 13)
-    assert "N_A / N = 0.8" in plan.source
+    # The split names what it rests on: the winning fraction's mean against the other's.
+    assert plan.split_source == (
+        "best measured N_A / N = 0.8 (mean S 0.889 over 12 ACA trials, against 0.789 at 0.6)"
+    )
+    assert f"k = {plan.k}; from: best measured N_A / N = 0.8" in plan.to_markdown()
 
 
 def test_plan_falls_back_without_enough_cells_and_rejects_mixed_d():

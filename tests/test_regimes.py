@@ -272,11 +272,14 @@ def test_the_plan_takes_k_from_the_pilot_fit():
     assert plan.K == predicted_k_star(plan.N_A, fit) and plan.K_star == fit.k_star(plan.N_A)
     assert "pilot locality fit of 12 trials at N = 100: a = " in plan.source
     assert ", c = " in plan.source
+    # A degenerate fit predicts no K*, and no measurement showed anchors ahead: diverse, and why.
     degenerate = make_plan(100, _plan_pilot(slope=-0.5))
-    assert "fit of 12 trials at N = 100 degenerate (the error does not grow" in degenerate.source
-    without = [{k: v for k, v in r.items() if not k.startswith("locality_")} for r in recs]
-    today = make_plan(100, without)
-    assert degenerate.K == today.K and degenerate.source.endswith(today.source)
+    assert (degenerate.collection, degenerate.K, degenerate.N_A) == ("diverse", 0, 100)
+    assert degenerate.anchors_m.shape == (0, 2) and degenerate.K_star is None
+    assert degenerate.source.startswith("pilot locality fit of 12 trials at N = 100 is degenerate")
+    assert "the error does not grow with distance" in degenerate.source
+    text = degenerate.to_markdown()
+    assert "# Plan for N = 100: diverse collection" in text and f"why: {degenerate.source}" in text
 
 
 def test_the_plan_needs_one_regime_of_locality_trials(tmp_path, capsys):
@@ -292,9 +295,9 @@ def test_the_plan_needs_one_regime_of_locality_trials(tmp_path, capsys):
     assert "pilot locality fit" in capsys.readouterr().out
 
 
-def test_the_plan_says_when_the_sweep_measured_diverse_sampling_ahead():
-    """A pilot fit can name an interior K* while the sweep itself found one demonstration per
-    condition better: the plan reports that measurement beside its recommendation."""
+def test_the_plan_follows_the_measurement_at_the_nearest_budget():
+    """A model can name an interior K* while the sweep itself found one demonstration per
+    condition better: the measurement at the budget nearest N decides, and leads the plan."""
 
     def rec(N, K, s, method="anchor"):
         return {"N": N, "K": K, "N_A": N, "method": method, "d": 2, "layout": "center_rect",
@@ -303,11 +306,21 @@ def test_the_plan_says_when_the_sweep_measured_diverse_sampling_ahead():
     ahead = [rec(25, 0, 0.99), rec(25, 6, 0.88), rec(25, 2, 0.3), rec(100, 0, 0.5),
              rec(100, 6, 0.9), rec(25, 6, 0.95, "aca")]  # fmt: skip
     plan = make_plan(30, ahead)
-    assert plan.measured.startswith("at N = 25 the sweep's diverse baseline (K = 0) scored 0.990")
-    assert "0.950 for its best anchor count (aca, K = 6)" in plan.measured
-    assert "- measured: at N = 25" in plan.to_markdown()
-    assert make_plan(90, ahead).measured == ""  # at N = 100 the anchors were ahead
-    assert make_plan(30, [r for r in ahead if r["K"] > 0]).measured == ""
+    # One seed a side: no interval separates them, so a tie, but diverse is ahead: diverse.
+    assert plan.verdict == (
+        "Measured verdict at N = 25 (the sweep's budget nearest N = 30): tie; diverse (K = 0) "
+        "0.990 against 0.950 at K* = 6 [6, 6] (the best K >= 1; aca); gap -0.040 [-0.04, -0.04]; "
+        "gate ok."
+    )
+    assert plan.to_markdown().splitlines()[0] == plan.verdict
+    assert plan.collection == "diverse" and plan.K == 0
+    assert "scored 0.990, at least the 0.950 of its best anchor count (aca, K = 6)" in plan.source
+    at_100 = make_plan(90, ahead)  # at N = 100 the anchors were ahead
+    assert at_100.collection == "anchors" and at_100.K >= 1
+    assert at_100.verdict.startswith("Measured verdict at N = 100 (the sweep's budget nearest")
+    no_baseline = make_plan(30, [r for r in ahead if r["K"] > 0])
+    assert no_baseline.collection == "anchors"
+    assert "no diverse baseline (K = 0) ran there; K* = 6 [6, 6]" in no_baseline.verdict
 
 
 def test_the_mechanisms_a_sweep_sets_are_named_and_a_task_only_by_its_value():

@@ -285,7 +285,7 @@ def _shown(x: float, spec: str = "g") -> str:
     return format(x, spec) if np.isfinite(x) else NO_VALUE
 
 
-def _with_interval(x: float, interval: tuple[float, float] | None, sign: str = "") -> str:
+def with_interval(x: float, interval: tuple[float, float] | None, sign: str = "") -> str:
     """'0.512 [0.47, 0.55]' (sign '+': '+0.290 [+0.25, +0.33]'), the value alone without an
     interval, NO_VALUE for a NaN value."""
     if not np.isfinite(x):
@@ -361,9 +361,9 @@ def regime_section(sweep: Sweep, rs: Sequence[Record], folder: Path) -> tuple[li
         gate = f"under-trained: {c.under_trained} of {c.trials}" if c.under_trained else "ok"
         body.append(
             [c.regime, *(v for _, v in c.held), c.N, c.method,
-             _with_interval(c.diverse, c.diverse_interval), c.best_K,
-             _with_interval(c.best, c.best_interval), _with_interval(c.gap, c.gap_ci, "+"),
-             _with_interval(frac, interval), NO_VALUE if c.predicted_K is None else c.predicted_K,
+             with_interval(c.diverse, c.diverse_interval), c.best_K,
+             with_interval(c.best, c.best_interval), with_interval(c.gap, c.gap_ci, "+"),
+             with_interval(frac, interval), NO_VALUE if c.predicted_K is None else c.predicted_K,
              c.verdict, gate]
         )  # fmt: skip
     headers = ["regime", *by, "N", "method", "diverse S", "best K", "best S", "gap [95% CI]"]
