@@ -3,7 +3,8 @@ anchor and e(p) maps, and the regime map's heatmaps.
 
 Figures are built with matplotlib's object API on the Agg canvas, so importing this module never
 touches the global pyplot backend of the process that imports it. Inputs are plain arrays and the
-records of analysis.kstar / analysis.fit; every function writes `path` and returns it.
+records of analysis.kstar / analysis.fit; every plot_* function writes `path` and returns it, and
+the report's figures have a *_figure builder that returns the Figure (what the tests read).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from matplotlib import colormaps
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
-from matplotlib.ticker import LogLocator, NullFormatter, ScalarFormatter
+from matplotlib.ticker import MaxNLocator, NullFormatter
 
 from analysis.fit import TradeoffFit, loglog_slope, slope_text, theory_slope
 from analysis.kstar import KStar
@@ -26,20 +27,52 @@ Box = tuple[np.ndarray, np.ndarray]
 """A region's lower and upper corner, each (d,), in unit coordinates."""
 NO_VALUE_TEXT = "-"
 """A heatmap cell with nothing to show."""
+DPI = 120
+"""Every figure's resolution, the trial maps' included."""
+GAP_SCALE = 0.25
+"""The gap heatmap's least colour limit (± success): a scale fitted to small gaps would paint a
+tie of -0.03 as deeply as a loss of 0.3."""
+NICE_STEPS = (1, 2, 3, 5)
+"""Tick values per decade on a log axis of counts (K, N): 1, 2, 3, 5, 10, 20, ..."""
 
 
 def _save(fig: Figure, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     FigureCanvasAgg(fig)
-    fig.savefig(path, dpi=120, bbox_inches="tight")
+    fig.savefig(path, dpi=DPI, bbox_inches="tight")
     return path
 
 
-def plot_success_vs_k(kstars: Sequence[KStar], path: str | Path, title: str = "") -> Path:
-    """One curve per N: mean metric vs K (log axis) with 95 % intervals over seeds, K* (argmax) as a
-    star, the smoothed K* as a dashed line, and the K = 0 diverse baseline as a dotted line."""
-    fig = Figure(figsize=(7, 4.5))
+def integer_log_ticks(lo: float, hi: float, most: int = 10) -> list[int]:
+    """Integer ticks for a log axis spanning [lo, hi]: the 1-2-3-5 values inside, thinned to
+    1-2-5 and then to powers of ten while more than `most`; a span too short for three of them
+    (10 to 23 holds only 10 and 20) takes evenly spaced integers instead, the outer ones just
+    past the span where it holds fewer (the axis then widens to them)."""
+    lo, hi = max(1.0, float(lo)), max(1.0, float(hi))
+    decades = range(int(np.floor(np.log10(lo))), int(np.ceil(np.log10(hi))) + 1)
+    for steps in (NICE_STEPS, (1, 2, 5), (1,)):
+        ticks = [s * 10**e for e in decades for s in steps if lo <= s * 10**e <= hi]
+        if len(ticks) <= most:
+            break
+    if len(ticks) < 3:
+        even = MaxNLocator(nbins=4, integer=True).tick_values(lo, hi)
+        ticks = sorted({int(round(t)) for t in even if t >= 1})
+    return ticks
+
+
+def _integer_axis(axis, lo: float, hi: float) -> None:
+    """Integer tick labels from integer_log_ticks on a log axis, no minor labels."""
+    ticks = integer_log_ticks(lo, hi)
+    axis.set_ticks(ticks, [str(t) for t in ticks])
+    axis.set_minor_formatter(NullFormatter())
+
+
+def success_vs_k_figure(kstars: Sequence[KStar], title: str = "") -> Figure:
+    """One curve per N: mean metric vs K (log axis, integer ticks) with 95 % intervals over seeds,
+    K* (argmax) as a star, the smoothed K* as a dashed line and the K = 0 diverse baseline as a
+    dotted one, every line named in the legend with its value."""
+    fig = Figure(figsize=(7, 4.5), dpi=DPI)
     ax = fig.add_subplot()
     for i, ks in enumerate(kstars):
         color = f"C{i % 10}"
@@ -52,37 +85,47 @@ def plot_success_vs_k(kstars: Sequence[KStar], path: str | Path, title: str = ""
             marker="o",
             ms=3,
             capsize=2,
-            label=f"N = {ks.N}: K* = {ks.k_best} [{ks.ci[0]:g}, {ks.ci[1]:g}]",
+            label=f"N = {ks.N}: K* (best K >= 1, star) = {ks.k_best} [{ks.ci[0]:g}, {ks.ci[1]:g}]",
         )
         best = ks.mean[ks.K_values == ks.k_best][0]
         ax.plot([ks.k_best], [best], marker="*", ms=14, color=color, mec="black")
-        ax.axvline(ks.k_smooth, color=color, ls="--", lw=0.8)
+        ax.axvline(
+            ks.k_smooth, color=color, ls="--", lw=0.8,
+            label=f"N = {ks.N}: smoothed K* = {ks.k_smooth:.3g}",
+        )  # fmt: skip
         if np.isfinite(ks.baseline):
-            ax.axhline(ks.baseline, color=color, ls=":", lw=1)
+            ax.axhline(
+                ks.baseline, color=color, ls=":", lw=1,
+                label=f"N = {ks.N}: diverse (K = 0) = {ks.baseline:.3f}",
+            )  # fmt: skip
     ax.set_xscale("log")
+    if kstars:
+        ks_all = np.concatenate([ks.K_values for ks in kstars])
+        _integer_axis(ax.xaxis, ks_all.min(), ks_all.max())
     ax.set_xlabel("K (distinct anchor conditions)")
     ax.set_ylabel(kstars[0].metric if kstars else "")
-    ax.xaxis.set_major_formatter(ScalarFormatter())
     metric = kstars[0].metric if kstars else "success"
     ax.set_title(title or f"{metric} vs K (dotted: diverse baseline, dashed: smoothed K*)")
     ax.legend(fontsize=7)
-    return _save(fig, path)
+    return fig
 
 
-def plot_kstar_vs_n(
-    kstars: Sequence[KStar],
-    path: str | Path,
-    d: int,
-    fit: TradeoffFit | None = None,
-    title: str = "",
-) -> Path:
-    """Empirical K*(N) (smoothed, with bootstrap intervals) on log-log axes, the fitted trade-off's
-    predicted K*(N), and the theory's slope d/(d+2) drawn through the empirical points' centre."""
+def plot_success_vs_k(kstars: Sequence[KStar], path: str | Path, title: str = "") -> Path:
+    """success_vs_k_figure, written to `path`."""
+    return _save(success_vs_k_figure(kstars, title), path)
+
+
+def kstar_vs_n_figure(
+    kstars: Sequence[KStar], d: int, fit: TradeoffFit | None = None, title: str = ""
+) -> Figure:
+    """Empirical K*(N) (smoothed, with bootstrap intervals) on log-log axes with integer ticks,
+    the fitted trade-off's predicted K*(N) capped at N (no more anchors than demonstrations), and
+    the theory's slope d/(d+2) drawn through the empirical points' centre."""
     N = np.array([k.N for k in kstars], float)
     K = np.array([k.k_smooth for k in kstars])
     lo = np.array([k.ci_smooth[0] for k in kstars])
     hi = np.array([k.ci_smooth[1] for k in kstars])
-    fig = Figure(figsize=(6, 4.5))
+    fig = Figure(figsize=(6, 4.5), dpi=DPI)
     ax = fig.add_subplot()
     slope, se = loglog_slope(N, K)
     ax.errorbar(
@@ -97,7 +140,12 @@ def plot_kstar_vs_n(
     ax.plot(N, [k.k_best for k in kstars], "x", color="C0", alpha=0.6, label="argmax K")
     grid = np.geomspace(N.min(), N.max(), 50)
     if fit is not None and np.isfinite(fit.k_star(grid)).all():
-        ax.plot(grid, fit.k_star(grid), color="C1", label=f"fitted trade-off (R² {fit.r2:.2f})")
+        fitted = fit.k_star(grid)
+        capped = " capped at N" if (fitted > grid).any() else ""
+        ax.plot(
+            grid, np.minimum(fitted, grid), color="C1",
+            label=f"fitted trade-off (R² {fit.r2:.2f}){capped}",
+        )  # fmt: skip
     centre = np.exp(np.mean(np.log(K)))
     ref = theory_slope(d)
     ax.plot(
@@ -111,14 +159,23 @@ def plot_kstar_vs_n(
     # Plain numbers at the budgets themselves read better than 10^x ticks over one decade.
     ax.set_xticks(N, [f"{n:g}" for n in N])
     ax.xaxis.set_minor_formatter(NullFormatter())
-    ax.yaxis.set_major_locator(LogLocator(subs=(1, 2, 5)))
-    ax.yaxis.set_major_formatter(ScalarFormatter())
-    ax.yaxis.set_minor_formatter(NullFormatter())
+    _integer_axis(ax.yaxis, *ax.get_ylim())
     ax.set_xlabel("N (budget)")
     ax.set_ylabel("K*")
     ax.set_title(title or f"K* vs N (d = {d})")
     ax.legend(fontsize=8)
-    return _save(fig, path)
+    return fig
+
+
+def plot_kstar_vs_n(
+    kstars: Sequence[KStar],
+    path: str | Path,
+    d: int,
+    fit: TradeoffFit | None = None,
+    title: str = "",
+) -> Path:
+    """kstar_vs_n_figure, written to `path`."""
+    return _save(kstar_vs_n_figure(kstars, d, fit, title), path)
 
 
 def _draw_regions(ax, regions: Sequence[Box]) -> None:
@@ -163,9 +220,9 @@ def plot_layouts(
 
 def _trial_axes(title: str, regions: Sequence[Box]):
     """Small fixed axes over the unit workspace, the regions dashed. The driver draws two maps
-    per trial, so these skip what costs time in the report's figures: no automatic layout,
-    no tight bounding box, a low resolution."""
-    fig = Figure(figsize=(3.4, 3.4), dpi=72)
+    per trial, so these skip what costs time in the report's figures: no automatic layout, no
+    tight bounding box."""
+    fig = Figure(figsize=(3.4, 3.4), dpi=DPI)
     FigureCanvasAgg(fig)
     ax = fig.add_axes((0.12, 0.1, 0.84, 0.8))
     ax.set(xlim=(0, 1), ylim=(0, 1), aspect="equal")
@@ -225,30 +282,34 @@ def plot_deviation_map(
     return _save_trial_map(fig, path)
 
 
-def plot_regime_map(
+def regime_map_figure(
     value: np.ndarray,
     interval: tuple[np.ndarray, np.ndarray],
     rows: Sequence[str],
     budgets: Sequence[int],
-    path: str | Path,
     title: str,
     diverging: bool = False,
     notes: np.ndarray | None = None,
-) -> Path:
+    neutral: np.ndarray | None = None,
+) -> Figure:
     """A heatmap over (regimes, budgets): value (r, c) as colour, each cell annotated with its value
     and its interval (lo, hi), each (r, c), and a line of `notes` (r, c) where it is not empty; NaN
-    cells grey and '-'. diverging: a red-blue scale centred on 0 (a gap, blue where anchors win),
-    else viridis from 0 (a fraction)."""
+    cells grey and '-'. diverging: a red-blue scale centred on 0 (a gap, blue where anchors win)
+    fixed symmetric at ± max(GAP_SCALE, the largest |value|), its `neutral` (r, c) cells (ties)
+    painted the centre's colour whatever their value; else viridis from 0 (a fraction)."""
     value = np.asarray(value, dtype=float)
     lo, hi = (np.asarray(x, dtype=float) for x in interval)
     finite = value[np.isfinite(value)]
-    top = float(np.abs(finite).max()) if len(finite) else 1.0
-    top = top if top > 0 else 1.0
+    top = float(np.abs(finite).max()) if len(finite) else 0.0
+    top = max(top, GAP_SCALE) if diverging else (top if top > 0 else 1.0)
+    shown = value.copy()
+    if neutral is not None:
+        shown[np.asarray(neutral, dtype=bool) & np.isfinite(value)] = 0.0
     cmap = colormaps["RdBu" if diverging else "viridis"].with_extremes(bad="0.85")
-    fig = Figure(figsize=(2.0 + 1.4 * len(budgets), 1.2 + 0.6 * len(rows)))
+    fig = Figure(figsize=(2.0 + 1.4 * len(budgets), 1.2 + 0.6 * len(rows)), dpi=DPI)
     ax = fig.add_subplot()
     image = ax.imshow(
-        np.ma.masked_invalid(value),
+        np.ma.masked_invalid(shown),
         cmap=cmap,
         vmin=-top if diverging else 0.0,
         vmax=top,
@@ -270,7 +331,24 @@ def plot_regime_map(
     ax.set_xlabel("N (budget)")
     ax.set_title(title, fontsize=9)
     fig.colorbar(image, ax=ax, shrink=0.8)
-    return _save(fig, path)
+    return fig
+
+
+def plot_regime_map(
+    value: np.ndarray,
+    interval: tuple[np.ndarray, np.ndarray],
+    rows: Sequence[str],
+    budgets: Sequence[int],
+    path: str | Path,
+    title: str,
+    diverging: bool = False,
+    notes: np.ndarray | None = None,
+    neutral: np.ndarray | None = None,
+) -> Path:
+    """regime_map_figure, written to `path`."""
+    return _save(
+        regime_map_figure(value, interval, rows, budgets, title, diverging, notes, neutral), path
+    )
 
 
 def plot_beside_paper(

@@ -211,8 +211,18 @@ def _theory(r: Record, N: int) -> float:
     return (L**2 * N / sigma**2) ** (d / (d + 2)) if sigma > 0 else float("inf")
 
 
-def _kstar_row(cell: dict, ks: KStar, first: Record, fitted: float) -> dict:
+def _best_overall(ks: KStar, higher: bool) -> int:
+    """The best K of the budget with the diverse baseline counted: 0 where K = 0 did at least
+    as well as K*, else K*."""
+    best = float(ks.mean[ks.K_values == ks.k_best][0])
+    if not np.isfinite(ks.baseline):
+        return ks.k_best
+    return 0 if (ks.baseline >= best if higher else ks.baseline <= best) else ks.k_best
+
+
+def _kstar_row(cell: dict, ks: KStar, first: Record, fitted: float, higher: bool) -> dict:
     row = {**cell, **ks.row(), "baseline_K0": round(ks.baseline, 4), "fitted_K": round(fitted, 2)}
+    row["K_best_overall"] = _best_overall(ks, higher)
     if first["kind"] == "surrogate":
         row["theory_scale"] = round(_theory(first, ks.N), 2)
     return row
@@ -237,7 +247,10 @@ def kstar_section(sweep: Sweep, rs: Sequence[Record], folder: Path) -> tuple[lis
                 fitted = float(fit.k_star(ks.N)) if fit is not None else float("nan")
                 budget = [r for r in group if int(r["N"]) == ks.N]
                 rows.append(
-                    {**_kstar_row(cell, ks, group[0], fitted), "under_trained": _flagged(budget)}
+                    {
+                        **_kstar_row(cell, ks, group[0], fitted, higher),
+                        "under_trained": _flagged(budget),
+                    }  # fmt: skip
                 )
             name = f"{metric}_{_file_slug(cell)}"
             plot_success_vs_k(
@@ -253,26 +266,37 @@ def kstar_section(sweep: Sweep, rs: Sequence[Record], folder: Path) -> tuple[lis
     return rows, "\n".join(text)
 
 
+KSTAR_HEADERS = (
+    "N", "metric", "K* = best K >= 1 [95% CI]", "K* smoothed [CI]", "metric at K*",
+    "K=0 (diverse)", "best overall (K=0 counted)", "P(interior)", "fitted K* (<= N)",
+)  # fmt: skip
+"""The K* table's columns before the theory scale and the gate; K* is the argmax over the anchor
+counts, which is not the best allocation where the diverse baseline beats it."""
+
+
+def _fitted_shown(fitted: float, N: int) -> str:
+    """The fitted K* for the table: never past N (no more anchors than demonstrations), where
+    the fit extrapolates it is shown as N and marked."""
+    if np.isfinite(fitted) and fitted > N:
+        return f"{N} (capped: fit {fitted:.3g} extrapolates past N)"
+    return _shown(fitted)
+
+
 def _kstar_table(rows: Sequence[dict], keys: Sequence[str]) -> str:
-    """The compact view of kstar.csv: K* with its bootstrap intervals, best, baseline, evidence."""
-    headers = [
-        *keys,
-        "N",
-        "metric",
-        "K* [95% CI]",
-        "K* smoothed [CI]",
-        "best",
-        "K=0",
-        "P(interior)",
-    ]
-    headers += ["fitted K*"] + (["theory scale"] if "theory_scale" in rows[0] else []) + ["gate"]
+    """The compact view of kstar.csv: K* with its bootstrap intervals, the metric there, the
+    baseline and the best allocation overall, the evidence."""
+    headers = [*keys, *KSTAR_HEADERS]
+    headers += ["theory scale"] if "theory_scale" in rows[0] else []
+    headers += ["gate"]
     body = []
     for r in rows:
         line = [*(r[k] for k in keys), r["N"], r["metric"]]
         line += [f"{r['K_best']} [{r['K_best_lo']:g}, {r['K_best_hi']:g}]"]
         line += [f"{r['K_smooth']:g} [{r['K_smooth_lo']:g}, {r['K_smooth_hi']:g}]"]
-        line += [f"{r['best']:.3f}", _shown(r["baseline_K0"], ".3f"), _shown(r["p_interior"])]
-        line += [_shown(r["fitted_K"])]
+        line += [f"{r['best']:.3f}", _shown(r["baseline_K0"], ".3f")]
+        overall = r["K_best_overall"]
+        line += ["K = 0 (diverse)" if overall == 0 else f"K = {overall}"]
+        line += [_shown(r["p_interior"], ".3f"), _fitted_shown(r["fitted_K"], r["N"])]
         line += [_shown(r["theory_scale"])] if "theory_scale" in r else []
         flagged = r["under_trained"]
         body.append(line + [f"built on {flagged} under-trained trials" if flagged else "ok"])
@@ -317,20 +341,23 @@ def _regime_heatmaps(cells: Sequence[RegimeCell], folder: Path) -> None:
     budgets = sorted({c.N for c in cells})
     frac = np.full((3, len(names), len(budgets)), np.nan)
     gap = frac.copy()
-    # K*/N is the best of K >= 1; where diverse sampling beats them all, the cell says so.
-    beaten = np.full((len(names), len(budgets)), "", dtype=object)
+    verdicts = np.full((len(names), len(budgets)), "", dtype=object)
     for c in cells:
         at = (slice(None), names.index(_regime_name(c, methods)), budgets.index(c.N))
         f, (f_lo, f_hi) = c.k_star_fraction
         frac[at], gap[at] = (f, f_lo, f_hi), (c.gap, *c.gap_ci)
-        beaten[at[1:]] = "diverse wins" if c.verdict == "diverse wins" else ""
+        verdicts[at[1:]] = c.verdict if np.isfinite(c.gap) else ""
+    # K*/N is the best of K >= 1; where diverse sampling beats them all, the cell says so.
+    beaten = np.where(verdicts == "diverse wins", verdicts, "")
     plot_regime_map(
         frac[0], (frac[1], frac[2]), names, budgets, folder / "regime_map_kstar.png",
         "K*/N: the best anchor count (K >= 1) over the budget [95 % bootstrap CI]", notes=beaten,
     )  # fmt: skip
+    # Every gap cell names its verdict; a tie is painted neutral whatever its sign.
     plot_regime_map(
         gap[0], (gap[1], gap[2]), names, budgets, folder / "regime_map_gap.png",
-        "gap: best anchor S - diverse S [95 % bootstrap CI]", diverging=True,
+        "gap: best anchor S - diverse S [95 % bootstrap CI]; ties neutral", diverging=True,
+        notes=verdicts, neutral=verdicts == "tie",
     )  # fmt: skip
 
 
