@@ -7,12 +7,15 @@ import json
 import numpy as np
 import pytest
 from matplotlib.image import imread
+from scipy import stats
 
 from analysis import theory
+from analysis.kstar import k_star_for_budget, seed_matrix
 from analysis.locality import fill_constant, fit_locality, pilot_trials, predicted_k_star
 from analysis.mechanisms import MECHANISM_FIELDS, mechanisms_in
 from analysis.plots import plot_regime_map
 from analysis.regimes import PLAIN, REGIME_FIELDS, regime_cells, regime_label
+from core.stats import wilson_interval
 from orchestrator.cli import main as cli_main
 from orchestrator.engine.plan import make_plan
 from orchestrator.engine.report import record, write_report
@@ -85,6 +88,50 @@ def test_regime_cells_give_anchors_diverse_and_ties():
     assert noisy.diverse_interval[1] < noisy.best_interval[0]
     assert noisy.verdict == "tie" and noisy.under_trained == 1
     assert all(c.fit is None and c.predicted_K is None for c in cells.values())
+
+
+def _scipy_gap(values: np.ndarray):
+    """scipy.stats.bootstrap's percentile interval of the regime map's gap statistic (the best
+    K >= 1's mean minus K = 0's, row 0) over the (m, S) seed matrix, seeds resampled together."""
+
+    def gap(x, axis=-1):
+        means = np.nanmean(x, axis=axis)
+        return means[1:].max(axis=0) - means[0]
+
+    return stats.bootstrap((values,), gap, axis=-1, vectorized=True, n_resamples=1000,
+                           method="percentile", rng=np.random.default_rng(0))  # fmt: skip
+
+
+def test_the_intervals_are_scipys_where_scipy_can_give_them_and_why_not_elsewhere():
+    """Why the seed bootstrap stays hand-written (issue 48, goal 7): where every seed ran every
+    K, it is scipy.stats.bootstrap's percentile interval to the last bit (the same draws), but
+    scipy refuses a single seed and turns a resample that lacks a side into a NaN interval, while
+    the regime map and K* need both (one-seed sweeps; seeds that ran anchors but no baseline).
+    The Wilson interval (core.stats, which analysis may use but this change may not edit) is
+    scipy's for whole counts, but regimes.pooled passes fractional hits (S_mean x episodes),
+    which scipy.stats.binomtest refuses."""
+    full = _records(0.3, {1: 0.45, 2: 0.65, 4: 0.55}, rng=np.random.default_rng(3))
+    (cell,) = regime_cells(full, REGIME_DEFAULTS)
+    _, _, values = seed_matrix(full, 100, "S_mean", k_min=0)
+    ours = _scipy_gap(values).confidence_interval
+    assert cell.gap_ci == pytest.approx((ours.low, ours.high), abs=1e-12)
+
+    one_seed = [r for r in full if r["seed"] == 0]
+    assert k_star_for_budget(one_seed, 100).k_best == 2
+    with pytest.raises(ValueError, match="two or more observations"):
+        _scipy_gap(seed_matrix(one_seed, 100, "S_mean", k_min=0)[2])
+
+    partial = [r for r in full if r["K"] > 0 or r["seed"] >= 3]  # baseline on seeds 3..5 only
+    (cell,) = regime_cells(partial, REGIME_DEFAULTS)
+    with np.errstate(invalid="ignore"), pytest.warns(RuntimeWarning):
+        theirs = _scipy_gap(seed_matrix(partial, 100, "S_mean", k_min=0)[2]).confidence_interval
+    assert np.isnan(theirs.low) and np.isfinite(cell.gap_ci).all()
+
+    for k, n in ((0, 3), (5, 10), (299, 300), (300, 300)):
+        ci = stats.binomtest(k, n).proportion_ci(method="wilson")
+        assert wilson_interval(k, n) == pytest.approx((ci.low, ci.high), abs=1e-12)
+    with pytest.raises(TypeError, match="integer"):
+        stats.binomtest(0.46 * 300, 300)
 
 
 def test_a_cell_without_a_diverse_baseline_has_no_verdict():
