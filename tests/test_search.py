@@ -7,6 +7,7 @@ drivers in subprocesses join it through RAY_ADDRESS."""
 from __future__ import annotations
 
 import json
+import re
 import os
 import secrets
 import signal
@@ -172,6 +173,9 @@ def test_search_recovers_the_known_optimal_K(ray_cluster, sqlite_uri, tmp_path, 
     grid_best = max({int(r["K"]) for r in grid}, key=lambda K: truth[K])
     assert f"| 100 | surrogate-surrogate-N100 | 40 | {study.best_value:.3f} | {best_K} |" in summary
     assert f"| {grid_best} [" in summary and "(anchor_count_known)" in summary
+    best_rows = summary.split("## Best trial")[1]
+    assert f"| value | {study.best_value:.3f} |" in best_rows
+    assert not re.search(r"\d\.\d{4}", best_rows)  # shown to 3 decimals, the store keeps all
     assert (folder / "kstar.png").stat().st_size > 10_000
     (parent,) = assert_mlflow_mirrors_study(sqlite_uri, study)
     assert parent.info.status == "FINISHED"

@@ -215,13 +215,15 @@ def plot_kstar(rows: Sequence[BudgetRow], path: Path, title: str) -> Path:
 
 def _best_table(study) -> str:
     best = study.best_trial
-    rows = {"trial": best.number, "value": f"{best.value:.4f}", **best.params}
+    rows = {"trial": best.number, "value": best.value, **best.params}
     rows |= {
         k: best.user_attrs[k]
         for k in ("N_A", "N_probe", "N_bd", "k", *METRIC_KEYS)
         if k in best.user_attrs
     }
-    return "| field | value |\n|---|---|\n" + "\n".join(f"| {k} | {v} |" for k, v in rows.items())
+    # Shown to 3 decimals; trials.csv and the Optuna store keep the full values.
+    shown = {k: f"{v:.3f}" if isinstance(v, float) else v for k, v in rows.items()}
+    return "| field | value |\n|---|---|\n" + "\n".join(f"| {k} | {v} |" for k, v in shown.items())
 
 
 def _write_trials_csv(study, path: Path) -> None:

@@ -315,7 +315,7 @@ def _anchor_count(ctx: _Context) -> Section:
             )  # fmt: skip
         if len(rows) >= 2:
             checks.append(_slope_check("anchor_count", prefix, rs, "S_mean", True, False))
-        headers = ["N", "K* [95% CI]", "K* smoothed [CI]", "best S", "K = 0 S", "P(interior)"]
+        headers = ["N", "K* = best K >= 1 [95% CI]", "K* smoothed [CI]", "best S", "K = 0 S", "P(interior)"]
         table_md = md_table([*headers, "gate"], table)
         text.append(f"### {label}\n\n{table_md}" if label else table_md)
     text += _copy_figures(ctx, "anchor_count", "success_vs_K_S_mean_*.png")
@@ -500,7 +500,7 @@ def _theory_check(ctx: _Context) -> Section:
             [r["N"], _ci(r, "K_best"), _ci(r, "K_smooth"), r.get("theory_scale", NO_VALUE)]
             for r in rows
         ]
-        headers = ["N", "K* [95% CI]", "K* smoothed [CI]", "theory scale"]
+        headers = ["N", "K* = best K >= 1 [95% CI]", "K* smoothed [CI]", "theory scale"]
         text.append(f"### {label}\n\n" + md_table(headers, table))
     text += _copy_figures(ctx, "theory_check", "kstar_vs_N_err_max_*.png")
     said = "(the bound) K* ~ N^(d/(d+2)) for every d"
