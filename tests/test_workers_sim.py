@@ -40,6 +40,13 @@ def test_a_trial_gives_the_same_result_alone_and_in_a_cohort():
     assert len(other.curves["stage1_loss"]) > len(alone.curves["stage1_loss"])
     assert alone.metrics == shared.metrics
     assert alone.curves == shared.curves
+    # Its demonstrations, as the store records them, are its own wherever its cohort put it.
+    assert alone.demos == shared.demos and alone.demos != other.demos
+    assert alone.demos["profile"] == {
+        "demonstrations": 10, "anchor": 7, "probe": 2, "boundary": 1,
+        "steps": alone.demos["profile"]["steps"], "attempts": alone.metrics["demo_attempts"],
+        "cameras": [],
+    }  # fmt: skip
     for key, value in alone.artifacts.items():
         np.testing.assert_array_equal(value, shared.artifacts[key])
 

@@ -9,11 +9,14 @@ demonstrations and metrics do not depend on which trials share its cohort.
 
 from __future__ import annotations
 
+import hashlib
+import tempfile
 import time
 from collections import defaultdict
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -31,6 +34,7 @@ from policies import (
     deviation,
     expansion_sampler,
     matmul_precision,
+    save_checkpoint,
     train_ensemble,
 )
 from policies.knn import RetrievalPolicy
@@ -493,9 +497,55 @@ def _scored_rate(demos: Demos, spec: TrialSpec) -> float:
     return float((near & demos.success).sum() / demos.attempts.sum())
 
 
+def trial_demos(t: Trial) -> list[tuple[str, Demos]]:
+    """The trial's demonstrations by stage (anchor, probe, boundary), as collected: its whole
+    budget N, the probes that were not mined included."""
+    parts = (("anchor", t.anchor_demos), ("probe", t.probes), ("boundary", t.boundary_demos))
+    return [(stage, d) for stage, d in parts if d is not None]
+
+
+DIGEST_CHARS = 16
+"""Hex characters of a demonstrations digest (MLflow stores a dataset's digest in 36)."""
+
+
+def describe_demos(stages: Sequence[tuple[str, Demos]]) -> dict:
+    """digest: a hash of every episode's observations, actions and frames up to its length and
+    of each demonstration's conditions and outcome, so padding never changes it (the same spec
+    and seed give the same digest wherever the trial's cohort put it); profile: what the
+    dashboard shows of the data."""
+    h = hashlib.sha256()
+    for stage, d in stages:
+        h.update(stage.encode())
+        for whole in (d.lengths, d.conditions, d.placed, d.success, d.attempts):
+            h.update(np.ascontiguousarray(whole).tobytes())
+        for i, n in enumerate(d.lengths):
+            h.update(d.obs[i, :n].tobytes() + d.actions[i, :n].tobytes())
+            if d.images is not None:
+                h.update(d.images[i, :n].tobytes())
+    first = stages[0][1]
+    profile = {
+        "demonstrations": sum(len(d) for _, d in stages),
+        **{stage: len(d) for stage, d in stages},
+        "steps": int(sum(d.lengths.sum() for _, d in stages)),
+        "attempts": int(sum(d.attempts.sum() for _, d in stages)),
+        "cameras": list(first.meta.get("cameras", [])) if first.images is not None else [],
+    }
+    return {"digest": h.hexdigest()[:DIGEST_CHARS], "profile": profile}
+
+
+def policy_bytes(policy: FlowPolicy | RetrievalPolicy) -> bytes:
+    """A network policy's checkpoint (policies.save_checkpoint); b"" for retrieval, whose
+    memory is its demonstrations."""
+    if not isinstance(policy, FlowPolicy):
+        return b""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "policy.safetensors"
+        save_checkpoint(path, policy)
+        return path.read_bytes()
+
+
 def _demo_stats(t: Trial) -> dict[str, float]:
-    parts = [d for d in (t.anchor_demos, t.probes, t.boundary_demos) if d is not None]
-    attempts = np.concatenate([d.attempts for d in parts])
+    attempts = np.concatenate([d.attempts for _, d in trial_demos(t)])
     return {"demo_attempts": float(attempts.sum()), "expert_success": success_rate(attempts)}
 
 
@@ -553,6 +603,8 @@ def _run_group(specs: list[TrialSpec], device: str, naive: bool) -> list[TrialRe
             curves=t.curves,
             timings={**phase.seconds, "cohort_size": float(len(specs))},
             artifacts=t.artifacts,
+            demos=describe_demos(trial_demos(t)),
+            checkpoint=policy_bytes(t.policy),
         )  # fmt: skip
         for t, m in zip(trials, metrics, strict=True)
     ]

@@ -393,6 +393,12 @@ class TrialResult:
     """How its CUDA work ran: 'on' (captured graphs replayed), 'off' (ANCHORSWEEP_CUDA_GRAPH=0),
     'fallback' (its cohort's capture failed and the engine reran it with graphs off); empty
     off CUDA unless it fell back."""
+    demos: dict[str, Any] = field(default_factory=dict)
+    """Its demonstrations as the store records them (workers.sim_cohort.describe_demos): their
+    digest and profile; empty for a trial that collected none (the surrogate)."""
+    checkpoint: bytes = b""
+    """Its final policy as a safetensors file (policies.save_checkpoint); empty for a policy
+    without weights (knn retrieval, the surrogate)."""
 
     @property
     def trial_id(self) -> str:

@@ -461,7 +461,90 @@ def finish_trial_run(store: Store, run_id: str, result: TrialResult) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         write_trial_artifacts(result, Path(tmp))
         store.client.log_artifacts(run_id, tmp)
+    if result.demos:
+        log_demos(store, run_id, result)
+    if result.checkpoint:
+        log_policy(store, run_id, result)
     store.client.set_terminated(run_id, "FINISHED")
+
+
+DATASET_CONTEXT = "training"
+POLICY_FILE = "policy.safetensors"
+CONFIG_FILE = "config.json"
+
+
+def demos_dataset(result: TrialResult):
+    """The trial's demonstrations as an MLflow dataset: named by the trial, with the worker's
+    digest and profile. They are not stored (collecting is cheap, and pixel frames are large);
+    its source says how to get them back, for a dashboard reader: the same spec and seed
+    collect them again, which `anchorsweep export` checks against this digest."""
+    from mlflow.data.code_dataset_source import CodeDatasetSource
+    from mlflow.data.meta_dataset import MetaDataset
+
+    class Demonstrations(MetaDataset):
+        """A MetaDataset with a profile (MLflow's has none)."""
+
+        @property
+        def profile(self):
+            return result.demos["profile"]
+
+        def to_dict(self):
+            return {**super().to_dict(), "profile": json.dumps(self.profile)}
+
+    spec = result.spec
+    source = CodeDatasetSource(
+        {
+            "mlflow.source.name": SOURCE_NAME,
+            "trial_id": spec.trial_id,
+            "data_id": spec.data_id,
+            "export": f"anchorsweep export {spec.trial_id} --format lerobot OUT",
+        }
+    )
+    return Demonstrations(source, f"demos-{spec.trial_id}", result.demos["digest"])
+
+
+def log_demos(store: Store, run_id: str, result: TrialResult) -> None:
+    """The dashboard's Datasets column: the trial's demonstrations as its training input."""
+    from mlflow.entities import DatasetInput, InputTag
+    from mlflow.utils.mlflow_tags import MLFLOW_DATASET_CONTEXT
+
+    entity = demos_dataset(result)._to_mlflow_entity()
+    context = InputTag(MLFLOW_DATASET_CONTEXT, DATASET_CONTEXT)
+    store.client.log_inputs(run_id, [DatasetInput(entity, [context])])
+
+
+def log_policy(store: Store, run_id: str, result: TrialResult) -> None:
+    """The dashboard's Models column: the final policy as a logged model of the run (its
+    checkpoint and config.json, the policy's config with the spec it was trained for), READY
+    once its files are in. The policy config's fields are the model's params."""
+    from mlflow.entities import LoggedModelOutput, LoggedModelStatus
+
+    spec, config = result.spec, checkpoint_config(result.checkpoint)
+    params = {k: json.dumps(v) for k, v in config["policy"].items()}
+    model = store.client.create_logged_model(
+        store.experiment_id, name=trial_run_name(spec), source_run_id=run_id,
+        tags={"trial_id": spec.trial_id, "kind": spec.policy.kind}, params=params,
+        model_type="policy",
+    )  # fmt: skip
+    with tempfile.TemporaryDirectory() as tmp:
+        (Path(tmp) / POLICY_FILE).write_bytes(result.checkpoint)
+        about = {"trial_id": spec.trial_id, **config, "spec": spec.model_dump(mode="json")}
+        (Path(tmp) / CONFIG_FILE).write_text(json.dumps(about, indent=2))
+        store.client.log_model_artifacts(model.model_id, tmp)
+    store.client.finalize_logged_model(model.model_id, LoggedModelStatus.READY)
+    store.client.log_outputs(run_id, [LoggedModelOutput(model.model_id, step=0)])
+
+
+def checkpoint_config(checkpoint: bytes) -> dict:
+    """The policy's and its adapters' configs from a checkpoint's safetensors header (8 bytes
+    of length, then JSON), read without torch, which the driver never loads."""
+    size = int.from_bytes(checkpoint[:8], "little")
+    meta = json.loads(checkpoint[8 : 8 + size])["__metadata__"]
+    return {
+        "format": meta["format"],
+        "policy": json.loads(meta["config"]),
+        "lora": json.loads(meta["lora"]),
+    }
 
 
 def finished_bases(store: Store) -> set[str]:
