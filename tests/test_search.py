@@ -7,8 +7,8 @@ drivers in subprocesses join it through RAY_ADDRESS."""
 from __future__ import annotations
 
 import json
-import re
 import os
+import re
 import secrets
 import signal
 import socket
