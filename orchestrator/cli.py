@@ -43,6 +43,8 @@ from orchestrator.search import add_search_commands
 from orchestrator.study.file import load_study
 from orchestrator.study.run import run_study
 from workers.cohort import cohort_capacity
+from workers.cost import logs_model
+from workers.spec import TrialSpec
 
 DEFAULT_PORT = 5000
 FAULT_EXIT = 3
@@ -281,16 +283,17 @@ def _print_summary(summary, uri: str) -> None:
     print(_dashboard(uri, summary.name, summary.experiment_id))
 
 
-def _checked_uri(args, reports: list[str], trials: int) -> str:
+def _checked_uri(args, reports: list[str], specs: list[TrialSpec]) -> str:
     """The store's URI, once it and the reports folders (`reports`, by name, under
-    --reports-dir) passed the preflight."""
+    --reports-dir) passed the preflight for the trials `specs`."""
     uri = resolve_uri(args.tracking_uri)
     check_uri(uri)
-    preflight(uri, [args.reports_dir / name for name in reports], trials)
+    models = sum(map(logs_model, specs))
+    preflight(uri, [args.reports_dir / name for name in reports], len(specs), models)
     return uri
 
 
-def _options(args, reports: list[str], trials: int) -> SweepOptions:
+def _options(args, reports: list[str], specs: list[TrialSpec]) -> SweepOptions:
     """The run's options, once its store (restored from --resume-from first) and its reports
     folders passed the preflight and its Ray cluster, if it joins one, answers."""
     if args.resume_from:
@@ -298,7 +301,7 @@ def _options(args, reports: list[str], trials: int) -> SweepOptions:
         print(
             f"restored {args.resume_from.name}: {restored['artifacts']} artifacts", file=sys.stderr
         )
-    uri = _checked_uri(args, reports, trials)
+    uri = _checked_uri(args, reports, specs)
     return SweepOptions(
         uri, args.cohort_size, args.max_in_flight, args.num_cpus, args.reports_dir,
         args.cohorts_per_gpu, cohort_seconds=args.cohort_seconds,
@@ -309,7 +312,7 @@ def _options(args, reports: list[str], trials: int) -> SweepOptions:
 def _cmd_report(args) -> int:
     """An interrupted or running sweep's report so far, without starting Ray or a run."""
     sweep = load_sweep(args.sweep, parse_sets(args.set))
-    uri = _checked_uri(args, [sweep.name], len(sweep.trials))
+    uri = _checked_uri(args, [sweep.name], sweep.specs)
     report = stored_report(sweep, uri, args.reports_dir)
     summary = report.folder / "summary.md"
     if args.json:
@@ -331,7 +334,7 @@ def _cmd_sweep(args) -> int:
     if args.dry_run:
         _print_trials(sweep)
         return 0
-    opts = _options(args, [sweep.name], len(sweep.trials))
+    opts = _options(args, [sweep.name], sweep.specs)
     with orderly_stop():
         summary = run_sweep(sweep, opts)
     _print_summary(summary, opts.tracking_uri)
@@ -390,7 +393,7 @@ def _cmd_study(args) -> int:
         _print_study_trials(study)
         return 0
     reports = [study.experiment, *study.sweep_names]
-    opts = _options(args, reports, len(study.trials()))
+    opts = _options(args, reports, [t.trial.spec for t in study.trials().values()])
     with orderly_stop():
         summary = run_study(study, opts)
     _print_study(summary, opts.tracking_uri, study.experiment)

@@ -36,6 +36,7 @@ from orchestrator.engine.driver import (
     pause,
     with_installed_driver,
 )
+from orchestrator.engine.errors import BadInput
 from orchestrator.engine.faults import store_fault, store_faults
 from orchestrator.engine.ledger import (
     TAG_BEAT,
@@ -71,6 +72,7 @@ from orchestrator.engine.tracking import (
     trial_runs,
     view_url,
 )
+from workers.cost import logs_model
 from workers.spec import TrialResult, TrialSpec
 
 
@@ -793,6 +795,20 @@ def test_the_preflight_passes_a_run_it_can_write_and_writes_nothing(tmp_path, mo
     for uri in (DEFAULT_URI, f"sqlite:///{tmp_path}/m.db", "http://127.0.0.1:5000"):
         preflight(uri, [tmp_path / "reports" / "a", tmp_path / "new" / "b"], 1000)
     assert [p.name for p in tmp_path.iterdir()] == ["reports"]
+
+
+def test_the_preflight_wants_room_for_each_trained_policy_a_run_logs(tmp_path, monkeypatch):
+    real = shutil.disk_usage
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: real(p)._replace(free=100 * 2**20))
+    uri = f"sqlite:///{tmp_path}/m.db"
+    preflight(uri, [], 100)  # 100 trials of a surrogate or knn: 89 MiB
+    with pytest.raises(BadInput, match="the artifacts of 10 trials need about 106 MiB"):
+        preflight(uri, [], 10, models=10)
+    flow = TrialSpec(N=8, K=2, method="anchor")
+    knn = TrialSpec(N=8, K=2, method="anchor", policy={"kind": "knn"})
+    assert [logs_model(s) for s in (flow, knn, TrialSpec(kind="surrogate", task="surrogate", N=8, K=2))] == [
+        True, False, False,
+    ]  # fmt: skip
 
 
 # --- faults of the store during a run --------------------------------------------------------

@@ -6,11 +6,13 @@ from __future__ import annotations
 
 import json
 import secrets
+import tarfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from orchestrator.engine.archive import restore_archive
 from orchestrator.engine.tracking import CONFIG_FILE, POLICY_FILE, checkpoint_config
 from sim.dataset import Demos
 from workers.sim_cohort import describe_demos
@@ -82,6 +84,25 @@ def test_a_trials_policy_is_a_logged_model_with_its_checkpoint_and_config(swept,
     assert checkpoint_config((folder / POLICY_FILE).read_bytes()) == {
         k: config[k] for k in ("format", "policy", "lora")
     }
+
+
+def test_the_archive_leaves_the_trials_policies_behind_and_repoints_what_it_restores(
+    swept, tmp_path
+):
+    from mlflow import MlflowClient
+
+    from orchestrator.cli import main
+
+    uri, _, run = swept
+    (output,) = run.outputs.model_outputs
+    archive = tmp_path / "a.tar.gz"
+    assert main(["archive", str(archive), "--tracking-uri", uri]) == 0
+    with tarfile.open(archive) as tar:
+        assert not [n for n in tar.getnames() if output.model_id in n]  # no trial's checkpoint
+    new = tmp_path / "b" / "mlflow.db"
+    restore_archive(archive, f"sqlite:///{new}")
+    moved = MlflowClient(f"sqlite:///{new}").get_logged_model(output.model_id)
+    assert moved.artifact_location.startswith((tmp_path / "b").resolve().as_uri())
 
 
 def _demos(obs, actions, lengths) -> Demos:

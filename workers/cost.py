@@ -55,3 +55,9 @@ def trial_work(spec: TrialSpec, device: str) -> dict[str, float]:
         "train": train,
         "eval": 4 * episodes_per_region(spec, device) * steps,
     }
+
+
+def logs_model(spec: TrialSpec) -> bool:
+    """Whether the trial logs a trained policy beside its artifacts (a sim trial of a kind that
+    trains: its checkpoint is most of what it writes to disk)."""
+    return spec.kind == "sim" and policy_kind(spec.policy.kind).trains

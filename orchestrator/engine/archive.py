@@ -6,8 +6,9 @@ The archive (a gzipped tar) holds what resume and the reports read, and nothing 
 without:
 - `store.db`: the SQLite store, copied through SQLite's online backup (a consistent copy, even
   while a driver writes to it);
-- every artifact of the store's runs except the trial runs' own (spec.json, arrays.npz and the
-  two maps, which the dashboard shows and nothing reads back): the parent runs' sweep and study
+- every artifact of the store's runs except the trial runs' own (spec.json, arrays.npz, the
+  two maps and the logged policy, which the dashboard shows and nothing reads back; a trial's
+  policy stays on the machine that trained it): the parent runs' sweep and study
   files, trial lists and reports, and the pretrained bases' checkpoints (a worker on the new
   machine trains a base its cache lacks again, the same on the same kind of device);
 - `archive.json`: the artifact root the store was written under, which restoring rewrites to the
@@ -33,7 +34,10 @@ ARTIFACTS = "artifacts"
 LIMIT_BYTES = 16 * 2**20
 """An archive larger than this is written with a warning: a job's way out may cap file sizes."""
 
-LOCATIONS = (("experiments", "artifact_location"), ("runs", "artifact_uri"))
+LOCATIONS = (
+    ("experiments", "artifact_location"), ("runs", "artifact_uri"),
+    ("logged_models", "artifact_location"),
+)  # fmt: skip
 """The columns where MLflow's SQL store keeps absolute artifact locations."""
 
 
@@ -50,8 +54,12 @@ def _database(uri: str, flag: str) -> Path:
 
 
 def _trial_runs(db: sqlite3.Connection) -> set[str]:
+    """The ids of the trial runs and of the policies they logged (each its own artifact folder,
+    models/<model id>/ beside the runs')."""
     rows = db.execute("select run_uuid from tags where key = ? and value = 'trial'", (TAG_ROLE,))
-    return {r[0] for r in rows}
+    runs = {r[0] for r in rows}
+    models = db.execute("select model_id, source_run_id from logged_models").fetchall()
+    return runs | {model for model, run in models if run in runs}
 
 
 def write_archive(uri: str, out: Path) -> dict:

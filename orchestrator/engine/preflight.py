@@ -21,6 +21,9 @@ from orchestrator.engine.tracking import artifact_root, sqlite_path
 TRIAL_BYTES = 256 * 2**10
 """A rough upper bound of what one trial adds on disk: its artifacts (spec.json, arrays.npz, two
 PNG maps: tens of KB) and its params, metrics and curves in a SQLite store (about as much)."""
+MODEL_BYTES = 4 * 2**20
+"""What a trained trial's logged model adds beside: its policy checkpoint and config (1.5 MB for
+the CPU bases' default flow policy with its LoRA; the GPU bases' wider networks more)."""
 SLACK_BYTES = 64 * 2**20
 """Free space wanted beyond the trials' own: the store's journal and indices, the reports and
 their plots."""
@@ -56,7 +59,7 @@ def check_free(flag: str, folder: Path, need: int, what: str) -> None:
         )  # fmt: skip
 
 
-def _check_store(uri: str, trials: int) -> None:
+def _check_store(uri: str, trials: int, models: int) -> None:
     """A SQLite store's file and folder writable (SQLite writes its journal beside the file), a
     file store's folder writable, and the artifacts' folder writable with room for the trials'."""
     db = sqlite_path(uri)
@@ -73,14 +76,15 @@ def _check_store(uri: str, trials: int) -> None:
     root = artifact_root(uri)
     if root is not None:  # None: a server, which stores its own
         folder = writable_folder("--tracking-uri", root, "the artifact folder")
-        need = SLACK_BYTES + trials * TRIAL_BYTES
+        need = SLACK_BYTES + trials * TRIAL_BYTES + models * MODEL_BYTES
         check_free("--tracking-uri", folder, need, f"the artifacts of {trials:,} trials")
 
 
-def preflight(uri: str, reports: Iterable[Path], trials: int) -> None:
-    """Checks, writing nothing, that a run of up to `trials` trials can write its store (a
-    checked, reachable tracking URI: tracking.check_uri) and its `reports` folders."""
-    _check_store(uri, trials)
+def preflight(uri: str, reports: Iterable[Path], trials: int, models: int = 0) -> None:
+    """Checks, writing nothing, that a run of up to `trials` trials, `models` of which log a
+    trained policy, can write its store (a checked, reachable tracking URI:
+    tracking.check_uri) and its `reports` folders."""
+    _check_store(uri, trials, models)
     for report in reports:
         folder = writable_folder("--reports-dir", report, "the reports folder")
         check_free("--reports-dir", folder, SLACK_BYTES, "the reports")

@@ -20,6 +20,7 @@ from orchestrator.search.loop import SearchSummary, run_search
 from orchestrator.search.options import SearchOptions, base_name, build_plan, study_name
 from orchestrator.search.report import kstar_table, report_folder
 from orchestrator.search.storage import SAMPLERS, check_sampler, check_storage
+from workers.cost import logs_model
 
 DEFAULT_STORAGE = "sqlite:///optuna.db"
 DEFAULT_UI_PORT = 8080
@@ -48,7 +49,9 @@ def options_from_args(args: argparse.Namespace) -> SearchOptions:
     uri = resolve_uri(args.tracking_uri)
     check_uri(uri)
     name = args.study or study_name(base, args.task, args.N)
-    preflight(uri, [report_folder(args.reports_dir, name)], args.trials * args.seeds)
+    trials = args.trials * args.seeds
+    models = trials if logs_model(plan.example()) else 0
+    preflight(uri, [report_folder(args.reports_dir, name)], trials, models)
     ray_address = check_ray_address(args.address)
     return SearchOptions(
         plan=plan,

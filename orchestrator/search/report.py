@@ -61,10 +61,7 @@ def fit_kstar(K, values, n_boot: int = 500, seed: int = 0) -> tuple[float, tuple
 def _comparable_fields(plan: SearchPlan) -> dict[str, Any]:
     """The spec fields a grid trial must share with the search to be comparable: all but the
     ones the search sets or searches."""
-    from optuna.trial import FixedTrial
-
-    split = plan.space.suggest(FixedTrial(plan.space.corners()[0]))
-    flat = plan.specs(split)[0].flat_params()
+    flat = plan.example().flat_params()
     searched = set(SEARCHED)
     searched |= {"layout"} if plan.space.layouts else set()
     searched |= {"radius"} if plan.space.radius else set()

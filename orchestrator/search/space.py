@@ -212,6 +212,13 @@ class SearchPlan:
         fields = merge(self.fixed, {"N": self.space.N, **split.overrides()})
         return [TrialSpec(**fields, seed=s) for s in self.seeds]
 
+    def example(self) -> TrialSpec:
+        """The first seed's trial at the space's first corner: what every trial of the search
+        shares, the searched fields apart."""
+        from optuna.trial import FixedTrial
+
+        return self.specs(self.space.suggest(FixedTrial(self.space.corners()[0])))[0]
+
     def describe(self) -> dict[str, Any]:
         """Everything that gives a trial's value its meaning, as the JSON a study stores (tuples
         become lists, so a stored copy compares equal to a fresh one)."""

@@ -315,7 +315,14 @@ def _anchor_count(ctx: _Context) -> Section:
             )  # fmt: skip
         if len(rows) >= 2:
             checks.append(_slope_check("anchor_count", prefix, rs, "S_mean", True, False))
-        headers = ["N", "K* = best K >= 1 [95% CI]", "K* smoothed [CI]", "best S", "K = 0 S", "P(interior)"]
+        headers = [
+            "N",
+            "K* = best K >= 1 [95% CI]",
+            "K* smoothed [CI]",
+            "best S",
+            "K = 0 S",
+            "P(interior)",
+        ]
         table_md = md_table([*headers, "gate"], table)
         text.append(f"### {label}\n\n{table_md}" if label else table_md)
     text += _copy_figures(ctx, "anchor_count", "success_vs_K_S_mean_*.png")
