@@ -35,7 +35,6 @@ from bench.common import write
 from core.workspace import to_world
 from policies import (
     ChunkDataset,
-    DiffusionSpec,
     Ensemble,
     FourierSpec,
     LoraSpec,
@@ -46,6 +45,7 @@ from policies import (
     train_ensemble,
     training,
 )
+from policies.kinds import policy_kind
 from sim.env import OBS_DIM, ControlStep, TabletopEnv
 from sim.expert import ScriptedExpert
 from sim.tasks import TASKS
@@ -105,16 +105,20 @@ POLICIES = {
         obs_dim=OBS_DIM, fourier=FourierSpec(dims=(0, 1), low=(-1, -1), high=(1, 1), scale=4.0)
     ),
     "rgb": PolicyConfig(obs_dim=OBS_DIM, vision=VISION),
-    "diffusion": PolicyConfig(obs_dim=OBS_DIM, diffusion=DiffusionSpec()),
+    "diffusion": PolicyConfig(obs_dim=OBS_DIM, network=policy_kind("diffusion").network()),
+    "act": PolicyConfig(obs_dim=OBS_DIM, network=policy_kind("act").network(cvae=True)),
 }
 """The networks the sweeps train: the state MLP, made local with Fourier features, the pixel
-policy (a CNN over two cameras with random crops feeding the same head) and Diffusion Policy's
-U-Net (policies.diffusion)."""
+policy (a CNN over two cameras with random crops feeding the same head), Diffusion Policy's
+U-Net (policies.diffusion) and ACT's transformer (policies.act), with its CVAE so that the
+latent's draw and posterior are in the captured step (without it, the same network less
+them)."""
 STAGES = {
     "flow": ("flow", "all", False), "flow+fourier": ("flow+fourier", "all", False),
     "rgb": ("rgb", "all", False), "stage2_lora": ("flow", "lora", True),
     "stage2_fullft": ("flow", "all", True), "rgb_stage2_lora+encoder": ("rgb", "lora+encoder", True),
     "diffusion": ("diffusion", "all", False), "diffusion_stage2_fullft": ("diffusion", "all", True),
+    "act": ("act", "all", False), "act_stage2_fullft": ("act", "all", True),
 }  # fmt: skip
 """Training checks: (network, what trains, whether it adapts a Stage-1 ensemble as Stage 2
 does; the pretrained base and the ACA methods' fine-tunes train through these same steps)."""
@@ -222,7 +226,8 @@ def check_control() -> dict:
             out["ok"] &= replay["captured"] and agrees
         out[f"{name}_captured"] = replay["captured"]
     for name, cfg in POLICIES.items():
-        for lora in (False, True) if cfg.diffusion is None else (False,):  # a U-Net has no LoRA
+        # A stacked module takes no LoRA.
+        for lora in (False, True) if cfg.network is None else (False,):
             key = f"decode_{name}{'_lora' if lora else ''}_rel_diff"
             eager, replay = _decode(False, cfg, lora), _decode(True, cfg, lora)
             out[key] = float(np.abs(replay - eager).max() / np.abs(eager).max())

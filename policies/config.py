@@ -7,7 +7,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from importlib import import_module
+from typing import Any, Literal
 
 MatmulPrecision = Literal["tf32", "fp32", "bf16", "auto"]
 """Precision of the velocity field's matmuls: 'fp32' (IEEE), 'tf32' (CUDA tensor cores; a CPU
@@ -140,6 +141,90 @@ class DiffusionSpec:
         size, as there)."""
         return self.down_dims[0]
 
+    def check(self, cfg: PolicyConfig) -> None:
+        """What the U-Net needs of the policy's shapes and decoding."""
+        levels = len(self.down_dims)
+        if cfg.horizon % 2 ** (levels - 1):
+            raise ValueError(
+                f"horizon: {levels} U-Net levels halve the chunk {levels - 1} times, so "
+                f"horizon must be a multiple of {2 ** (levels - 1)}, got {cfg.horizon}"
+            )
+        if cfg.flow_steps > self.train_steps:
+            raise ValueError(
+                f"flow_steps: DDIM takes at most diffusion.train_steps = "
+                f"{self.train_steps} steps, got {cfg.flow_steps}"
+            )
+
+
+@dataclass(frozen=True)
+class ActSpec:
+    """ACT's encoder-decoder transformer (Zhao et al. 2023, policies.act) in place of the flow
+    MLP: the condition projected into `obs_tokens` tokens, a transformer encoder over them, and
+    a decoder whose H learned queries attend to the encoder's output and regress the chunk
+    directly (L1 on normalised actions). With `cvae`, a second encoder over [CLS, the
+    condition, the chunk's actions] gives a style latent z of `latent_dim`, trained with
+    `kl_weight` times its KL to N(0, I) and zero at inference.
+
+    The published sizes are dim 512, 8 heads, 4 encoder and 7 decoder layers and ff 3200, with
+    the CVAE on and a KL weight of 10; the defaults here are a CPU's, the CVAE off (ACT's
+    ablation finds it matters for human demonstrations, not for scripted ones)."""
+
+    dim: int = 64
+    """Width of every token."""
+    heads: int = 4
+    """Attention heads (dim must be a multiple)."""
+    encoder_layers: int = 2
+    """Layers of the observation encoder (and of the CVAE's encoder)."""
+    decoder_layers: int = 2
+    """Layers of the chunk decoder."""
+    ff: int = 256
+    """Width of every layer's feed-forward block."""
+    obs_tokens: int = 2
+    """Tokens the condition vector is projected into."""
+    cvae: bool = False
+    """The CVAE's style latent (trained with its KL; zero at inference)."""
+    latent_dim: int = 32
+    """Width of the CVAE's latent z."""
+    kl_weight: float = 10.0
+    """Weight of the KL term in the loss (with cvae)."""
+
+    def __post_init__(self) -> None:
+        for name in ("dim", "heads", "encoder_layers", "decoder_layers", "ff", "obs_tokens"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}: must be >= 1, got {getattr(self, name)}")
+        if self.dim % self.heads:
+            raise ValueError(f"dim: must be a multiple of heads = {self.heads}, got {self.dim}")
+        if self.latent_dim < 1:
+            raise ValueError(f"latent_dim: must be >= 1, got {self.latent_dim}")
+        if not (math.isfinite(self.kl_weight) and self.kl_weight >= 0):
+            raise ValueError(f"kl_weight: must be a finite number >= 0, got {self.kl_weight}")
+
+
+@dataclass(frozen=True)
+class NetworkSpec:
+    """A stacked network other than the flow MLP (policies.stacked.ModuleEnsemble): one
+    member's torch module, named by its dotted path "package.module:Class" and imported only
+    when a network is built (so this config loads no torch), and its settings `spec`, an
+    instance of the class's `Spec` (a frozen dataclass; None for a class without one).
+
+    The class carries what the stacking needs: `Spec`, its `objective` (how it trains and
+    decodes: policies.flow_matching.FlowMatching, policies.diffusion.DDPM,
+    policies.act.ChunkRegression) and `__init__(cfg, spec)`. A spec with a `check(cfg)` method
+    is checked against the policy's config."""
+
+    module: str
+    spec: Any = None
+
+    def __post_init__(self) -> None:
+        path, _, name = self.module.partition(":")
+        if not (path and name.isidentifier() and all(p.isidentifier() for p in path.split("."))):
+            raise ValueError(f"module: name it as 'package.module:Class', got {self.module!r}")
+
+    def resolve(self) -> type:
+        """The module class (importing its module)."""
+        path, _, name = self.module.partition(":")
+        return getattr(import_module(path), name)
+
 
 @dataclass(frozen=True)
 class PolicyConfig:
@@ -190,9 +275,10 @@ class PolicyConfig:
     """Cameras in the observation and their encoder; None: a state policy."""
     fourier: FourierSpec | None = None
     """Random Fourier features appended to the condition; None: none."""
-    diffusion: DiffusionSpec | None = None
-    """Diffusion Policy's U-Net denoiser in place of the flow MLP (hidden, depth and time_dim
-    then unused; flow_steps counts DDIM steps); None: the flow MLP."""
+    network: NetworkSpec | None = None
+    """Another torch module in place of the flow MLP (hidden, depth and time_dim then unused):
+    Diffusion Policy's U-Net (flow_steps then counts DDIM steps), ACT's transformer or any
+    other (policies.kinds names each kind's); None: the flow MLP."""
 
     def __post_init__(self) -> None:
         for name in ("obs_dim", "action_dim", "horizon", "hidden", "depth", "flow_steps"):
@@ -219,18 +305,9 @@ class PolicyConfig:
             raise ValueError("held_actions: at least one action dimension must be learned")
         if self.fourier and any(not 0 <= i < self.obs_dim for i in self.fourier.dims):
             raise ValueError(f"fourier.dims: indices must be in 0..{self.obs_dim - 1}")
-        if self.diffusion:
-            levels = len(self.diffusion.down_dims)
-            if self.horizon % 2 ** (levels - 1):
-                raise ValueError(
-                    f"horizon: {levels} U-Net levels halve the chunk {levels - 1} times, so "
-                    f"horizon must be a multiple of {2 ** (levels - 1)}, got {self.horizon}"
-                )
-            if self.flow_steps > self.diffusion.train_steps:
-                raise ValueError(
-                    f"flow_steps: DDIM takes at most diffusion.train_steps = "
-                    f"{self.diffusion.train_steps} steps, got {self.flow_steps}"
-                )
+        check = getattr(self.network and self.network.spec, "check", None)
+        if check is not None:
+            check(self)
 
     @property
     def input_dim(self) -> int:

@@ -16,11 +16,10 @@ predicted x_0 clipped to the data range [-1, 1]: what Diffusion Policy's diffuse
 DDIMScheduler does with clip_sample, set_alpha_to_one and 'leading' spacing. The schedule is
 these few lines rather than diffusers', which is not among the project's dependencies.
 
-Members are stacked: the U-Net below is one member's plain torch module, whose parameters are
-replaced by stacked (M, ...) tensors; a forward pass is `torch.func.functional_call` of the
-module on each member's slices (`DiffusionEnsemble.denoise` says why not under vmap), so M
-members train and sample as one model through the same training loop and optimizer
-(policies.training) as the flow policy.
+Members are stacked as any module is (policies.stacked.ModuleEnsemble): the U-Net below is one
+member's plain torch module, named by the kind's record (policies.kinds), and `DDPM` is its
+objective, so M members train and sample as one model through the same training loop and
+optimizer (policies.training) as the flow policy.
 """
 
 from __future__ import annotations
@@ -30,18 +29,12 @@ import math
 import torch
 from torch import Tensor, nn
 
-from policies.config import LoraSpec, PolicyConfig
-from policies.model import policy_autocast, uniform_init_
-from policies.policy import Ensemble
+from policies.config import DiffusionSpec, PolicyConfig
 
 COSINE_OFFSET = 0.008
 """s of the squared-cosine schedule: keeps beta_1 from vanishing (Nichol & Dhariwal 2021)."""
 MAX_BETA = 0.999
 """Clip of each beta_k, so the last steps do not end in a singularity (ibid.)."""
-NO_LORA = (
-    "lora: the diffusion U-Net takes no LoRA adapters; fine-tune it whole (trainable='all', "
-    "a method whose Stage 2 is 'full')"
-)
 
 
 def squared_cosine_alpha_bar(steps: int) -> list[float]:
@@ -99,14 +92,57 @@ class _ResidualBlock(nn.Module):
         return self.second(scale * self.first(x) + bias) + self.skip(x)
 
 
+class DDPM(nn.Module):
+    """DDPM's objective and DDIM's sampler (the module docstring) for a noise predictor
+    `ens.network(cond, x_k, k) -> eps` ((M, B, cfg.cond_dim), (M, B, H, A), (M, B) ->
+    (M, B, H, A)) on the squared-cosine schedule of spec.train_steps steps."""
+
+    def __init__(self, cfg: PolicyConfig, spec: DiffusionSpec) -> None:
+        super().__init__()
+        self.train_steps = spec.train_steps
+        abar = squared_cosine_alpha_bar(spec.train_steps)
+        self._alpha_bar = abar  # host floats for the sampler's coefficients
+        # Not persistent: a fixed function of the config. On the device, so a captured training
+        # step gathers each draw's coefficient with no host copy.
+        self.register_buffer("alpha_bar", torch.tensor(abar), persistent=False)
+
+    def draw(
+        self, shape: tuple[int, ...], generator: torch.Generator | None, device: torch.device
+    ) -> Tensor:
+        """Diffusion steps `shape`, uniform in 0..T-1 (int64)."""
+        return torch.randint(self.train_steps, shape, generator=generator, device=device)
+
+    def loss(self, ens, cond: Tensor, act_n: Tensor, t: Tensor, noise: Tensor) -> Tensor:
+        """DDPM's loss (M, B, H): the mean squared error of the predicted noise over the learned
+        action dimensions, at steps t (M, B)."""
+        abar = self.alpha_bar[t][..., None, None]
+        x_k = abar.sqrt() * act_n + (1 - abar).sqrt() * noise
+        return ens.learned_mean((ens.network(cond, x_k, t) - noise).pow(2))
+
+    def decode(self, ens, cond: Tensor, noise: Tensor) -> Tensor:
+        """Normalised chunks (M, B, H, A) by DDIM from noise, in cfg.flow_steps updates."""
+        k = torch.empty(cond.shape[:2], dtype=torch.long, device=cond.device)
+        x, abar = noise, self._alpha_bar
+        for step, prev in ddim_steps(self.train_steps, ens.cfg.flow_steps):
+            a, a_prev = abar[step], abar[prev] if prev >= 0 else 1.0
+            eps = ens.network(cond, x, k.fill_(step))
+            x0 = ((x - math.sqrt(1 - a) * eps) / math.sqrt(a)).clamp(-1.0, 1.0)
+            x = math.sqrt(a_prev) * x0 + math.sqrt(1 - a_prev) * eps
+        # The last update lands on the clipped x_0, inside the data's range [-1, 1].
+        return x
+
+
 class ConditionalUnet1D(nn.Module):
-    """One member's denoiser: noisy chunk (B, H, A), steps k (B,), condition (B, cond_dim) ->
+    """One member's denoiser: condition (B, cond_dim), noisy chunk (B, H, A), steps k (B,) ->
     predicted noise (B, H, A). The layout of Diffusion Policy's ConditionalUnet1D with FiLM
     scale and bias (cond_predict_scale) and a global condition only."""
 
-    def __init__(self, action_dim: int, cond_dim: int, cfg: PolicyConfig) -> None:
+    Spec = DiffusionSpec
+    objective = DDPM
+
+    def __init__(self, cfg: PolicyConfig, spec: DiffusionSpec) -> None:
         super().__init__()
-        spec = cfg.diffusion
+        action_dim, cond_dim = cfg.action_dim, cfg.cond_dim
         dims, k, g, e = spec.down_dims, spec.kernel_size, spec.n_groups, spec.step_embed_dim
         self.embed_dim = e
         self.step_mlp = nn.Sequential(nn.Linear(e, 4 * e), nn.Mish(), nn.Linear(4 * e, e))
@@ -139,7 +175,7 @@ class ConditionalUnet1D(nn.Module):
             _conv_block(dims[0], dims[0], k, g), nn.Conv1d(dims[0], action_dim, 1)
         )
 
-    def forward(self, x: Tensor, k: Tensor, cond: Tensor) -> Tensor:
+    def forward(self, cond: Tensor, x: Tensor, k: Tensor) -> Tensor:
         film = torch.cat([self.step_mlp(_step_embedding(k, self.embed_dim)), cond], dim=-1)
         h, skips = x.transpose(1, 2), []
         for block, block2, down in self.down:
@@ -151,107 +187,3 @@ class ConditionalUnet1D(nn.Module):
         for block, block2, up in self.up:
             h = up(block2(block(torch.cat([h, skips.pop()], dim=1), film), film))
         return self.final(h).transpose(1, 2)
-
-
-class DiffusionEnsemble(Ensemble):
-    """M Diffusion Policy members with shared shapes (cfg.diffusion set); member m only ever
-    touches index m of every stacked tensor. The condition, normalisers, decoding and stacking
-    are the flow policy's (policies.policy.Ensemble)."""
-
-    def __init__(self, cfg: PolicyConfig, members: int, lora: LoraSpec | None = None) -> None:
-        if cfg.diffusion is None:
-            raise ValueError("cfg.diffusion: a DiffusionEnsemble needs a DiffusionSpec")
-        if lora is not None:
-            raise ValueError(NO_LORA)
-        super().__init__(cfg, members)
-        abar = squared_cosine_alpha_bar(cfg.diffusion.train_steps)
-        self._alpha_bar = abar  # host floats for the sampler's coefficients
-        # Not persistent: a fixed function of the config. On the device, so a captured training
-        # step gathers each draw's coefficient with no host copy.
-        self.register_buffer("alpha_bar", torch.tensor(abar), persistent=False)
-
-    def _build_head(self) -> None:
-        """One member's U-Net whose every parameter is replaced by a stacked (M, ...) one: the
-        module only describes the computation (`denoise` calls it per member)."""
-        cfg = self.cfg
-        self.unet = ConditionalUnet1D(cfg.action_dim, cfg.cond_dim, cfg)
-        for module in self.unet.modules():
-            for name, p in list(module.named_parameters(recurse=False)):
-                setattr(module, name, nn.Parameter(torch.zeros(self.size, *p.shape)))
-
-    def _init_head(self, m: int, gen: torch.Generator) -> None:
-        """Member m's U-Net as torch initialises it (GroupNorm: 1 and 0; convolutions and linear
-        layers: U(-1/sqrt(fan_in), 1/sqrt(fan_in)), torch's default), drawn from gen."""
-        for module in self.unet.modules():
-            if isinstance(module, nn.GroupNorm):
-                module.weight[m].fill_(1.0)
-                module.bias[m].zero_()
-            elif isinstance(module, (nn.Conv1d, nn.ConvTranspose1d, nn.Linear)):
-                fan_in = module.weight[m, 0].numel()
-                uniform_init_(module.weight[m], fan_in, gen)
-                uniform_init_(module.bias[m], fan_in, gen)
-
-    def with_lora(self, lora: LoraSpec, seeds) -> Ensemble:
-        raise ValueError(NO_LORA)
-
-    def draw_time(
-        self, shape: tuple[int, ...], generator: torch.Generator | None, device: torch.device
-    ) -> Tensor:
-        """Diffusion steps `shape`, uniform in 0..T-1 (int64)."""
-        steps = self.cfg.diffusion.train_steps
-        return torch.randint(steps, shape, generator=generator, device=device)
-
-    def denoise(self, cond: Tensor, x: Tensor, k: Tensor) -> Tensor:
-        """Condition (M, B, cfg.cond_dim), noisy chunks x (M, B, H, A), steps k (M, B) ->
-        predicted noise (M, B, H, A): member m's U-Net (functional_call with its slices of
-        the stacked parameters) on row m.
-
-        Members run one after another rather than under torch.vmap: vmap batches a convolution
-        over members as one grouped convolution, whose kernels sum in another order than a
-        single member's (measured on a CPU: outputs 1e-7 apart, which Adam amplifies where a
-        gradient is near zero), so a trial's result would depend on its cohort. Looped, a
-        member computes exactly what it computes alone; on CUDA the whole step is one captured
-        graph, so the extra launches cost little."""
-        params = dict(self.unet.named_parameters())
-        with policy_autocast(x.device):
-            eps = torch.stack(
-                [
-                    torch.func.functional_call(
-                        self.unet, {n: p[m] for n, p in params.items()}, (x[m], k[m], cond[m])
-                    )
-                    for m in range(self.size)
-                ]
-            )
-        return eps.to(x.dtype)
-
-    def normalised_loss(
-        self,
-        obs_n: Tensor,
-        act_n: Tensor,
-        t: Tensor,
-        noise: Tensor,
-        pixels: Tensor | None = None,
-        crop_at: Tensor | None = None,
-    ) -> Tensor:
-        """DDPM's loss (M, B, H) per sample and chunk step, on normalised data: the mean squared
-        error of the predicted noise over the learned action dimensions, at steps t (M, B)."""
-        abar = self.alpha_bar[t][..., None, None]
-        x_k = abar.sqrt() * act_n + (1 - abar).sqrt() * noise
-        cond = self.condition(obs_n, pixels, crop_at)
-        return self._mean_square(self.denoise(cond, x_k, t) - noise)
-
-    @torch.no_grad()
-    def sample(self, obs: Tensor, noise: Tensor) -> Tensor:
-        """Decodes chunks (M, B, H, A) from raw obs (M, B, cfg.input_dim) by DDIM from noise
-        (M, B, H, A) (already scaled: PolicyConfig.noise_scale), in cfg.flow_steps updates."""
-        state, pixels = self.split(obs)
-        cond = self.condition(self.obs_norm.normalize(state), pixels)
-        k = torch.empty(obs.shape[:2], dtype=torch.long, device=obs.device)
-        x, abar = noise, self._alpha_bar
-        for step, prev in ddim_steps(self.cfg.diffusion.train_steps, self.cfg.flow_steps):
-            a, a_prev = abar[step], abar[prev] if prev >= 0 else 1.0
-            eps = self.denoise(cond, x, k.fill_(step))
-            x0 = ((x - math.sqrt(1 - a) * eps) / math.sqrt(a)).clamp(-1.0, 1.0)
-            x = math.sqrt(a_prev) * x0 + math.sqrt(1 - a_prev) * eps
-        # The last update lands on the clipped x_0, inside the data's range [-1, 1].
-        return self.action_norm.unnormalize(x)

@@ -1,4 +1,5 @@
-"""Conditional flow matching as stateless functions (the shape of LeRobot's flow_matching.py).
+"""Conditional flow matching as stateless functions (the shape of LeRobot's flow_matching.py),
+and as the objective a stacked network trains and decodes by (`FlowMatching`).
 
 Convention (openpi pi0): t = 1 is pure noise and t = 0 is data. x_t = t * noise + (1 - t) * x_0,
 so the target velocity dx_t/dt = noise - x_0, and sampling integrates from t = 1 down to t = 0.
@@ -8,9 +9,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import Any
 
 import torch
-from torch import Tensor
+from torch import Tensor, nn
+
+from policies.model import MAX_Z
 
 
 def sample_time(
@@ -58,3 +62,40 @@ def time_embedding(
     period = min_period * (max_period / min_period) ** fraction
     phase = t[..., None] / period * (2 * math.pi)
     return torch.cat([torch.sin(phase), torch.cos(phase)], dim=-1)
+
+
+class FlowMatching(nn.Module):
+    """The flow policy's objective, for any network `ens.network(cond, x_t, t) -> velocity`
+    ((M, B, cfg.cond_dim), (M, B, H, A), (M, B) -> (M, B, H, A)): the flow MLP's, or a stacked
+    module's whose class names it (policies.stacked). An objective is what
+    policies.policy.Ensemble asks for its training draw (`draw`), its loss (`loss`) and its
+    decoding (`decode`); a module, so that the buffers one holds move with the ensemble."""
+
+    def __init__(self, cfg: Any = None, spec: Any = None) -> None:
+        super().__init__()
+
+    def draw(
+        self, shape: tuple[int, ...], generator: torch.Generator | None, device: torch.device
+    ) -> Tensor:
+        """Flow times `shape` (`sample_time`)."""
+        return sample_time(shape, generator, device)
+
+    def loss(self, ens, cond: Tensor, act_n: Tensor, t: Tensor, noise: Tensor) -> Tensor:
+        """The mean squared velocity error (M, B, H) over the learned action dimensions."""
+        x_t = interpolate(act_n, noise, t)
+        err = ens.network(cond, x_t, t) - target_velocity(act_n, noise)
+        return ens.learned_mean(err.pow(2))
+
+    def decode(self, ens, cond: Tensor, noise: Tensor) -> Tensor:
+        """Normalised chunks (M, B, H, A) integrated from noise in cfg.flow_steps Euler steps."""
+        t = torch.empty(cond.shape[:2], device=cond.device)
+
+        def velocity(x: Tensor, s: float) -> Tensor:
+            # Each Euler iterate is clipped to the normalised range, as diffusion policies clip
+            # samples: far out of distribution the FiLM gains multiply and x would blow up.
+            return ens.network(cond, x.clamp(-MAX_Z, MAX_Z), t.fill_(s))
+
+        x = euler_integrate(velocity, noise, ens.cfg.flow_steps)
+        # The data span [-1, 1] exactly (min-max), so a sample is clipped to it, as Diffusion
+        # Policy clips: no decoded action leaves the range the demonstrations spanned.
+        return x.clamp(-1.0, 1.0)

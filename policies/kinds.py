@@ -5,16 +5,24 @@ Torch-free, like policies.config, so the driver validates specs without loading 
 - `flow`: the flow-matching action-chunk MLP (policies.policy): trained, pools every condition
   of its data through one smooth fit.
 - `diffusion`: Diffusion Policy's conditional 1-D conv U-Net denoiser over the action chunk
-  (policies.diffusion), DDPM-trained and DDIM-sampled; trained like the flow policy, as a
-  stacked ensemble.
+  (policies.diffusion), DDPM-trained and DDIM-sampled.
+- `act`: ACT's encoder-decoder transformer (policies.act), regressing the chunk from learned
+  queries (L1), with an optional CVAE latent.
 - `knn`: condition-local retrieval (policies.knn, VINN-like): no training; each action chunk
   is a kernel-weighted average of the demonstrations nearest in condition space, so its
   pooling radius is an explicit bandwidth (docs/mechanisms.md).
+
+A kind whose record names a `module` is any torch module stacked as an ensemble
+(policies.stacked): the record names the class by its dotted path, resolved only when a network
+is built, and which policy settings fill the class's `Spec`; it trains, stacks, decodes, scores
+and saves like the flow policy with no other site to touch. `diffusion` and `act` are two.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+from policies.config import NetworkSpec
 
 
 @dataclass(frozen=True)
@@ -35,13 +43,24 @@ class PolicyKind:
     base: bool = True
     """Can start from a pretrained base (pretrain.demos > 0, workers.pretrain)."""
     unet: bool = False
-    """Denoises with Diffusion Policy's U-Net (the policy.down_dims, kernel_size and
-    diffusion_steps settings apply)."""
+    """Denoises with Diffusion Policy's U-Net (its chunk and DDIM checks apply in the spec)."""
+    module: str | None = None
+    """One member's torch module as "package.module:Class" (policies.config.NetworkSpec), for a
+    network stacked generically (policies.stacked); None: the flow MLP, or no network."""
+    settings: tuple[tuple[str, str], ...] = ()
+    """(policy setting, field of the module's Spec) of each workers.settings.PolicySettings
+    field the kind reads; a kind's own settings set for another kind are refused."""
+
+    def network(self, **options) -> NetworkSpec:
+        """The NetworkSpec of `module` with its Spec built from `options` (imports the module)."""
+        net = NetworkSpec(self.module)
+        spec = getattr(net.resolve(), "Spec", None)
+        return NetworkSpec(self.module, None if spec is None else spec(**options))
 
 
 POLICY_KINDS: dict[str, PolicyKind] = {
     "flow": PolicyKind("flow", trains=True, stage2=True, pixels=True, bandwidth=False),
-    # No LoRA on the U-Net's convolutions (its Stage 2 is a full fine-tune) and no base yet:
+    # No LoRA on a stacked module's layers (its Stage 2 is a full fine-tune) and no base yet:
     # a base is keyed without the policy kind (workers.spec.base_key).
     "diffusion": PolicyKind(
         "diffusion",
@@ -52,6 +71,31 @@ POLICY_KINDS: dict[str, PolicyKind] = {
         lora=False,
         base=False,
         unet=True,
+        module="policies.diffusion:ConditionalUnet1D",
+        settings=(
+            ("down_dims", "down_dims"),
+            ("kernel_size", "kernel_size"),
+            ("diffusion_steps", "train_steps"),
+        ),
+    ),
+    "act": PolicyKind(
+        "act",
+        trains=True,
+        stage2=True,
+        pixels=True,
+        bandwidth=False,
+        lora=False,
+        base=False,
+        module="policies.act:ActTransformer",
+        settings=(
+            ("act_dim", "dim"),
+            ("act_heads", "heads"),
+            ("act_encoder_layers", "encoder_layers"),
+            ("act_decoder_layers", "decoder_layers"),
+            ("act_ff", "ff"),
+            ("act_cvae", "cvae"),
+            ("act_kl_weight", "kl_weight"),
+        ),
     ),
     "knn": PolicyKind("knn", trains=False, stage2=True, pixels=False, bandwidth=True, base=False),
 }

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 from policies.config import PolicyConfig
-from policies.diffusion import DiffusionEnsemble
 from policies.policy import Ensemble
+from policies.stacked import ModuleEnsemble
 
 
 def ensemble_class(cfg: PolicyConfig) -> type[Ensemble]:
-    """The flow MLP (policies.policy.Ensemble), or Diffusion Policy's U-Net where cfg.diffusion
-    is set (policies.diffusion.DiffusionEnsemble)."""
-    return Ensemble if cfg.diffusion is None else DiffusionEnsemble
+    """The flow MLP (policies.policy.Ensemble), or the torch module cfg.network names stacked
+    (policies.stacked.ModuleEnsemble: Diffusion Policy's U-Net, ACT's transformer, any other)."""
+    return Ensemble if cfg.network is None else ModuleEnsemble

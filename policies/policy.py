@@ -19,15 +19,8 @@ from core import graphs
 from core.graphs import Replayed
 from policies.config import FOURIER_SEED, LoraSpec, PolicyConfig
 from policies.data import ChunkDataset
-from policies.flow_matching import (
-    euler_integrate,
-    interpolate,
-    sample_time,
-    target_velocity,
-    time_embedding,
-)
+from policies.flow_matching import FlowMatching, time_embedding
 from policies.model import (
-    MAX_Z,
     ActionQueue,
     LoraAdapter,
     Normalizer,
@@ -46,9 +39,10 @@ class Ensemble(nn.Module):
     observation's width D is cfg.input_dim: the state, then a pixel policy's frames.
 
     Also the base of the other stacked networks (policies.networks): a subclass replaces the
-    head (`_build_head`, `_init_head`), its loss (`normalised_loss`), its time draw
-    (`draw_time`) and its sampler (`sample`); the condition (state, Fourier features, image
-    encoder), the normalisers, decoding, stacking and the training loop are shared."""
+    head (`_build_head`, `_init_head`, `network`) and its objective (`objective`: the training
+    draw, loss and decoding, policies.flow_matching.FlowMatching here); the condition (state,
+    Fourier features, image encoder), the normalisers, decoding, stacking and the training
+    loop are shared."""
 
     def __init__(self, cfg: PolicyConfig, members: int, lora: LoraSpec | None = None) -> None:
         super().__init__()
@@ -76,8 +70,10 @@ class Ensemble(nn.Module):
         self.reset()
 
     def _build_head(self) -> None:
-        """The velocity field's stacked layers, FiLM generators and LoRA adapters."""
+        """The velocity field's stacked layers, FiLM generators and LoRA adapters, and the flow
+        objective."""
         cfg, members, lora = self.cfg, self.size, self.lora
+        self.objective = FlowMatching()
         chunk, cond = cfg.horizon * cfg.action_dim, cfg.cond_dim + cfg.time_dim
         dims = [cond + chunk, *[cfg.hidden] * cfg.depth, chunk]
         targeted = lora.targeted(cfg.layer_names) if lora else ()
@@ -160,9 +156,10 @@ class Ensemble(nn.Module):
     def draw_time(
         self, shape: tuple[int, ...], generator: torch.Generator | None, device: torch.device
     ) -> Tensor:
-        """Training times `shape` from `generator` (None: torch's global RNG), on `device`:
-        flow times (policies.flow_matching's sample_time)."""
-        return sample_time(shape, generator, device)
+        """The objective's training draw `shape` (and any trailing dims it adds) from
+        `generator` (None: torch's global RNG), on `device`: flow times here, diffusion steps
+        or a CVAE's latent noise for other networks."""
+        return self.objective.draw(shape, generator, device)
 
     def split(self, obs: Tensor) -> tuple[Tensor, Tensor | None]:
         """Raw obs (M, B, cfg.input_dim) -> the state (M, B, obs_dim) and the frames
@@ -184,6 +181,10 @@ class Ensemble(nn.Module):
         if self.encoder is not None:
             parts.append(self.encoder(pixels, crop_at))
         return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
+
+    def network(self, cond: Tensor, x_t: Tensor, t: Tensor) -> Tensor:
+        """What the objective trains and decodes through: the velocity field."""
+        return self.velocity(cond, x_t, t)
 
     def velocity(self, obs_n: Tensor, x_t: Tensor, t: Tensor) -> Tensor:
         """Condition obs_n (M, B, cfg.cond_dim) (`condition`), chunk x_t (M, B, H, A), time t
@@ -213,26 +214,26 @@ class Ensemble(nn.Module):
         pixels: Tensor | None = None,
         crop_at: Tensor | None = None,
     ) -> Tensor:
-        """Flow-matching loss (M, B, H) per sample and chunk step, on normalised data (the state
-        obs_n (M, B, obs_dim), raw frames `pixels` for a pixel policy): the mean squared
-        velocity error over the learned (not held) action dimensions."""
-        x_t = interpolate(act_n, noise, t)
+        """The objective's loss (M, B, H) per sample and chunk step, on normalised data (the
+        state obs_n (M, B, obs_dim), raw frames `pixels` for a pixel policy), at the training
+        draw t (`draw_time`)."""
         cond = self.condition(obs_n, pixels, crop_at)
-        return self._mean_square(self.velocity(cond, x_t, t) - target_velocity(act_n, noise))
+        return self.objective.loss(self, cond, act_n, t, noise)
 
-    def _mean_square(self, err: Tensor) -> Tensor:
-        """err (M, B, H, A) -> its mean square over the learned (not held) action dims (M, B, H)."""
-        keep = self.action_norm.keep_mask(err)
-        return (err.pow(2) * keep).sum(dim=-1) / keep.sum(dim=-1)
+    def learned_mean(self, x: Tensor) -> Tensor:
+        """x (M, B, H, A) -> its mean over the learned (not held) action dims (M, B, H)."""
+        keep = self.action_norm.keep_mask(x)
+        return (x * keep).sum(dim=-1) / keep.sum(dim=-1)
 
     def compute_loss(self, obs: Tensor, actions: Tensor, t: Tensor, noise: Tensor) -> Tensor:
-        """Raw obs (M, B, cfg.input_dim), actions (M, B, H, A), time (M, B), noise (M, B, H, A)
-        -> (M, B, H); frames are centre-cropped (the training loop's random crops are its own)."""
+        """Raw obs (M, B, cfg.input_dim), actions (M, B, H, A), the training draw t (M, B, ...)
+        (`draw_time`), noise (M, B, H, A) -> (M, B, H); frames are centre-cropped (the training
+        loop's random crops are its own)."""
         M, H, A = self.size, self.cfg.horizon, self.cfg.action_dim
         check_tensor(obs, "obs", (M, None, self.cfg.input_dim))
         B = obs.shape[1]
         check_tensor(actions, "actions", (M, B, H, A))
-        check_tensor(t, "t", (M, B))
+        check_tensor(t, "t", (M, B, *t.shape[2:]))
         check_tensor(noise, "noise", (M, B, H, A))
         state, pixels = self.split(obs)
         obs_n, act_n = self.obs_norm.normalize(state), self.action_norm.normalize(actions)
@@ -240,22 +241,12 @@ class Ensemble(nn.Module):
 
     @torch.no_grad()
     def sample(self, obs: Tensor, noise: Tensor) -> Tensor:
-        """Decodes chunks (M, B, H, A) from raw obs (M, B, cfg.input_dim), starting at noise
-        (M, B, H, A) (already scaled: see PolicyConfig.noise_scale). A pixel policy encodes its
-        frames once per chunk, not once per flow step."""
+        """Decodes chunks (M, B, H, A) from raw obs (M, B, cfg.input_dim) by the objective,
+        starting at noise (M, B, H, A) (already scaled: see PolicyConfig.noise_scale). A pixel
+        policy encodes its frames once per chunk, not once per flow step."""
         state, pixels = self.split(obs)
-        obs_n = self.condition(self.obs_norm.normalize(state), pixels)
-        t = torch.empty(obs.shape[:2], device=obs.device)
-
-        def velocity(x: Tensor, s: float) -> Tensor:
-            # Each Euler iterate is clipped to the normalised range, as diffusion policies clip
-            # samples: far out of distribution the FiLM gains multiply and x would blow up.
-            return self.velocity(obs_n, x.clamp(-MAX_Z, MAX_Z), t.fill_(s))
-
-        x = euler_integrate(velocity, noise, self.cfg.flow_steps)
-        # The data span [-1, 1] exactly (min-max), so a sample is clipped to it, as Diffusion
-        # Policy clips: no decoded action leaves the range the demonstrations spanned.
-        return self.action_norm.unnormalize(x.clamp(-1.0, 1.0))
+        cond = self.condition(self.obs_norm.normalize(state), pixels)
+        return self.action_norm.unnormalize(self.objective.decode(self, cond, noise))
 
     def predict_action_chunk(
         self, obs: Tensor, seed: int | None = None, generator: torch.Generator | None = None

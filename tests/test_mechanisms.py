@@ -192,7 +192,11 @@ def _knn(spec: TrialSpec, demos):
 
 
 def test_every_policy_kind_has_the_fitting_the_sim_worker_asks():
-    assert set(sim_cohort.FITTINGS) == set(POLICY_KINDS)
+    # A kind whose record names a module is a stacked network; every other has its own entry,
+    # and no entry outlives its kind.
+    assert set(sim_cohort.FITTINGS) == {n for n, k in POLICY_KINDS.items() if k.module is None}
+    modules = [n for n, k in POLICY_KINDS.items() if k.module]
+    assert modules and all(sim_cohort.fitting(n) is sim_cohort.NETWORK for n in modules)
 
 
 def test_knn_with_bandwidth_zero_replays_a_demo_at_its_own_condition():

@@ -10,9 +10,9 @@ import torch
 from orchestrator.engine.sweepfile import expand
 from policies import (
     ChunkDataset,
-    DiffusionEnsemble,
     DiffusionSpec,
     LoraSpec,
+    ModuleEnsemble,
     PolicyConfig,
     TrainConfig,
     VisionSpec,
@@ -22,14 +22,16 @@ from policies import (
     train_ensemble,
 )
 from policies.diffusion import COSINE_OFFSET, ddim_steps, squared_cosine_alpha_bar
+from policies.kinds import policy_kind
 from tests.test_policies_train import _dataset as toy_dataset
 from workers.cohort import run_cohort
 from workers.recipe import policy_config
 from workers.spec import TrialSpec
 
+UNET = policy_kind("diffusion").network(down_dims=(8, 16), kernel_size=3, train_steps=50)
 CFG = PolicyConfig(
     obs_dim=5, horizon=8, n_action_steps=2, flow_steps=5, noise_scale=1.0, held_actions=(3,),
-    diffusion=DiffusionSpec(down_dims=(8, 16), kernel_size=3, train_steps=50),
+    network=UNET,
 )  # fmt: skip
 TC = TrainConfig(steps=40, lr=3e-3, warmup_steps=10, batch_size=16)
 
@@ -59,7 +61,7 @@ def test_the_schedule_is_the_squared_cosine_and_ddim_walks_it_to_the_clean_end()
 
 
 def test_shapes_and_decoding_are_deterministic_given_the_generator():
-    ens = DiffusionEnsemble.initialise(CFG, [0, 1, 2], [_dataset(2, s) for s in range(3)])
+    ens = ModuleEnsemble.initialise(CFG, [0, 1, 2], [_dataset(2, s) for s in range(3)])
     obs = torch.randn(3, 4, 5)
     chunks = ens.predict_action_chunk(obs, seed=3)
     assert chunks.shape == (3, 4, 8, 7)
@@ -84,7 +86,7 @@ def test_ensemble_members_match_individual_training_bit_for_bit():
     # Own lengths (the first stops mid draw block), schedules and averaging rates.
     tcs = [replace(TC, steps=25), TC, replace(TC, lr=1e-3, warmup_steps=0, ema_decay=0.99)]
     ens = train_ensemble(CFG, tcs, datasets, seeds)
-    assert isinstance(ens.ensemble, DiffusionEnsemble)
+    assert isinstance(ens.ensemble, ModuleEnsemble)
     assert [len(x) for x in ens.losses] == [25, TC.steps, TC.steps]
     for m in range(3):
         alone = train(CFG, tcs[m], datasets[m], seed=seeds[m])
@@ -94,7 +96,7 @@ def test_ensemble_members_match_individual_training_bit_for_bit():
         ):  # fmt: skip
             assert torch.equal(p[m : m + 1], q), name
         assert ens.losses[m].tolist() == alone.losses
-    weights = ens.ensemble.unet.final[1].weight
+    weights = ens.ensemble.net.final[1].weight
     assert (weights[0] - weights[1]).abs().max() > 0.05  # the members really differ
 
 
@@ -102,16 +104,16 @@ def test_a_tiny_fit_lowers_the_loss_and_is_deterministic():
     ds = _dataset(3, 0)
     # The loss on one fixed draw of steps and noise, so the comparison is not the draws'.
     gen = torch.Generator().manual_seed(9)
-    k = torch.randint(CFG.diffusion.train_steps, (1, len(ds)), generator=gen)
+    k = torch.randint(UNET.spec.train_steps, (1, len(ds)), generator=gen)
     noise = torch.randn(1, len(ds), 8, 7, generator=gen)
 
-    def loss(ens: DiffusionEnsemble) -> float:
+    def loss(ens: ModuleEnsemble) -> float:
         with torch.no_grad():
             return ens.compute_loss(ds.obs[None], ds.actions[None], k, noise).mean().item()
 
     a = train(CFG, replace(TC, steps=200), ds, seed=3)
     # Measured 1.18 -> 0.96 (the noise of the least noisy steps is unpredictable: a high floor).
-    assert loss(a.policy.ensemble) < 0.9 * loss(DiffusionEnsemble.initialise(CFG, [3], [ds]))
+    assert loss(a.policy.ensemble) < 0.9 * loss(ModuleEnsemble.initialise(CFG, [3], [ds]))
     b = train(CFG, replace(TC, steps=200), ds, seed=3)
     assert a.losses == b.losses
     pairs = zip(a.policy.state_dict().values(), b.policy.state_dict().values(), strict=True)
@@ -127,7 +129,7 @@ def test_checkpoints_round_trip_bit_for_bit(tmp_path):
         back = load_checkpoint(tmp_path / "p.safetensors")
         assert type(back) is type(obj)
         inner = back.ensemble if hasattr(back, "ensemble") else back
-        assert isinstance(inner, DiffusionEnsemble) and inner.cfg == CFG
+        assert isinstance(inner, ModuleEnsemble) and inner.cfg == CFG
         for (k, v), v2 in zip(obj.state_dict().items(), back.state_dict().values(), strict=True):
             assert torch.equal(v, v2), k
     obs = torch.randn(2, 3, 5)
@@ -142,7 +144,7 @@ def test_a_step_and_a_decode_create_no_host_tensors():
     gradients and the DDIM loop run there, so a captured CUDA graph of them reads no host
     memory (the optimizer and averaging are the flow policy's, captured on GPUs already)."""
     meta = torch.device("meta")
-    ens = DiffusionEnsemble(CFG, 2).to(meta)
+    ens = ModuleEnsemble(CFG, 2).to(meta)
     t = ens.draw_time((2, 4), None, meta)
     assert t.device == meta and t.dtype == torch.long
     loss = ens.normalised_loss(
@@ -178,17 +180,20 @@ def test_pixels_condition_the_unet_through_the_image_encoder():
 
 def test_lora_is_refused_with_the_fix():
     ds = _dataset(2, 0)
-    ens = DiffusionEnsemble.initialise(CFG, [0], [ds])
+    ens = ModuleEnsemble.initialise(CFG, [0], [ds])
     with pytest.raises(ValueError, match="lora: .*fine-tune it whole"):
         train_ensemble(CFG, TC, [ds], [0], init=ens, trainable="lora")
     with pytest.raises(ValueError, match="lora: .*fine-tune it whole"):
-        DiffusionEnsemble(CFG, 1, LoraSpec())
+        ModuleEnsemble(CFG, 1, LoraSpec())
 
 
 @pytest.mark.parametrize(
     ("update", "message"),
     [
-        ({"policy": {"down_dims": [16, 32]}}, "down_dims: policy kind 'flow' has no U-Net"),
+        (
+            {"policy": {"down_dims": [16, 32]}},
+            "down_dims: policy kind 'flow' has no such setting; drop it or use kind diffusion",
+        ),
         ({"policy": {"kind": "diffusion", "down_dims": [12]}}, "down_dims: each level"),
         ({"policy": {"kind": "diffusion", "down_dims": [0]}}, "greater than or equal to 8"),
         ({"policy": {"kind": "diffusion", "kernel_size": 4}}, "kernel_size: must be odd"),
@@ -216,7 +221,8 @@ def test_bad_diffusion_settings_are_refused_naming_the_field(update, message):
 def test_the_spec_builds_the_unet_and_unset_fields_keep_trial_ids():
     plain = TrialSpec(task="stack", method="anchor", N=20, K=4, policy={"kind": "diffusion"})
     cfg = policy_config(plain)
-    assert cfg.diffusion == DiffusionSpec() and cfg.diffusion.down_dims == (32, 64)
+    assert cfg.network.spec == DiffusionSpec() and cfg.network.spec.down_dims == (32, 64)
+    assert cfg.network.module == "policies.diffusion:ConditionalUnet1D"
     sized = plain.model_copy(
         update={"policy": plain.policy.model_copy(update={"down_dims": (32, 64)})}
     )
@@ -225,9 +231,9 @@ def test_the_spec_builds_the_unet_and_unset_fields_keep_trial_ids():
         task="stack", method="aca_fullft", N=20, K=4,
         policy={"kind": "diffusion", "down_dims": [64, 128], "diffusion_steps": 50},
     )  # fmt: skip
-    assert policy_config(wider).diffusion == DiffusionSpec(down_dims=(64, 128), train_steps=50)
+    assert policy_config(wider).network.spec == DiffusionSpec(down_dims=(64, 128), train_steps=50)
     assert wider.flat_params()["policy.down_dims"] == [64, 128]
-    assert policy_config(TrialSpec(task="stack", method="anchor", N=20, K=4)).diffusion is None
+    assert policy_config(TrialSpec(task="stack", method="anchor", N=20, K=4)).network is None
 
 
 @pytest.mark.slow

@@ -17,8 +17,8 @@ from policies import (
     STAGE1,
     STAGE2,
     ChunkDataset,
-    DiffusionSpec,
     FourierSpec,
+    NetworkSpec,
     PolicyConfig,
     TrainConfig,
     steps_for_epochs,
@@ -50,21 +50,20 @@ def policy_config(spec: TrialSpec) -> PolicyConfig:
         n_action_steps=min(spec.eval.actions_per_chunk, t.horizon),
         flow_steps=dec.flow_steps, noise_scale=dec.noise_scale,
         obs_units=state_units(seen), action_units=ACTION_UNITS, vision=vision_spec(seen),
-        fourier=fourier_spec(spec), diffusion=diffusion_spec(spec),
+        fourier=fourier_spec(spec), network=network_spec(spec),
         # Without yaw among the conditions the expert never turns the hand: its rotation
         # deltas are pure noise, which a policy would only learn to replay.
         held_actions=ROTATION_ACTIONS if spec.d == 2 else (),
     )  # fmt: skip
 
 
-def diffusion_spec(spec: TrialSpec) -> DiffusionSpec | None:
-    """The U-Net denoiser of a kind that has one (policies.kinds: unet), else None."""
-    p = spec.policy
-    if not policy_kind(p.kind).unet:
+def network_spec(spec: TrialSpec) -> NetworkSpec | None:
+    """The torch module of a kind whose record names one (policies.kinds: module), its Spec
+    filled from the kind's own policy settings; None for the flow MLP."""
+    record = policy_kind(spec.policy.kind)
+    if record.module is None:
         return None
-    return DiffusionSpec(
-        down_dims=p.down_dims, kernel_size=p.kernel_size, train_steps=p.diffusion_steps
-    )
+    return record.network(**{f: getattr(spec.policy, s) for s, f in record.settings})
 
 
 def fourier_spec(spec: TrialSpec) -> FourierSpec | None:

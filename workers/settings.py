@@ -24,7 +24,15 @@ from pydantic import (
 )
 
 from core.methods import METHODS
-from policies.config import STAGE1, STAGE2, DiffusionSpec, LoraSpec, MatmulPrecision, PolicyConfig
+from policies.config import (
+    STAGE1,
+    STAGE2,
+    ActSpec,
+    DiffusionSpec,
+    LoraSpec,
+    MatmulPrecision,
+    PolicyConfig,
+)
 from policies.kinds import POLICY_KINDS, policy_kind
 from sim.difficulty import MAX_CALIBRATION_YAW, Difficulty
 from sim.tasks import TASKS
@@ -321,7 +329,9 @@ class ObservationSettings(Frozen):
 
 class PolicySettings(Frozen):
     """The learner that turns a trial's demonstrations into its policy (policies.kinds): the
-    flow-matching MLP, or condition-local retrieval (docs/mechanisms.md)."""
+    flow-matching MLP, Diffusion Policy's U-Net, ACT's transformer, or condition-local
+    retrieval (docs/mechanisms.md). A kind's own settings (its record's `settings`) are refused
+    for another kind unless left at their defaults."""
 
     kind: PolicyKindField = "flow"
     bandwidth: float | Literal["auto", "inf"] = Field(
@@ -354,6 +364,43 @@ class PolicySettings(Frozen):
         description="diffusion: steps T of the DDPM schedule it trains on (decode.flow_steps "
         "counts the DDIM steps it samples in)",
     )
+    act_dim: int = Field(
+        ActSpec.dim,
+        ge=8,
+        le=4096,
+        description="act: width of the transformer's tokens, a multiple of act_heads (a CPU's "
+        "64 by default; the published size is 512)",
+    )
+    act_heads: int = Field(
+        ActSpec.heads, ge=1, le=64, description="act: attention heads (published: 8)"
+    )
+    act_encoder_layers: int = Field(
+        ActSpec.encoder_layers,
+        ge=1,
+        le=32,
+        description="act: layers of the observation encoder and of the CVAE's (published: 4)",
+    )
+    act_decoder_layers: int = Field(
+        ActSpec.decoder_layers, ge=1, le=32, description="act: layers of the chunk decoder "
+        "(published: 7)",
+    )  # fmt: skip
+    act_ff: int = Field(
+        ActSpec.ff,
+        ge=8,
+        le=16_384,
+        description="act: width of the feed-forward blocks (published: 3200)",
+    )
+    act_cvae: bool = Field(
+        ActSpec.cvae,
+        description="act: the CVAE's style latent, trained with its KL and zero at inference "
+        "(ACT's; off by default: it matters for human demonstrations, not scripted ones)",
+    )
+    act_kl_weight: float = Field(
+        ActSpec.kl_weight,
+        ge=0,
+        le=1000,
+        description="act: weight of the CVAE's KL term (ACT's 10; needs act_cvae)",
+    )
 
     @field_validator("bandwidth", mode="before")
     @classmethod
@@ -377,13 +424,7 @@ class PolicySettings(Frozen):
             raise ValueError(
                 f"fourier_scale: policy kind {self.kind!r} has no network to feed; set it to 0"
             )
-        unet = {"down_dims", "kernel_size", "diffusion_steps"}
-        changed = sorted(k for k in unet if getattr(self, k) != type(self).model_fields[k].default)
-        if changed and not policy_kind(self.kind).unet:
-            raise ValueError(
-                f"{changed[0]}: policy kind {self.kind!r} has no U-Net; drop it or use kind "
-                "diffusion"
-            )
+        self._check_kind_settings()
         g = DiffusionSpec.n_groups
         if any(c % g for c in self.down_dims):
             raise ValueError(
@@ -392,7 +433,30 @@ class PolicySettings(Frozen):
             )
         if self.kernel_size % 2 == 0:
             raise ValueError(f"kernel_size: must be odd (a centred kernel), got {self.kernel_size}")
+        if self.act_dim % self.act_heads:
+            raise ValueError(
+                f"act_dim: must be a multiple of act_heads = {self.act_heads}, got {self.act_dim}"
+            )
+        if self.act_kl_weight != ActSpec.kl_weight and not self.act_cvae:
+            raise ValueError(
+                "act_kl_weight: weighs the CVAE's KL term, which is off; set act_cvae true or "
+                "drop it"
+            )
         return self
+
+    def _check_kind_settings(self) -> None:
+        """Refuses a kind's own setting (policies.kinds: settings) set for another kind."""
+        owners: dict[str, list[str]] = {}
+        for record in POLICY_KINDS.values():
+            for setting, _ in record.settings:
+                owners.setdefault(setting, []).append(record.name)
+        defaults = type(self).model_fields
+        for name in sorted(owners):
+            if self.kind not in owners[name] and getattr(self, name) != defaults[name].default:
+                raise ValueError(
+                    f"{name}: policy kind {self.kind!r} has no such setting; drop it or use "
+                    f"kind {' or '.join(owners[name])}"
+                )
 
 
 class SurrogateSettings(Frozen):

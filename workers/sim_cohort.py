@@ -37,6 +37,7 @@ from policies import (
     save_checkpoint,
     train_ensemble,
 )
+from policies.kinds import policy_kind
 from policies.knn import RetrievalPolicy
 from sim.dataset import Demos
 from sim.env import OBS_DIM, TabletopEnv
@@ -434,22 +435,28 @@ NETWORK = Fitting(
     lambda ens, eps: deviation(ens, eps, seed=0),
 )  # fmt: skip
 """A stacked network's fitting (policies.Ensemble and its subclasses): the network is the
-config's (policies.networks.ensemble_class), so the flow MLP and the diffusion U-Net train, stack and
-score alike; the U-Net's Stage 2 is the full fine-tune (its kind takes no LoRA methods)."""
+config's (policies.networks.ensemble_class), so the flow MLP and every stacked module (the
+diffusion U-Net, ACT's transformer) train, stack and score alike; a module's Stage 2 is the
+full fine-tune (its kind takes no LoRA methods)."""
 
 FITTINGS: dict[str, Fitting] = {
     "flow": NETWORK,
-    "diffusion": NETWORK,
     "knn": Fitting(
         fit_retrieval_stage1, fit_retrieval_stage2, RetrievalPolicy.stack,
         RetrievalPolicy.deviation,
     ),
 }  # fmt: skip
-"""Every policy kind's fitting, by its name in policies.kinds.POLICY_KINDS."""
+"""The fitting of every policy kind whose record names no module, by its name in
+policies.kinds.POLICY_KINDS; a kind that names one is a stacked network (NETWORK)."""
+
+
+def fitting(kind: str) -> Fitting:
+    """How a cohort of policy kind `kind` fits and scores its policies."""
+    return NETWORK if policy_kind(kind).module else FITTINGS[kind]
 
 
 def _fitting(trials: Sequence[Trial]) -> Fitting:
-    return FITTINGS[trials[0].spec.policy.kind]
+    return fitting(trials[0].spec.policy.kind)
 
 
 def _perceived(spec: TrialSpec) -> bool:

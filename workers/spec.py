@@ -47,6 +47,9 @@ LATER_FIELDS = (
     ("difficulty", "reset_jitter"), ("difficulty", "practice"), ("difficulty", "wrap_yaw"),
     ("policy", "fourier_scale"), ("difficulty", "calibration_yaw"),
     ("policy", "down_dims"), ("policy", "kernel_size"), ("policy", "diffusion_steps"),
+    ("policy", "act_dim"), ("policy", "act_heads"), ("policy", "act_encoder_layers"),
+    ("policy", "act_decoder_layers"), ("policy", "act_ff"), ("policy", "act_cvae"),
+    ("policy", "act_kl_weight"),
     ("difficulty", None), ("pretrain", None), ("observation", None), ("policy", None),
 )  # fmt: skip
 """(settings group, field) of the fields added after trial ids were first issued; field None:
