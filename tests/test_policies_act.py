@@ -1,0 +1,270 @@
+"""The act policy kind: shapes, decoding, ensemble = one by one, a fit that learns, the CVAE on
+and off, checkpoints, device-clean steps, and its spec settings through a sweep file."""
+
+from dataclasses import replace
+
+import pytest
+import torch
+
+from orchestrator.engine.sweepfile import expand
+from policies import (
+    ActSpec,
+    ChunkDataset,
+    ModuleEnsemble,
+    PolicyConfig,
+    TrainConfig,
+    VisionSpec,
+    load_checkpoint,
+    save_checkpoint,
+    train,
+    train_ensemble,
+)
+from policies.act import ActTransformer
+from policies.kinds import policy_kind
+from tests.test_policies_train import _dataset as toy_dataset
+from workers.cohort import run_cohort
+from workers.recipe import policy_config
+from workers.spec import TrialSpec
+
+SMALL = {"dim": 16, "heads": 2, "encoder_layers": 1, "decoder_layers": 2, "ff": 32}
+CFG = PolicyConfig(
+    obs_dim=5, horizon=8, n_action_steps=2, held_actions=(3,),
+    network=policy_kind("act").network(**SMALL),
+)  # fmt: skip
+CVAE = replace(CFG, network=policy_kind("act").network(**SMALL, cvae=True))
+TC = TrainConfig(steps=40, lr=3e-3, warmup_steps=10, batch_size=16)
+
+
+@pytest.fixture(autouse=True)
+def _seeded():
+    """Fake inputs come from torch's global RNG: seed it so every run sees the same ones."""
+    torch.manual_seed(0)
+
+
+def _dataset(n_episodes: int, seed: int, shift: float = 0.0) -> ChunkDataset:
+    return toy_dataset(n_episodes, seed, shift, horizon=CFG.horizon)
+
+
+@pytest.mark.parametrize("cfg", [CFG, CVAE], ids=["plain", "cvae"])
+def test_shapes_and_decoding_are_one_deterministic_pass(cfg):
+    ens = ModuleEnsemble.initialise(cfg, [0, 1, 2], [_dataset(2, s) for s in range(3)])
+    assert isinstance(ens.net, ActTransformer)
+    obs = torch.randn(3, 4, 5)
+    chunks = ens.predict_action_chunk(obs, seed=3)
+    assert chunks.shape == (3, 4, 8, 7)
+    # z = 0 and no noise enters: every seed decodes the same chunk, the sampler too.
+    assert torch.equal(ens.predict_action_chunk(obs, seed=4), chunks)
+    sampler = ens.chunk_sampler()
+    assert torch.equal(sampler(obs, generator=torch.Generator().manual_seed(3)), chunks)
+    lo = ens.action_norm.centre - ens.action_norm.span
+    hi = ens.action_norm.centre + ens.action_norm.span
+    assert (chunks >= lo[:, None, None] - 1e-5).all() and (chunks <= hi[:, None, None] + 1e-5).all()
+    torch.testing.assert_close(
+        chunks[..., 3], ens.action_norm.centre[:, None, None, 3].expand(3, 4, 8)
+    )
+    # Each query reads out its own step of the chunk.
+    assert not torch.equal(chunks[:, :, 0], chunks[:, :, 1])
+    with pytest.raises(ValueError, match="obs: expected shape"):
+        ens.predict_action_chunk(torch.randn(2, 4, 5))
+
+
+@pytest.mark.parametrize("cfg", [CFG, CVAE], ids=["plain", "cvae"])
+def test_ensemble_members_match_individual_training_bit_for_bit(cfg):
+    datasets = [_dataset(2, 0), _dataset(5, 2, shift=1.0)]
+    seeds = [0, 7]
+    # Own lengths (the first stops mid draw block), schedules and averaging rates.
+    tcs = [replace(TC, steps=25), replace(TC, lr=1e-3, warmup_steps=0, ema_decay=0.99)]
+    ens = train_ensemble(cfg, tcs, datasets, seeds)
+    assert [len(x) for x in ens.losses] == [25, TC.steps]
+    obs = torch.randn(2, 4, 5)
+    chunks = ens.ensemble.predict_action_chunk(obs, seed=0)
+    for m in range(2):
+        alone = train(cfg, tcs[m], datasets[m], seed=seeds[m])
+        for (name, p), q in zip(
+            ens.ensemble.state_dict().items(), alone.policy.ensemble.state_dict().values(),
+            strict=True,
+        ):  # fmt: skip
+            assert torch.equal(p[m : m + 1], q), name
+        assert ens.losses[m].tolist() == alone.losses
+        assert torch.equal(alone.policy.predict_action_chunk(obs[m], seed=0), chunks[m])
+    weights = ens.ensemble.net.head.weight
+    assert (weights[0] - weights[1]).abs().max() > 0.05  # the members really differ
+
+
+def test_a_tiny_fit_lowers_the_l1_loss_and_is_deterministic():
+    ds = _dataset(3, 0)
+    empty = torch.zeros(1, len(ds), 0)
+    noise = torch.zeros(1, len(ds), 8, 7)
+
+    def loss(ens: ModuleEnsemble) -> float:
+        with torch.no_grad():
+            return ens.compute_loss(ds.obs[None], ds.actions[None], empty, noise).mean().item()
+
+    a = train(CFG, replace(TC, steps=150), ds, seed=3)
+    # Measured 0.49 -> 0.27 (the toy actions' noise is unpredictable: a floor).
+    assert loss(a.policy.ensemble) < 0.7 * loss(ModuleEnsemble.initialise(CFG, [3], [ds]))
+    b = train(CFG, replace(TC, steps=150), ds, seed=3)
+    assert a.losses == b.losses
+    pairs = zip(a.policy.state_dict().values(), b.policy.state_dict().values(), strict=True)
+    assert all(torch.equal(p, q) for p, q in pairs)
+
+
+def test_the_cvae_draws_its_latent_from_the_loop_and_adds_its_weighted_kl():
+    ds = _dataset(3, 0)
+    ens = ModuleEnsemble.initialise(CVAE, [0], [ds])
+    gen = torch.Generator().manual_seed(0)
+    eps = ens.draw_time((1, len(ds)), gen, torch.device("cpu"))
+    assert eps.shape == (1, len(ds), 32)
+    assert ModuleEnsemble(CFG, 1).draw_time((1, 4), gen, torch.device("cpu")).shape == (1, 4, 0)
+    obs, act, noise = ds.obs[None], ds.actions[None], torch.zeros(1, len(ds), 8, 7)
+    with torch.no_grad():
+        full = ens.compute_loss(obs, act, eps, noise)
+        # The reparameterised z follows the loop's draw: another draw, another loss.
+        assert not torch.equal(ens.compute_loss(obs, act, torch.randn_like(eps), noise), full)
+        unweighted = replace(
+            CVAE, network=policy_kind("act").network(**SMALL, cvae=True, kl_weight=0)
+        )
+        plain = ModuleEnsemble(unweighted, 1)
+        plain.load_state_dict(ens.state_dict())
+        l1 = plain.compute_loss(obs, act, eps, noise)
+        cond = ens.condition(ens.obs_norm.normalize(obs))
+        _, kl = ens.network(cond, ens.action_norm.normalize(act), eps)
+    assert (kl > 0).all()
+    torch.testing.assert_close(full, l1 + 10.0 * kl[..., None])
+    # Without the CVAE the network has none of its layers.
+    names = {n for n, _ in ModuleEnsemble(CFG, 1).named_parameters()}
+    assert not any("posterior" in n or "latent" in n for n in names)
+
+
+def test_checkpoints_round_trip_bit_for_bit(tmp_path):
+    ens = train_ensemble(
+        CVAE, replace(TC, steps=5, warmup_steps=0), [_dataset(2, s) for s in range(2)], [0, 1]
+    )
+    for obj in (ens.ensemble, ens.ensemble.member(1)):
+        save_checkpoint(tmp_path / "p.safetensors", obj)
+        back = load_checkpoint(tmp_path / "p.safetensors")
+        assert type(back) is type(obj)
+        inner = back.ensemble if hasattr(back, "ensemble") else back
+        assert isinstance(inner, ModuleEnsemble) and inner.cfg == CVAE
+        for (k, v), v2 in zip(obj.state_dict().items(), back.state_dict().values(), strict=True):
+            assert torch.equal(v, v2), k
+    obs = torch.randn(2, 3, 5)
+    assert torch.equal(
+        load_checkpoint(tmp_path / "p.safetensors").predict_action_chunk(obs[1], seed=0),
+        ens.ensemble.member(1).predict_action_chunk(obs[1], seed=0),
+    )
+
+
+def test_a_step_and_a_decode_create_no_host_tensors():
+    """On the meta device, as on CUDA, an op mixing in a host tensor fails: the loss with the
+    CVAE, its gradients and the decoding run there, so a captured CUDA graph of them reads no
+    host memory."""
+    meta = torch.device("meta")
+    ens = ModuleEnsemble(CVAE, 2).to(meta)
+    eps = ens.draw_time((2, 4), None, meta)
+    assert eps.device == meta and eps.shape == (2, 4, 32)
+    loss = ens.normalised_loss(
+        torch.zeros(2, 4, 5, device=meta), torch.zeros(2, 4, 8, 7, device=meta), eps,
+        torch.zeros(2, 4, 8, 7, device=meta),
+    )  # fmt: skip
+    grads = torch.autograd.grad(loss.sum(), list(ens.parameters()))
+    assert loss.shape == (2, 4, 8) and all(g.device == meta for g in grads)
+    out = ens.sample(torch.zeros(2, 3, 5, device=meta), torch.zeros(2, 3, 8, 7, device=meta))
+    assert out.shape == (2, 3, 8, 7) and out.device == meta
+
+
+def test_pixels_condition_the_transformer_through_the_image_encoder():
+    vision = VisionSpec(cameras=1, size=16, channels=4, keypoints=4, features=8)
+    cfg = replace(CFG, vision=vision)
+    gen = torch.Generator().manual_seed(0)
+    frames = [torch.randint(0, 256, (12, vision.pixels), generator=gen).float() for _ in range(2)]
+    state = [torch.randn(12, 5, generator=gen) for _ in range(2)]
+    ds = ChunkDataset.from_episodes(
+        [torch.cat([s, f], dim=1) for s, f in zip(state, frames, strict=True)],
+        [torch.randn(12, 7, generator=gen) for _ in range(2)], horizon=8,
+    )  # fmt: skip
+    res = train(cfg, replace(TC, steps=3, warmup_steps=0), ds, seed=0)
+    obs = ds.obs[:4]
+    chunks = res.policy.predict_action_chunk(obs, seed=1)
+    other = obs.clone()
+    other[:, 5:] = 255 - other[:, 5:]
+    assert not torch.equal(res.policy.predict_action_chunk(other, seed=1), chunks)
+
+
+@pytest.mark.parametrize(
+    ("update", "message"),
+    [
+        (
+            {"policy": {"act_dim": 128}},
+            "act_dim: policy kind 'flow' has no such setting; drop it or use kind act",
+        ),
+        (
+            {"policy": {"kind": "diffusion", "act_cvae": True}},
+            "act_cvae: policy kind 'diffusion' has no such setting",
+        ),
+        (
+            {"policy": {"kind": "act", "down_dims": [16, 32]}},
+            "down_dims: policy kind 'act' has no such setting; drop it or use kind diffusion",
+        ),
+        ({"policy": {"kind": "act", "act_dim": 60, "act_heads": 8}}, "act_dim: must be a multiple"),
+        ({"policy": {"kind": "act", "act_kl_weight": 1.0}}, "act_kl_weight: .* set act_cvae"),
+        ({"policy": {"kind": "act", "act_heads": 0}}, "greater than or equal to 1"),
+        ({"policy": {"kind": "act"}, "method": "aca"}, "method: .* no LoRA Stage 2"),
+        ({"policy": {"kind": "act"}, "pretrain": {"demos": 10}}, "no pretrained base"),
+    ],
+)
+def test_bad_act_settings_are_refused_naming_the_field(update, message):
+    fields = {"task": "stack", "method": "anchor", "N": 20, "K": 4, **update}
+    with pytest.raises(ValueError, match=message):
+        TrialSpec(**fields)
+
+
+def test_the_spec_builds_the_transformer_and_unset_fields_keep_trial_ids():
+    plain = TrialSpec(task="stack", method="anchor", N=20, K=4, policy={"kind": "act"})
+    net = policy_config(plain).network
+    assert net.module == "policies.act:ActTransformer" and net.spec == ActSpec()
+    assert (
+        plain.trial_id
+        == plain.model_copy(
+            update={"policy": plain.policy.model_copy(update={"act_dim": ActSpec.dim})}
+        ).trial_id
+    )  # the default, set or not
+    sized = TrialSpec(
+        task="stack", method="aca_fullft", N=20, K=4,
+        policy={"kind": "act", "act_dim": 32, "act_cvae": True, "act_kl_weight": 5.0},
+    )  # fmt: skip
+    assert policy_config(sized).network.spec == ActSpec(dim=32, cvae=True, kl_weight=5.0)
+    assert (
+        sized.trial_id
+        != sized.model_copy(
+            update={"policy": sized.policy.model_copy(update={"act_dim": 64})}
+        ).trial_id
+    )
+    assert sized.flat_params()["policy.act_cvae"] is True
+
+
+@pytest.mark.slow
+def test_a_debug_sized_act_sweep_expands_and_runs_every_stage(tmp_path):
+    """A sweep file naming the kind, through `expand` and a franka_debug-sized cohort of a
+    full-fine-tune ACA trial and a diverse one: every stage runs, the gate is reported, and a
+    trial's result does not depend on the trial sharing its cohort."""
+    path = tmp_path / "act_debug.yaml"
+    path.write_text(
+        "name: act_debug\nbase: franka_debug\n"
+        "set: {N: 10, policy.kind: act, policy.act_dim: 16, policy.act_heads: 2, "
+        "policy.act_ff: 32, policy.act_cvae: true, eval.episodes_per_region: 2}\n"
+        "zip: [{method: [aca_fullft, diverse], K: [2, 0]}]\n"
+    )
+    specs = expand(path)
+    assert [(s.method, s.policy.kind, s.policy.act_cvae) for s in specs] == [
+        ("aca_fullft", "act", True), ("diverse", "act", True)
+    ]  # fmt: skip
+    both = run_cohort(specs)
+    for r in both:
+        m = r.metrics
+        assert 0 <= m["S_train"] <= 1 and 0 < m["expert_train"] <= 1
+        assert m["under_trained"] == float(m["S_train"] < m["expert_train"] - 0.1)
+        assert len(r.curves["stage1_loss"]) > 1
+    assert len(both[0].curves["stage2_loss"]) > 1 and both[0].timings["stage2_s"] > 0
+    alone = run_cohort(specs[:1])[0]
+    assert alone.metrics == both[0].metrics and alone.curves == both[0].curves
