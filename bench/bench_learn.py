@@ -4,6 +4,7 @@ data, per task and decoding, with the credibility gate's training-condition succ
     python -m bench.bench_learn      # CPU-sized: stack, N = 50, epochs 25..200, 48 episodes
     python -m bench.bench_learn --tasks stack place push --N 50 100 150   # the GPU default
     python -m bench.bench_learn --policy diffusion --N 24 --data diverse   # another policy kind
+    python -m bench.bench_learn --policy act --N 24 --data diverse --noise-scales 0   # one pass
 
 Every (N, data, epochs) of one task is a member of one stacked ensemble, each on its own
 schedule (a cosine over its own length, so a short run is a finished run, not a truncated long

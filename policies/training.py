@@ -200,9 +200,10 @@ def _draw(
     draw_time: Callable[..., Tensor] = sample_time,
 ) -> list[Tensor]:
     """Per-member draws for `steps` steps, in a fixed order per generator: minibatch indices,
-    times (`draw_time(shape, generator, device)`: the network's, Ensemble.draw_time), noise,
-    then a pixel policy's crop corners. Returns idx (S, M, B), t (S, M, B), noise
-    (S, M, B, H, A) and, with crops, crop_at (S, M, B, cameras, 2)."""
+    the objective's draw (`draw_time(shape, generator, device)`, Ensemble.draw_time: flow
+    times, diffusion steps, a CVAE's latent noise), noise, then a pixel policy's crop corners.
+    Returns idx (S, M, B), t (S, M, B, ...), noise (S, M, B, H, A) and, with crops, crop_at
+    (S, M, B, cameras, 2)."""
     B, dev = shape[0], gens[0].device
     crops = vision is not None and vision.crop > 0
     draws = []

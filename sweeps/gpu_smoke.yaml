@@ -1,8 +1,8 @@
 # The GPU smoke check's rows (bench/gpu_smoke.py, `make gpu-smoke`): one tiny trial of every
-# policy kind (diffusion with the unit initial noise it is published with), observation mode,
-# method, the pretrained base and every task the shipped sweeps use, three seeds each so that
-# `--cohort-size 2` runs every row as a one-trial cohort and a two-trial one. franka_debug
-# sizes: seconds a trial, not science.
+# policy kind (diffusion with the unit initial noise it is published with, act with its CVAE),
+# observation mode, method, the pretrained base and every task the shipped sweeps use, three
+# seeds each so that `--cohort-size 2` runs every row as a one-trial cohort and a two-trial
+# one. franka_debug sizes: seconds a trial, not science.
 description: GPU smoke - every policy kind, observation mode, method, the pretrained base and every task at franka_debug size.
 base: franka_debug
 set:
@@ -15,6 +15,7 @@ grids:
   - set: {method: anchor, policy.fourier_scale: 4.0}
   - set: {method: aca, policy: {kind: knn, bandwidth: 0.06}}
   - set: {method: aca_fullft, policy: {kind: diffusion}, decode: {noise_scale: 1.0}}
+  - set: {method: aca_fullft, policy: {kind: act, act_cvae: true}}
   - set: {method: anchor, observation: {mode: rgb, image_size: 32}}
   - set: {method: aca, observation: {mode: rgb+state, image_size: 32}}
   - set: {method: anchor, pretrain: {demos: 20, tcp_offset: 0.02, epochs: 5}}

@@ -156,7 +156,7 @@ def test_the_gpu_smoke_runs_every_row_alone_and_in_two_trial_cohorts(tmp_path):
     specs = load_sweep(SWEEP).specs
     rows = {row_name(s) for s in specs}
     # Every policy kind and mode the sweeps use, every method, the base, every task.
-    assert len(rows) == 13 and len(specs) == 3 * len(rows)
+    assert len(rows) == 14 and len(specs) == 3 * len(rows)
     assert {s.policy.kind for s in specs} == set(POLICY_KINDS)
     assert {s.observation.mode for s in specs} == {"state", "rgb", "rgb+state"}
     assert {s.task for s in specs} == {"stack", "place", "push", "stack_wall"}

@@ -15,6 +15,7 @@ from pydantic import BaseModel
 
 from orchestrator.cli import MAX_COHORT, main
 from orchestrator.engine.sweepfile import MAX_DESCRIPTION, load_sweep
+from policies.kinds import POLICY_KINDS
 from workers.spec import TrialSpec
 from workers.surrogate import run_surrogate_trial
 
@@ -48,6 +49,9 @@ def _bounds(info) -> tuple[float | None, float | None, bool]:
 FLOATS = dict(_float_fields())
 UNBOUNDED_BY_FIELD = {"policy.bandwidth"}
 """Checked by its model instead: 0, a width in a range, 'inf' or 'auto' (tested below)."""
+KIND_OWN = {f"policy.{s}" for k in POLICY_KINDS.values() for s, _ in k.settings}
+"""A policy kind's own settings: refused for the surrogate base's kind (flow), so not drawn for
+it (their bounds are checked like every float's)."""
 
 
 @pytest.mark.parametrize("key", sorted(set(FLOATS) - UNBOUNDED_BY_FIELD))
@@ -189,7 +193,7 @@ DRAWS = 50
 
 def test_random_specs_inside_the_bounds_expand_and_run_to_finite_metrics(tmp_path):
     rng = random.Random(47)
-    drawable = {k: info for k, info in FLOATS.items() if k not in UNBOUNDED_BY_FIELD}
+    drawable = {k: info for k, info in FLOATS.items() if k not in UNBOUNDED_BY_FIELD | KIND_OWN}
     assert set(SURROGATE_FLOATS) <= set(drawable)
     for i in range(DRAWS):
         method = rng.choice(["diverse", "anchor", "aca"])

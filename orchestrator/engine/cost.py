@@ -47,6 +47,11 @@ RATES: dict[str, dict[str, dict[str, float]]] = {
         # 1.5x the flow policy's (bench/results/learn_diffusion_cpu.json beside
         # learn_flow_cpu.json). Collection is the simulator's, as for flow.
         "diffusion/state": {"collect": 1.8e-3, "train": 0.3, "eval": 4.2e-4},
+        # ACT's transformer at its default size: a batch-256 step about 10x the flow MLP's on
+        # one core (0.09 s against 0.010 alone, 0.12 s a member against 0.010 in an ensemble
+        # of 3), so 10x flow's rate. A chunk decodes in one pass, no slower than the flow's ten
+        # Euler steps (0.03 s against 0.04 s for 3 x 64 worlds): evaluation is the simulator's.
+        "act/state": {"collect": 1.8e-3, "train": 0.16, "eval": 2.7e-4},
     },
 }
 """Seconds per unit of work (workers.cost.trial_work) per device type, cost class and phase."""
