@@ -6,7 +6,7 @@ torch.profiler, the GPU's kernel and host<->device copy time over the whole coho
     python -m bench.profile_cohort --trials 1   # a CPU smoke run on sweeps/bench_sim_cpu.yaml
     python -m bench.profile_cohort --sweep sweeps/bench_mechanism_gpu.yaml   # the mechanism cohorts
 
-The sweep's trials are grouped as the engine groups them (workers.spec.cohort_key: one cohort per
+The sweep's trials are grouped as the engine groups them (workers.keys.cohort_key: one cohort per
 policy kind, observation mode and so on), each group one cohort. After one untimed warm-up trial
 per cohort the cohorts run plain while nvidia-smi samples utilisation (the share of time a kernel
 ran) and memory every SAMPLE_MS, each sample set against the phase running then. On a GPU it then
@@ -39,7 +39,7 @@ from core import graphs
 from orchestrator.engine.sweepfile import load_sweep
 from workers import sim_cohort
 from workers.cohort import pick_device, run_cohort
-from workers.spec import cohort_key
+from workers.keys import cohort_key
 
 SAMPLE_MS = 200
 SMI = ["nvidia-smi", "--query-gpu=timestamp,utilization.gpu,memory.used", "--format=csv,noheader,nounits"]  # fmt: skip

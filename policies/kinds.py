@@ -61,7 +61,7 @@ class PolicyKind:
 POLICY_KINDS: dict[str, PolicyKind] = {
     "flow": PolicyKind("flow", trains=True, stage2=True, pixels=True, bandwidth=False),
     # No LoRA on a stacked module's layers (its Stage 2 is a full fine-tune) and no base yet:
-    # a base is keyed without the policy kind (workers.spec.base_key).
+    # a base is keyed without the policy kind (workers.keys.base_key).
     "diffusion": PolicyKind(
         "diffusion",
         trains=True,

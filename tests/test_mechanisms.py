@@ -29,8 +29,9 @@ from sim.evaluate import rollout_policy
 from sim.expert import ScriptedExpert, demonstrators
 from sim.tasks import get_task
 from workers import recipe, sim_cohort
+from workers.keys import cohort_key
 from workers.retrieval import fit_retrieval, retrieval_layout
-from workers.spec import TrialSpec, cohort_key
+from workers.spec import TrialSpec
 
 CONDITIONS = to_world(np.random.default_rng(0).random((6, 2)))
 TARGET = np.array(get_task("stack").target)

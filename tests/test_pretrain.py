@@ -15,6 +15,7 @@ from policies import ChunkDataset, Ensemble, TrainConfig, train_ensemble
 from sim.dataset import collect
 from sim.env import OBS_DIM, OBS_LAYOUT
 from workers import pretrain
+from workers.keys import needs_base
 from workers.pretrain import CACHE_ENV, base_key, load_or_train_base
 from workers.recipe import policy_config
 from workers.settings import (
@@ -25,7 +26,7 @@ from workers.settings import (
     TrainSettings,
 )
 from workers.sim_cohort import collect_stage1, start_trials, train_stage1
-from workers.spec import TrialSpec, needs_base
+from workers.spec import TrialSpec
 
 TINY = {
     "train": TrainSettings(

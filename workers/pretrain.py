@@ -33,6 +33,7 @@ from policies import (
     train,
 )
 from sim.dataset import collect
+from workers.keys import base_key
 from workers.observation import cameras
 from workers.recipe import (
     dataset,
@@ -43,7 +44,7 @@ from workers.recipe import (
     stage_config,
     success_rate,
 )
-from workers.spec import TrialSpec, base_key
+from workers.spec import TrialSpec
 
 CACHE_ENV = "ANCHORSWEEP_BASE_CACHE"
 DEFAULT_CACHE = Path(".anchorsweep") / "bases"

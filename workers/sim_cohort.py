@@ -44,6 +44,7 @@ from sim.env import OBS_DIM, TabletopEnv
 from sim.evaluate import region_conditions, rollout_policy
 from sim.tasks import get_task
 from workers.allocate import Allocation, allocate
+from workers.keys import base_key, cohort_key, needs_base
 from workers.observation import (
     cameras,
     input_columns,
@@ -61,13 +62,7 @@ from workers.recipe import (
     success_rate,
 )
 from workers.retrieval import fit_retrieval
-from workers.spec import (
-    TrialResult,
-    TrialSpec,
-    base_key,
-    cohort_key,
-    needs_base,
-)
+from workers.spec import TrialResult, TrialSpec
 
 CPU_EPISODES, GPU_EPISODES = 16, 200
 """Evaluation episodes per region when the spec leaves it open."""

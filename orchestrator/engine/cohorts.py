@@ -6,7 +6,8 @@ from collections.abc import Callable, Sequence
 
 from orchestrator.engine.cost import TARGET_S, CostModel, device_type
 from workers.cohort import cohort_capacity
-from workers.spec import TrialSpec, cohort_key
+from workers.keys import cohort_key
+from workers.spec import TrialSpec
 
 
 def _split(trials: list[TrialSpec], n: int) -> list[list[TrialSpec]]:

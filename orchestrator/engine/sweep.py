@@ -48,7 +48,7 @@ from orchestrator.engine.tracking import (
     sqlite_path,
     trial_metrics,
 )
-from workers.spec import base_key, needs_base
+from workers.keys import base_key, needs_base
 
 
 @dataclass(frozen=True)

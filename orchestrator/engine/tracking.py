@@ -37,7 +37,8 @@ from orchestrator.engine.driver import (
 from orchestrator.engine.errors import BadInput
 from orchestrator.engine.faults import RidingClient
 from orchestrator.engine.redaction import redact
-from workers.spec import TrialResult, TrialSpec, base_key, base_params
+from workers.keys import base_key, base_params
+from workers.spec import TrialResult, TrialSpec
 
 # MLflow prints a "View run" line to stdout whenever a run ends, which would shred the bar.
 os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
