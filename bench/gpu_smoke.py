@@ -4,14 +4,17 @@ on, and compute what it computes without them?
     make gpu-smoke                  # or: python -m bench.gpu_smoke (bench/gpu.sh runs it)
 
 `sweeps/gpu_smoke.yaml` holds one franka_debug-sized trial of each row (the policy kinds, the
-observation modes, the methods, the pretrained base, every task) and three seeds: seed 0 runs
-with `--cohort-size 1` (every row alone) and seeds 1 and 2 with `--cohort-size 2` (every row in
-two-trial cohorts, rows that may share a cohort mixed as a sweep mixes them), each part through
-the whole engine in a driver process of its own (Ray, MLflow on SQLite): graphs on, then the
-same under ANCHORSWEEP_CUDA_GRAPH=0. A row passes when each of its trials finished in both runs, replayed
-its graphs in the first (tag cuda_graph 'on': no fallback), and each of S@1..S@3 and S_train
-is within TOL_EPISODES episodes of the eager run's (MuJoCo Warp's contact solve is not bitwise
-repeatable, so a rollout on a tolerance's edge can flip). Writes
+observation modes, the methods, the pretrained base, every task) and two seeds, run in three
+parts, each through the whole engine in a driver process of its own (Ray, MLflow on SQLite):
+with graphs on, seed 0 with `--cohort-size 1` (every row alone) and seeds 0 and 1 with
+`--cohort-size 2` (every row in two-trial cohorts, rows that may share a cohort mixed as a
+sweep mixes them); then seed 0 alone under ANCHORSWEEP_CUDA_GRAPH=0, EAGER_COHORTS at once (an
+eager trial of this size waits on kernel launches, not on the GPU). A trial passes when it
+finished and replayed its graphs (tag cuda_graph 'on': no fallback) and, where the eager run
+has it, each of S@1..S@3 and S_train is within TOL_EPISODES episodes of the eager run's: the
+seed-0 trial alone and in its pair both against its eager run, since a trial's result does not
+depend on its cohort (MuJoCo Warp's contact solve is not bitwise repeatable, so a rollout on a
+tolerance's edge can flip). A row passes when all its trials do. Writes
 bench/results/<card>_<commit>/gpu_smoke.json (pass or fail per row, times, package versions,
 commit); exits 1 when a row fails, 2 without a GPU.
 
@@ -50,12 +53,14 @@ def row_name(spec: TrialSpec) -> str:
     return f"{spec.task} {spec.method} {kind} {spec.observation.mode}{base}"
 
 
-PARTS = {"lone": ([0], 1), "pairs": ([1, 2], 2)}
-"""Sweep part -> (its seeds, trials per cohort)."""
+PARTS = {"lone": ([0], 1), "pairs": ([0, 1], 2)}
+"""Graph-run part -> (its seeds, trials per cohort); the eager run is the lone part's seeds."""
+EAGER_COHORTS = 4
+"""Cohorts at once on the GPU in the eager run."""
 
 
 def parts(folder: Path) -> dict[str, Path]:
-    """The smoke sweep's two parts as sweep files in `folder`, named gpu_smoke_<part>."""
+    """The smoke sweep's parts as sweep files in `folder`, named gpu_smoke_<part>."""
     data = yaml.safe_load(SWEEP.read_text())
     out = {}
     for part, (seeds, _) in PARTS.items():
@@ -64,15 +69,15 @@ def parts(folder: Path) -> dict[str, Path]:
     return out
 
 
-def _sweep(path: Path, size: int, uri: str, reports: Path, graphs: bool) -> tuple[float, int]:
-    """Runs a sweep file through the engine in a driver process: (seconds, exit code)."""
+def _sweep(path: Path, uri: str, reports: Path, size: int, at_once: int, graphs: bool):
+    """Runs a sweep file through the engine in a driver process, cohorts of `size` trials,
+    `at_once` of them on the GPU: (seconds, exit code)."""
     env = dict(os.environ)
     if not graphs:
         env["ANCHORSWEEP_CUDA_GRAPH"] = "0"
     cmd = [sys.executable, "-m", "orchestrator", "sweep", str(path), "--tracking-uri", uri]
-    # One cohort at a time: with two per GPU the planner would halve a pair to fill whole rounds
-    # when the rows are odd in number, and that row would never run as a two-trial cohort.
-    cmd += ["--reports-dir", str(reports), "--cohort-size", str(size), "--cohorts-per-gpu", "1"]
+    cmd += ["--reports-dir", str(reports), "--cohort-size", str(size)]
+    cmd += ["--cohorts-per-gpu", str(at_once)]
     start = time.perf_counter()
     out = subprocess.run(cmd, env=env, capture_output=True, text=True)
     print(out.stdout[-1500:], out.stderr[-1500:], sep="\n", flush=True)
@@ -89,34 +94,45 @@ def _runs(uri: str) -> dict[str, tuple[str, dict, dict]]:
     return {r.data.tags["trial_id"]: (r.info.status, r.data.tags, r.data.metrics) for r in runs}
 
 
-def compare(specs: list[TrialSpec], on: dict, off: dict) -> list[dict]:
-    """One row per row_name: its trials' verdicts and the largest success difference."""
+def _verdict(spec: TrialSpec, g, e, reference: bool) -> dict:
+    """One graph-run trial against its eager run (where `reference`: the eager run has it)."""
+    if g is None or g[0] != "FINISHED":
+        return {"ok": False, "why": "not FINISHED with graphs on"}
+    if g[1].get("cuda_graph") != "on":
+        return {"ok": False, "why": f"cuda_graph tag {g[1].get('cuda_graph')!r}, not 'on'"}
+    if not reference:
+        return {"ok": True}
+    if e is None or e[0] != "FINISHED":
+        return {"ok": False, "why": "not FINISHED in the eager run"}
+    n = spec.eval.episodes_per_region
+    diff = {k: abs(g[2][k] - e[2][k]) for k in COMPARED}
+    return {
+        "ok": all(d * n <= TOL_EPISODES + 1e-9 for d in diff.values()),
+        "episodes_apart": max(d * n for d in diff.values()),
+        "graph": {k: g[2][k] for k in COMPARED},
+        "eager": {k: e[2][k] for k in COMPARED},
+    }
+
+
+def compare(specs: list[TrialSpec], on: dict[str, dict], off: dict) -> list[dict]:
+    """One row per row_name: the verdict of each of its trials in each graph-run part (`on`:
+    part -> that part's runs), and the largest success difference from the eager runs `off`."""
     rows: dict[str, dict] = {}
-    for spec in specs:
-        row = rows.setdefault(row_name(spec), {"row": row_name(spec), "trials": [], "ok": True})
-        g, e = on.get(spec.trial_id), off.get(spec.trial_id)
-        trial = {"trial_id": spec.trial_id, "seed": spec.seed}
-        if g is None or e is None or g[0] != "FINISHED" or e[0] != "FINISHED":
-            trial.update(ok=False, why="not FINISHED in both runs")
-        elif g[1].get("cuda_graph") != "on":
-            trial.update(ok=False, why=f"cuda_graph tag {g[1].get('cuda_graph')!r}, not 'on'")
-        else:
-            n = spec.eval.episodes_per_region
-            diff = {k: abs(g[2][k] - e[2][k]) for k in COMPARED}
-            trial.update(
-                ok=all(d * n <= TOL_EPISODES + 1e-9 for d in diff.values()),
-                episodes_apart=max(d * n for d in diff.values()),
-                graph={k: g[2][k] for k in COMPARED},
-                eager={k: e[2][k] for k in COMPARED},
-            )
-        row["trials"].append(trial)
-        row["ok"] &= trial["ok"]
+    eager_seeds = PARTS["lone"][0]
+    for part, (seeds, _) in PARTS.items():
+        for spec in (s for s in specs if s.seed in seeds):
+            row = rows.setdefault(row_name(spec), {"row": row_name(spec), "trials": [], "ok": True})
+            g, e = on[part].get(spec.trial_id), off.get(spec.trial_id)
+            trial = {"part": part, "trial_id": spec.trial_id, "seed": spec.seed}
+            trial |= _verdict(spec, g, e, spec.seed in eager_seeds)
+            row["trials"].append(trial)
+            row["ok"] &= trial["ok"]
     return list(rows.values())
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--keep", type=Path, help="keep the two stores in this folder")
+    p.add_argument("--keep", type=Path, help="keep the stores in this folder")
     args = p.parse_args(argv)
     if not torch.cuda.is_available():
         print("gpu_smoke: no CUDA device here; the smoke check runs on a GPU")
@@ -125,15 +141,21 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         folder = args.keep or Path(tmp)
         folder.mkdir(parents=True, exist_ok=True)
-        uris = {g: f"sqlite:///{folder / f'graphs_{g}.db'}" for g in ("on", "off")}
         files, times, codes = parts(folder), {}, {}
-        for g in ("on", "off"):
-            for part, (_, size) in PARTS.items():
-                key = f"graphs_{g}_{part}"
-                times[key], codes[key] = _sweep(
-                    files[part], size, uris[g], folder / f"reports_{g}", g == "on"
-                )
-        rows = compare(specs, _runs(uris["on"]), _runs(uris["off"]))
+        uris = {part: f"sqlite:///{folder / f'graphs_on_{part}.db'}" for part in PARTS}
+        for part, (_, size) in PARTS.items():
+            key = f"graphs_on_{part}"
+            # One cohort at a time: with two per GPU the planner would halve a pair to fill
+            # whole rounds when the rows are odd in number, and that row would never run as a
+            # two-trial cohort.
+            times[key], codes[key] = _sweep(
+                files[part], uris[part], folder / f"reports_{part}", size, 1, graphs=True
+            )
+        eager = f"sqlite:///{folder / 'graphs_off.db'}"
+        times["graphs_off_lone"], codes["graphs_off_lone"] = _sweep(
+            files["lone"], eager, folder / "reports_off", 1, EAGER_COHORTS, graphs=False
+        )
+        rows = compare(specs, {part: _runs(uri) for part, uri in uris.items()}, _runs(eager))
     ok = all(r["ok"] for r in rows)
     for r in rows:
         worst = max((t.get("episodes_apart", 0) for t in r["trials"]), default=0)

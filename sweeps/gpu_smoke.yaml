@@ -1,8 +1,8 @@
 # The GPU smoke check's rows (bench/gpu_smoke.py, `make gpu-smoke`): one tiny trial of every
 # policy kind (diffusion with the unit initial noise it is published with, act with its CVAE),
-# observation mode, method, the pretrained base and every task the shipped sweeps use, three
-# seeds each so that `--cohort-size 2` runs every row as a one-trial cohort and a two-trial
-# one. franka_debug sizes: seconds a trial, not science.
+# observation mode, method, the pretrained base and every task the shipped sweeps use, two
+# seeds each so that seed 0 runs as a one-trial cohort and, with `--cohort-size 2`, in a
+# two-trial one. franka_debug sizes: seconds a trial, not science.
 description: GPU smoke - every policy kind, observation mode, method, the pretrained base and every task at franka_debug size.
 base: franka_debug
 set:
@@ -22,4 +22,4 @@ grids:
   - set: {task: place}
   - set: {task: push}
   - set: {task: stack_wall}
-seeds: 3
+seeds: 2

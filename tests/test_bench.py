@@ -156,7 +156,7 @@ def test_the_gpu_smoke_runs_every_row_alone_and_in_two_trial_cohorts(tmp_path):
     specs = load_sweep(SWEEP).specs
     rows = {row_name(s) for s in specs}
     # Every policy kind and mode the sweeps use, every method, the base, every task.
-    assert len(rows) == 14 and len(specs) == 3 * len(rows)
+    assert len(rows) == 14 and len(specs) == 2 * len(rows)
     assert {s.policy.kind for s in specs} == set(POLICY_KINDS)
     assert {s.observation.mode for s in specs} == {"state", "rgb", "rgb+state"}
     assert {s.task for s in specs} == {"stack", "place", "push", "stack_wall"}
@@ -164,33 +164,46 @@ def test_the_gpu_smoke_runs_every_row_alone_and_in_two_trial_cohorts(tmp_path):
     sizes: dict[str, set[int]] = {}
     files = parts(tmp_path)
     for part, (_, size) in PARTS.items():
-        part_specs = load_sweep(files[part]).specs
-        for cohort in plan_cohorts(part_specs, "cuda", 1, size):
+        for cohort in plan_cohorts(load_sweep(files[part]).specs, "cuda", 1, size):
             for s in cohort:
                 sizes.setdefault(row_name(s), set()).add(len(cohort))
-    # Both parts together are the smoke sweep's trials, each row alone and in a pair.
-    both = [s.trial_id for p in files.values() for s in load_sweep(p).specs]
-    assert sorted(both) == sorted(s.trial_id for s in specs)
+    # The parts hold the smoke sweep's trials, each row alone and in a pair.
+    both = {s.trial_id for p in files.values() for s in load_sweep(p).specs}
+    assert both == {s.trial_id for s in specs}
     assert sizes == dict.fromkeys(rows, {1, 2})
 
 
 def test_the_gpu_smoke_passes_a_row_only_when_graphs_ran_and_agree():
-    from bench.gpu_smoke import SWEEP, compare
+    from bench.gpu_smoke import PARTS, SWEEP, compare
     from orchestrator.engine.sweepfile import load_sweep
 
     specs = load_sweep(SWEEP).specs
+    eager = [s for s in specs if s.seed in PARTS["lone"][0]]
     one_episode = 1 / specs[0].eval.episodes_per_region
-    assert all(r["ok"] for r in compare(specs, _smoke_runs(specs), _smoke_runs(specs)))
+
+    def on(**kw):
+        return {part: _smoke_runs(specs, **kw) for part in PARTS}
+
+    rows = compare(specs, on(), _smoke_runs(eager))
+    assert all(r["ok"] for r in rows)
+    # Each row: seed 0 alone and in its pair against its eager run, seed 1 in its pair.
+    assert {(t["part"], t["seed"], "eager" in t) for t in rows[0]["trials"]} == {
+        ("lone", 0, True), ("pairs", 0, True), ("pairs", 1, False),
+    }  # fmt: skip
     # One episode apart in each region: within tolerance; two: not.
-    near = compare(specs, _smoke_runs(specs), _smoke_runs(specs, shift=one_episode))
-    assert all(r["ok"] for r in near)
-    far = compare(specs, _smoke_runs(specs), _smoke_runs(specs, shift=2 * one_episode))
+    assert all(r["ok"] for r in compare(specs, on(), _smoke_runs(eager, shift=one_episode)))
+    far = compare(specs, on(), _smoke_runs(eager, shift=2 * one_episode))
     assert not any(r["ok"] for r in far)
-    # A graph run that fell back to eager, or a trial missing from one run, fails its row.
-    fallback = compare(specs, _smoke_runs(specs, tag="fallback"), _smoke_runs(specs))
-    assert not any(r["ok"] for r in fallback)
-    missing = _smoke_runs(specs)
-    del missing[specs[0].trial_id]
-    rows = compare(specs, missing, _smoke_runs(specs))
+    # A graph run that fell back to eager, or a trial missing from a run, fails its row.
+    assert not any(r["ok"] for r in compare(specs, on(tag="fallback"), _smoke_runs(eager)))
+    runs = on()
+    del runs["pairs"][specs[0].trial_id]
+    rows = compare(specs, runs, _smoke_runs(eager))
     assert [r["ok"] for r in rows].count(False) == 1
-    assert "not FINISHED" in rows[0]["trials"][0]["why"]
+    missing = _smoke_runs(eager)
+    del missing[specs[0].trial_id]
+    rows = compare(specs, on(), missing)
+    assert [r["ok"] for r in rows].count(False) == 1
+    assert [t["why"] for t in rows[0]["trials"] if not t["ok"]] == [
+        "not FINISHED in the eager run"
+    ] * 2
