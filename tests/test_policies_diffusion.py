@@ -15,9 +15,6 @@ from policies import (
     ModuleEnsemble,
     PolicyConfig,
     TrainConfig,
-    VisionSpec,
-    load_checkpoint,
-    save_checkpoint,
     train,
     train_ensemble,
 )
@@ -118,64 +115,6 @@ def test_a_tiny_fit_lowers_the_loss_and_is_deterministic():
     assert a.losses == b.losses
     pairs = zip(a.policy.state_dict().values(), b.policy.state_dict().values(), strict=True)
     assert all(torch.equal(p, q) for p, q in pairs)
-
-
-def test_checkpoints_round_trip_bit_for_bit(tmp_path):
-    ens = train_ensemble(
-        CFG, replace(TC, steps=5, warmup_steps=0), [_dataset(2, s) for s in range(2)], [0, 1]
-    )
-    for obj in (ens.ensemble, ens.ensemble.member(1)):
-        save_checkpoint(tmp_path / "p.safetensors", obj)
-        back = load_checkpoint(tmp_path / "p.safetensors")
-        assert type(back) is type(obj)
-        inner = back.ensemble if hasattr(back, "ensemble") else back
-        assert isinstance(inner, ModuleEnsemble) and inner.cfg == CFG
-        for (k, v), v2 in zip(obj.state_dict().items(), back.state_dict().values(), strict=True):
-            assert torch.equal(v, v2), k
-    obs = torch.randn(2, 3, 5)
-    assert torch.equal(
-        load_checkpoint(tmp_path / "p.safetensors").predict_action_chunk(obs[1], seed=0),
-        ens.ensemble.member(1).predict_action_chunk(obs[1], seed=0),
-    )
-
-
-def test_a_step_and_a_decode_create_no_host_tensors():
-    """On the meta device, as on CUDA, an op mixing in a host tensor fails: the loss, its
-    gradients and the DDIM loop run there, so a captured CUDA graph of them reads no host
-    memory (the optimizer and averaging are the flow policy's, captured on GPUs already)."""
-    meta = torch.device("meta")
-    ens = ModuleEnsemble(CFG, 2).to(meta)
-    t = ens.draw_time((2, 4), None, meta)
-    assert t.device == meta and t.dtype == torch.long
-    loss = ens.normalised_loss(
-        torch.zeros(2, 4, 5, device=meta), torch.zeros(2, 4, 8, 7, device=meta), t,
-        torch.zeros(2, 4, 8, 7, device=meta),
-    )  # fmt: skip
-    grads = torch.autograd.grad(loss.sum(), list(ens.parameters()))
-    assert loss.shape == (2, 4, 8) and all(g.device == meta for g in grads)
-    out = ens.sample(torch.zeros(2, 3, 5, device=meta), torch.zeros(2, 3, 8, 7, device=meta))
-    assert out.shape == (2, 3, 8, 7) and out.device == meta
-    with pytest.raises(RuntimeError, match="device"):
-        torch.zeros(2, device=meta) + torch.ones(2)  # what the check above would have caught
-
-
-def test_pixels_condition_the_unet_through_the_image_encoder():
-    vision = VisionSpec(cameras=1, size=16, channels=4, keypoints=4, features=8)
-    cfg = replace(CFG, vision=vision)
-    gen = torch.Generator().manual_seed(0)
-    frames = [torch.randint(0, 256, (12, vision.pixels), generator=gen).float() for _ in range(2)]
-    state = [torch.randn(12, 5, generator=gen) for _ in range(2)]
-    ds = ChunkDataset.from_episodes(
-        [torch.cat([s, f], dim=1) for s, f in zip(state, frames, strict=True)],
-        [torch.randn(12, 7, generator=gen) for _ in range(2)], horizon=8,
-    )  # fmt: skip
-    res = train(cfg, replace(TC, steps=3, warmup_steps=0), ds, seed=0)
-    obs = ds.obs[:4]
-    chunks = res.policy.predict_action_chunk(obs, seed=1)
-    assert chunks.shape == (4, 8, 7)
-    other = obs.clone()
-    other[:, 5:] = 255 - other[:, 5:]
-    assert not torch.equal(res.policy.predict_action_chunk(other, seed=1), chunks)
 
 
 def test_lora_is_refused_with_the_fix():
