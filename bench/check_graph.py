@@ -16,7 +16,10 @@ Three kinds of check, each run from the same start with graphs and without:
   no graph of its own: its rollouts are the control step's.
 - training, one per row of STAGES: 60 steps of an ensemble of 4 (Stage 1 of each network;
   Stage 2 as LoRA, as LoRA with the image encoder, as a full fine-tune); each step replays one
-  captured torch graph. Compares every loss and parameter.
+  captured torch graph. Compares every loss and parameter, against a second kernel-by-kernel
+  run as the sim check does; a network with convolutions runs the comparison again with cuDNN
+  in IEEE fp32 and deterministic (field cudnn_ieee), which tells cuDNN's TF32 algorithm choice
+  from a difference of the graph's own.
 Exits 1 (and says which) when a capture fails or the results differ, so the caller can fall back
 to ANCHORSWEEP_CUDA_GRAPH=0; exits 3 when only the control check fails (fall back to
 ANCHORSWEEP_CONTROL_GRAPH=0). Writes bench/results/graph_check_gpu.json.
@@ -26,9 +29,12 @@ from __future__ import annotations
 
 import sys
 import traceback
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import numpy as np
 import torch
+from torch import nn
 
 import sim.physics
 from bench.common import write
@@ -228,23 +234,76 @@ def check_control() -> dict:
     for name, cfg in POLICIES.items():
         # A stacked module takes no LoRA.
         for lora in (False, True) if cfg.network is None else (False,):
-            key = f"decode_{name}{'_lora' if lora else ''}_rel_diff"
-            eager, replay = _decode(False, cfg, lora), _decode(True, cfg, lora)
-            out[key] = float(np.abs(replay - eager).max() / np.abs(eager).max())
-            out["ok"] &= out[key] < TRAIN_RTOL
+            key = f"decode_{name}{'_lora' if lora else ''}"
+            eager, again, replay = (_decode(g, cfg, lora) for g in (False, False, True))
+            out[f"{key}_rel_diff"] = _rel([eager], [replay])
+            out[f"{key}_eager_repeat_rel_diff"] = repeat = _rel([eager], [again])
+            out["ok"] &= out[f"{key}_rel_diff"] <= max(TRAIN_RTOL, 10 * repeat)
+            if _convolutional(cfg):  # as check_train's cudnn_ieee
+                with _cudnn_ieee():
+                    eager, replay = _decode(False, cfg, lora), _decode(True, cfg, lora)
+                out[f"{key}_cudnn_ieee_rel_diff"] = _rel([eager], [replay])
     return out
 
 
-def check_train(network: str, trainable: str, stage2: bool) -> dict:
-    cfg = POLICIES[network]
-    loss_e, params_e = _train(False, cfg, trainable, stage2)
-    loss_g, params_g = _train(True, cfg, trainable, stage2)
-    loss_rel = float(np.abs(loss_g - loss_e).max() / np.abs(loss_e).max())
-    param_rel = max(
-        float(np.abs(a - b).max() / max(np.abs(a).max(), 1e-12)) for a, b in zip(params_e, params_g)
+@contextmanager
+def _cudnn_ieee() -> Iterator[None]:
+    """cuDNN's convolutions in IEEE fp32 and its deterministic algorithms inside the block
+    (torch's defaults are TF32 and the fastest algorithm, which may differ under capture)."""
+    cudnn = torch.backends.cudnn
+    # torch >= 2.9 has conv.fp32_precision and refuses the legacy allow_tf32 once it is used.
+    holder, name, value = (
+        (cudnn.conv, "fp32_precision", "ieee")
+        if hasattr(getattr(cudnn, "conv", None), "fp32_precision")
+        else (cudnn, "allow_tf32", False)
     )
-    ok = loss_rel < TRAIN_RTOL and param_rel < TRAIN_RTOL
-    return {"ok": ok, "max_rel_loss_diff": loss_rel, "max_rel_param_diff": param_rel}
+    before = getattr(holder, name), cudnn.deterministic
+    setattr(holder, name, value)
+    cudnn.deterministic = True
+    try:
+        yield
+    finally:
+        setattr(holder, name, before[0])
+        cudnn.deterministic = before[1]
+
+
+def _rel(a: list[np.ndarray], b: list[np.ndarray]) -> float:
+    """Largest difference of b from a, each array relative to its own largest entry."""
+    return max(float(np.abs(x - y).max() / max(np.abs(x).max(), 1e-12)) for x, y in zip(a, b))
+
+
+def _convolutional(cfg: PolicyConfig) -> bool:
+    return any(isinstance(m, nn.modules.conv._ConvNd) for m in _ensemble(cfg).modules())
+
+
+def check_train(network: str, trainable: str, stage2: bool) -> dict:
+    """Graph replay against kernel-by-kernel launches, and a second kernel-by-kernel run
+    against the first: the graph may differ from eager by up to ten times what a second eager
+    run does (or by TRAIN_RTOL, whichever is larger). For a network with convolutions, the
+    same pair again with cuDNN in IEEE fp32 and deterministic, to tell its TF32 algorithm
+    choice from a difference of the graph's own."""
+    cfg = POLICIES[network]
+
+    def pair() -> dict:
+        (loss_e, params_e), (loss_r, params_r) = (
+            _train(False, cfg, trainable, stage2) for _ in "ab"
+        )
+        loss_g, params_g = _train(True, cfg, trainable, stage2)
+        return {
+            "loss": _rel([loss_e], [loss_g]), "loss_repeat": _rel([loss_e], [loss_r]),
+            "param": _rel(params_e, params_g), "param_repeat": _rel(params_e, params_r),
+        }  # fmt: skip
+
+    d = pair()
+    ok = all(d[k] <= max(TRAIN_RTOL, 10 * d[f"{k}_repeat"]) for k in ("loss", "param"))
+    out = {
+        "ok": ok, "max_rel_loss_diff": d["loss"], "max_rel_param_diff": d["param"],
+        "eager_repeat_loss_diff": d["loss_repeat"], "eager_repeat_param_diff": d["param_repeat"],
+    }  # fmt: skip
+    if _convolutional(cfg):
+        with _cudnn_ieee():
+            out["cudnn_ieee"] = pair()
+    return out
 
 
 def main() -> int:
