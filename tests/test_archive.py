@@ -30,7 +30,8 @@ def test_a_cut_study_archived_restored_elsewhere_and_resumed_gives_the_uncut_ind
 ):
     path = _surrogate_study(tmp_path)
     study = load_study(path)
-    uncut = run_study(study, SweepOptions(_store(sqlite_template, tmp_path / "uncut")))
+    uncut_store = _store(sqlite_template, tmp_path / "uncut")
+    uncut = run_study(study, SweepOptions(uncut_store, reports_dir=tmp_path / "uncut" / "reports"))
 
     cut_uri = _store(sqlite_template, tmp_path / "job1")
     started = []

@@ -227,7 +227,7 @@ def test_small_noise_is_interior_once_the_budget_is_large_enough():
 # The planner (orchestrator/engine/plan.py) turns these estimates into a plan for a real budget.
 
 
-def test_plan_from_stated_defaults():
+def test_plan_from_stated_defaults(tmp_path):
     plan = make_plan(120)
     assert (plan.N_A, plan.N_probe, plan.N_bd, plan.k) == (84, 24, 12, 8)
     # Defaults L = sigma = C = 1, c = 1/2, d = 2: K* = sqrt(N_A) / 2 = 4.58.
@@ -235,7 +235,7 @@ def test_plan_from_stated_defaults():
     assert plan.K == 5 and plan.layout == "spread"
     assert plan.repeats.sum() == 84 and len(plan.repeats) == plan.K
     check_conditions(plan.anchors_m, d=2)
-    text = main(120)
+    text = main(120, reports_dir=tmp_path)  # no report there: the stated defaults
     assert "K = 5" in text and text.count("\n| ") == 2 + plan.K
 
 
