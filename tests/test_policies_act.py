@@ -19,6 +19,7 @@ from policies import (
 from policies.act import ActTransformer
 from policies.kinds import policy_kind
 from tests.test_policies_train import _dataset as toy_dataset
+from tests.test_policies_train import assert_identical_member
 from workers.cohort import run_cohort
 from workers.recipe import policy_config
 from workers.spec import TrialSpec
@@ -77,11 +78,7 @@ def test_ensemble_members_match_individual_training_bit_for_bit(cfg):
     chunks = ens.ensemble.predict_action_chunk(obs, seed=0)
     for m in range(2):
         alone = train(cfg, tcs[m], datasets[m], seed=seeds[m])
-        for (name, p), q in zip(
-            ens.ensemble.state_dict().items(), alone.policy.ensemble.state_dict().values(),
-            strict=True,
-        ):  # fmt: skip
-            assert torch.equal(p[m : m + 1], q), name
+        assert_identical_member(ens.ensemble, m, alone.policy.ensemble)
         assert ens.losses[m].tolist() == alone.losses
         assert torch.equal(alone.policy.predict_action_chunk(obs[m], seed=0), chunks[m])
     weights = ens.ensemble.net.head.weight

@@ -21,6 +21,7 @@ from policies import (
 from policies.diffusion import COSINE_OFFSET, ddim_steps, squared_cosine_alpha_bar
 from policies.kinds import policy_kind
 from tests.test_policies_train import _dataset as toy_dataset
+from tests.test_policies_train import assert_identical_member
 from workers.cohort import run_cohort
 from workers.recipe import policy_config
 from workers.spec import TrialSpec
@@ -87,11 +88,7 @@ def test_ensemble_members_match_individual_training_bit_for_bit():
     assert [len(x) for x in ens.losses] == [25, TC.steps, TC.steps]
     for m in range(3):
         alone = train(CFG, tcs[m], datasets[m], seed=seeds[m])
-        for (name, p), q in zip(
-            ens.ensemble.state_dict().items(), alone.policy.ensemble.state_dict().values(),
-            strict=True,
-        ):  # fmt: skip
-            assert torch.equal(p[m : m + 1], q), name
+        assert_identical_member(ens.ensemble, m, alone.policy.ensemble)
         assert ens.losses[m].tolist() == alone.losses
     weights = ens.ensemble.net.final[1].weight
     assert (weights[0] - weights[1]).abs().max() > 0.05  # the members really differ

@@ -27,6 +27,7 @@ from policies import (
 from policies.flow_matching import FlowMatching
 from policies.kinds import POLICY_KINDS, PolicyKind
 from tests.test_policies_train import _dataset as toy_dataset
+from tests.test_policies_train import assert_identical_member
 from workers import sim_cohort
 from workers.recipe import policy_config
 from workers.spec import TrialSpec
@@ -113,11 +114,7 @@ def test_it_trains_as_an_ensemble_each_member_as_alone_and_the_loss_falls():
     assert chunks.shape == (2, 3, 8, 7)
     for m in range(2):
         alone = train(CFG, tcs[m], datasets[m], seed=seeds[m])
-        for (name, p), q in zip(
-            ens.ensemble.state_dict().items(), alone.policy.ensemble.state_dict().values(),
-            strict=True,
-        ):  # fmt: skip
-            assert torch.equal(p[m : m + 1], q), name
+        assert_identical_member(ens.ensemble, m, alone.policy.ensemble)
         assert torch.equal(alone.policy.predict_action_chunk(obs[m], seed=1), chunks[m])
     ds = datasets[1]
     gen = torch.Generator().manual_seed(9)

@@ -44,6 +44,12 @@ def _assert_same_member(ens: Ensemble, m: int, single: Ensemble) -> None:
         torch.testing.assert_close(p[m : m + 1], q, rtol=1e-4, atol=1e-5, msg=name)
 
 
+def assert_identical_member(ens: Ensemble, m: int, single: Ensemble) -> None:
+    """Member m of a stacked ensemble equals `single` (a one-member ensemble) bit for bit."""
+    for (name, p), q in zip(ens.state_dict().items(), single.state_dict().values(), strict=True):
+        assert torch.equal(p[m : m + 1], q), name
+
+
 def test_ensemble_members_match_individual_training():
     datasets = [_dataset(2, 0), _dataset(3, 1), _dataset(5, 2, shift=1.0)]  # 24, 36, 60 windows
     seeds = [0, 1, 7]
@@ -236,8 +242,7 @@ def test_bf16_training_keeps_ensemble_equal_to_one_by_one_and_leaves_decoding_in
         bf16 = train_ensemble(CFG, tc, datasets, seeds)
         for m in range(2):
             alone = train(CFG, tc, datasets[m], seed=seeds[m]).policy.ensemble
-            for p, q in zip(bf16.ensemble.state_dict().values(), alone.state_dict().values()):
-                assert torch.equal(p[m : m + 1], q)
+            assert_identical_member(bf16.ensemble, m, alone)
     w32, w16 = fp32.ensemble.layers["in"].weight, bf16.ensemble.layers["in"].weight
     assert (w32 - w16).abs().max() > 1e-6  # bf16 really ran
     torch.testing.assert_close(
