@@ -17,9 +17,11 @@ Three kinds of check, each run from the same start with graphs and without:
 - training, one per row of STAGES: 60 steps of an ensemble of 4 (Stage 1 of each network;
   Stage 2 as LoRA, as LoRA with the image encoder, as a full fine-tune); each step replays one
   captured torch graph. Compares every loss and parameter, against a second kernel-by-kernel
-  run as the sim check does; a network with convolutions runs the comparison again with cuDNN
-  in IEEE fp32 and deterministic (field cudnn_ieee), which tells cuDNN's TF32 algorithm choice
-  from a difference of the graph's own.
+  run as the sim check does.
+Decoding and training run under `policies.matmul_precision` at the trials' default precision
+(train.matmul, which sets cuDNN's convolutions too); a network with convolutions runs them again
+in TF32 (fields *_tf32), which tells an algorithm choice of TF32's from a difference of the
+graph's own.
 Exits 1 (and says which) when a capture fails or the results differ, so the caller can fall back
 to ANCHORSWEEP_CUDA_GRAPH=0; exits 3 when only the control check fails (fall back to
 ANCHORSWEEP_CONTROL_GRAPH=0). Writes bench/results/graph_check_gpu.json.
@@ -29,8 +31,6 @@ from __future__ import annotations
 
 import sys
 import traceback
-from collections.abc import Iterator
-from contextlib import contextmanager
 
 import numpy as np
 import torch
@@ -48,6 +48,7 @@ from policies import (
     TrainConfig,
     VisionSpec,
     ensemble_class,
+    matmul_precision,
     train_ensemble,
     training,
 )
@@ -55,6 +56,7 @@ from policies.kinds import policy_kind
 from sim.env import OBS_DIM, ControlStep, TabletopEnv
 from sim.expert import ScriptedExpert
 from sim.tasks import TASKS
+from workers.settings import TrainSettings
 
 SIM_TOL = 1e-4
 """qpos tolerance (rad or m): graph replay runs the same kernels in the same order."""
@@ -62,6 +64,8 @@ FRAME_TOL = 0.005
 """Share of pixels a replayed rollout's frames may differ in beyond what a second eager run's
 do: a qpos difference within SIM_TOL moves an edge by a pixel at most."""
 TRAIN_RTOL = 1e-4
+PRECISION = TrainSettings().matmul
+"""What every decoding and training row runs under: the trials' default train.matmul."""
 
 
 def _sim(
@@ -235,36 +239,16 @@ def check_control() -> dict:
         # A stacked module takes no LoRA.
         for lora in (False, True) if cfg.network is None else (False,):
             key = f"decode_{name}{'_lora' if lora else ''}"
-            eager, again, replay = (_decode(g, cfg, lora) for g in (False, False, True))
+            with matmul_precision(PRECISION, "cuda"):
+                eager, again, replay = (_decode(g, cfg, lora) for g in (False, False, True))
             out[f"{key}_rel_diff"] = _rel([eager], [replay])
             out[f"{key}_eager_repeat_rel_diff"] = repeat = _rel([eager], [again])
             out["ok"] &= out[f"{key}_rel_diff"] <= max(TRAIN_RTOL, 10 * repeat)
-            if _convolutional(cfg):  # as check_train's cudnn_ieee
-                with _cudnn_ieee():
+            if _convolutional(cfg):  # as check_train's *_tf32
+                with matmul_precision("tf32", "cuda"):
                     eager, replay = _decode(False, cfg, lora), _decode(True, cfg, lora)
-                out[f"{key}_cudnn_ieee_rel_diff"] = _rel([eager], [replay])
+                out[f"{key}_tf32_rel_diff"] = _rel([eager], [replay])
     return out
-
-
-@contextmanager
-def _cudnn_ieee() -> Iterator[None]:
-    """cuDNN's convolutions in IEEE fp32 and its deterministic algorithms inside the block
-    (torch's defaults are TF32 and the fastest algorithm, which may differ under capture)."""
-    cudnn = torch.backends.cudnn
-    # torch >= 2.9 has conv.fp32_precision and refuses the legacy allow_tf32 once it is used.
-    holder, name, value = (
-        (cudnn.conv, "fp32_precision", "ieee")
-        if hasattr(getattr(cudnn, "conv", None), "fp32_precision")
-        else (cudnn, "allow_tf32", False)
-    )
-    before = getattr(holder, name), cudnn.deterministic
-    setattr(holder, name, value)
-    cudnn.deterministic = True
-    try:
-        yield
-    finally:
-        setattr(holder, name, before[0])
-        cudnn.deterministic = before[1]
 
 
 def _rel(a: list[np.ndarray], b: list[np.ndarray]) -> float:
@@ -278,31 +262,31 @@ def _convolutional(cfg: PolicyConfig) -> bool:
 
 def check_train(network: str, trainable: str, stage2: bool) -> dict:
     """Graph replay against kernel-by-kernel launches, and a second kernel-by-kernel run
-    against the first: the graph may differ from eager by up to ten times what a second eager
-    run does (or by TRAIN_RTOL, whichever is larger). For a network with convolutions, the
-    same pair again with cuDNN in IEEE fp32 and deterministic, to tell its TF32 algorithm
-    choice from a difference of the graph's own."""
+    against the first, at the trials' default precision: the graph may differ from eager by up
+    to ten times what a second eager run does (or by TRAIN_RTOL, whichever is larger). For a
+    network with convolutions, the same pair again in TF32, to tell an algorithm choice of
+    TF32's from a difference of the graph's own."""
     cfg = POLICIES[network]
 
-    def pair() -> dict:
-        (loss_e, params_e), (loss_r, params_r) = (
-            _train(False, cfg, trainable, stage2) for _ in "ab"
-        )
-        loss_g, params_g = _train(True, cfg, trainable, stage2)
+    def pair(precision: str) -> dict:
+        with matmul_precision(precision, "cuda"):
+            (loss_e, params_e), (loss_r, params_r), (loss_g, params_g) = (
+                _train(graph, cfg, trainable, stage2) for graph in (False, False, True)
+            )
         return {
             "loss": _rel([loss_e], [loss_g]), "loss_repeat": _rel([loss_e], [loss_r]),
             "param": _rel(params_e, params_g), "param_repeat": _rel(params_e, params_r),
         }  # fmt: skip
 
-    d = pair()
+    d = pair(PRECISION)
     ok = all(d[k] <= max(TRAIN_RTOL, 10 * d[f"{k}_repeat"]) for k in ("loss", "param"))
     out = {
-        "ok": ok, "max_rel_loss_diff": d["loss"], "max_rel_param_diff": d["param"],
-        "eager_repeat_loss_diff": d["loss_repeat"], "eager_repeat_param_diff": d["param_repeat"],
+        "ok": ok, "precision": PRECISION, "max_rel_loss_diff": d["loss"],
+        "max_rel_param_diff": d["param"], "eager_repeat_loss_diff": d["loss_repeat"],
+        "eager_repeat_param_diff": d["param_repeat"],
     }  # fmt: skip
     if _convolutional(cfg):
-        with _cudnn_ieee():
-            out["cudnn_ieee"] = pair()
+        out["tf32"] = pair("tf32")
     return out
 
 

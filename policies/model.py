@@ -52,28 +52,39 @@ _AUTOCAST: ContextVar[bool] = ContextVar("policy_bf16", default=False)
 def matmul_precision(
     precision: MatmulPrecision, device: str | torch.device
 ) -> Iterator[MatmulPrecision]:
-    """The velocity field's matmuls inside the block in `precision` (resolved for `device`,
-    which the block yields): 'tf32' on CUDA tensor cores (10-bit mantissa, float32 range and
-    accumulation; what JAX does by default on GPUs), 'fp32' (IEEE, torch's default) or 'bf16'
-    (`policy_autocast`: only the policy's own layers, never the simulator's or the IK's
-    arithmetic). The CUDA setting is global to torch, so it is restored."""
+    """The policy's matmuls and convolutions inside the block in `precision` (resolved for
+    `device`, which the block yields): 'tf32' on CUDA tensor cores (10-bit mantissa, float32
+    range and accumulation; what JAX does by default on GPUs), 'fp32' (IEEE, torch's default
+    for matmuls) or 'bf16' (`policy_autocast`: only the policy's own layers, never the
+    simulator's or the IK's arithmetic). cuDNN's convolutions follow the same setting (torch's
+    own default is TF32 for them whatever the matmuls do) and use its deterministic algorithms
+    only: the fastest may sum a weight gradient in another order run to run, so the same spec
+    would not give the same metrics on the same GPU. The CUDA settings are global to torch, so
+    they are restored."""
     resolved = resolve(precision, device)
-    matmul = torch.backends.cuda.matmul
+    tf32 = resolved == "tf32"
+    cudnn = torch.backends.cudnn
     # torch >= 2.9 has fp32_precision and refuses reads of the legacy allow_tf32 once the new
     # setting has been used; older torch has only allow_tf32.
-    name, value = (
-        ("fp32_precision", "tf32" if resolved == "tf32" else "ieee")
-        if hasattr(matmul, "fp32_precision")
-        else ("allow_tf32", resolved == "tf32")
-    )
-    before = getattr(matmul, name)
-    setattr(matmul, name, value)
+    settings = [
+        (holder, "fp32_precision", "tf32" if tf32 else "ieee")
+        if hasattr(holder, "fp32_precision")
+        else (legacy, "allow_tf32", tf32)
+        for holder, legacy in (
+            (torch.backends.cuda.matmul, torch.backends.cuda.matmul),
+            (getattr(cudnn, "conv", cudnn), cudnn),
+        )
+    ] + [(cudnn, "deterministic", True)]
+    before = [getattr(holder, name) for holder, name, _ in settings]
+    for holder, name, value in settings:
+        setattr(holder, name, value)
     token = _AUTOCAST.set(resolved == "bf16")
     try:
         yield resolved
     finally:
         _AUTOCAST.reset(token)
-        setattr(matmul, name, before)
+        for (holder, name, _), value in zip(settings, before):
+            setattr(holder, name, value)
 
 
 def policy_autocast(device: torch.device) -> AbstractContextManager:

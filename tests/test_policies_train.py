@@ -266,3 +266,16 @@ def test_auto_precision_resolves_by_device(monkeypatch):
     assert model.resolve("auto", "cpu") == "fp32"
     with pytest.raises(ValueError, match="precision: use one of"):
         model.resolve("fp16", "cpu")
+
+
+def test_matmul_precision_sets_cudnn_the_same_way_and_restores_torch_settings():
+    """The convolutions follow train.matmul (torch's default is TF32 for them whatever the
+    matmuls do) with cuDNN's deterministic algorithms only, and the block leaves torch's global
+    settings as it found them. The flags are torch's and settable without a GPU."""
+    matmul, cudnn = torch.backends.cuda.matmul, torch.backends.cudnn
+    before = matmul.fp32_precision, cudnn.conv.fp32_precision, cudnn.deterministic
+    for precision, expected in (("tf32", "tf32"), ("fp32", "ieee"), ("bf16", "ieee")):
+        with matmul_precision(precision, "cuda"):
+            assert (matmul.fp32_precision, cudnn.conv.fp32_precision) == (expected, expected)
+            assert cudnn.deterministic
+        assert (matmul.fp32_precision, cudnn.conv.fp32_precision, cudnn.deterministic) == before
