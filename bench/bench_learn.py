@@ -6,6 +6,11 @@ data, per task and decoding, with the credibility gate's training-condition succ
     python -m bench.bench_learn --policy diffusion --N 24 --data diverse   # another policy kind
     python -m bench.bench_learn --policy act --N 24 --data diverse --noise-scales 0   # one pass
 
+The table ends with the recipe its curves give (`recipe_epochs`): the smallest Stage-1 length at
+which every curve is within the credibility gate's tolerance of its plateau and passes the gate,
+at that length and every longer one measured; the CPU bases' stage1_epochs is set by it
+(bench/README.md: learning curves).
+
 Every (N, data, epochs) of one task is a member of one stacked ensemble, each on its own
 schedule (a cosine over its own length, so a short run is a finished run, not a truncated long
 one), trained once through the worker's own stages and then evaluated under every
@@ -30,6 +35,7 @@ from orchestrator.engine.bases import get_base  # noqa: E402
 from policies import Ensemble, matmul_precision  # noqa: E402
 from workers.cohort import pick_device  # noqa: E402
 from workers.recipe import policy_config  # noqa: E402
+from workers.settings import EvalSettings  # noqa: E402
 from workers.sim_cohort import (  # noqa: E402
     collect_stage1,
     evaluate_trials,
@@ -89,6 +95,25 @@ def run_task(task: str, args, device: str) -> list[dict]:
     return rows
 
 
+def recipe_epochs(rows: list[dict], tolerance: float = EvalSettings().gate_tolerance) -> float:
+    """The smallest measured Stage-1 epochs at which every curve (task, N, data, decoding) has
+    S_mean within `tolerance` of its plateau (its best S_mean) and is not under-trained, there
+    and at every longer length measured: past it, more training buys nothing the gate could
+    tell from noise. The longest length measured when no shorter one qualifies."""
+    curves: dict[tuple, list[dict]] = {}
+    for r in rows:
+        curves.setdefault((r["task"], r["N"], r["data"], r["noise_scale"]), []).append(r)
+    needed = 0.0
+    for curve in curves.values():
+        curve.sort(key=lambda r: r["epochs"])
+        plateau = max(r["S_mean"] for r in curve)
+        good = [r["S_mean"] >= plateau - tolerance and not r["under_trained"] for r in curve]
+        # The first length from which every longer one is good too.
+        first = next(i for i in range(len(curve)) if all(good[i:]) or i == len(curve) - 1)
+        needed = max(needed, curve[first]["epochs"])
+    return needed
+
+
 def plot(rows: list[dict], path) -> None:
     """S_mean (solid) and S_train (dashed) against epochs; a panel per (task, N), a colour per
     (data, decoding)."""
@@ -144,7 +169,16 @@ def main() -> None:
     rows = [r for task in args.tasks for r in run_task(task, args, device)]
     kind = "gpu" if gpu else "cpu"
     plot(rows, RESULTS / f"{args.name}_{kind}.png")
-    print(f"wrote {write(args.name, device, {'args': vars(args), 'rows': rows})}")
+    # Per decoding: a sweep evaluates under one (decode.noise_scale, 0 by default).
+    recipe = {
+        scale: recipe_epochs([r for r in rows if r["noise_scale"] == scale])
+        for scale in args.noise_scales
+    }
+    for scale, epochs in recipe.items():
+        print(f"recipe at noise {scale:g}: stage1_epochs {epochs:g} (every curve within the "
+              "gate's tolerance of its plateau and credible from there on)")  # fmt: skip
+    out = {"args": vars(args), "rows": rows, "recipe_epochs": recipe}
+    print(f"wrote {write(args.name, device, out)}")
 
 
 if __name__ == "__main__":

@@ -207,3 +207,30 @@ def test_the_gpu_smoke_passes_a_row_only_when_graphs_ran_and_agree():
     assert [t["why"] for t in rows[0]["trials"] if not t["ok"]] == [
         "not FINISHED in the eager run"
     ] * 2
+
+
+def test_recipe_epochs_is_the_first_length_every_curve_holds_its_plateau_from():
+    """bench_learn's rule for the CPU recipe: a curve that reaches its plateau at 50 and one
+    that needs 100 give 100; a dip back below the plateau later moves the answer past it; a
+    curve the gate flags at a length does not qualify there; a curve that never qualifies
+    gives the longest length measured."""
+    from bench.bench_learn import recipe_epochs
+
+    def rows(data, points):
+        return [
+            {"task": "stack", "N": 24, "data": data, "noise_scale": 0.0, "epochs": e,
+             "S_mean": s, "under_trained": flag}
+            for e, (s, flag) in points.items()
+        ]  # fmt: skip
+
+    fast = rows("diverse", {25: (0.5, 1), 50: (1.0, 0), 100: (1.0, 0), 200: (1.0, 0)})
+    slow = rows("K6", {25: (0.4, 1), 50: (0.7, 0), 100: (0.98, 0), 200: (0.96, 0)})
+    assert recipe_epochs(fast) == 50
+    assert recipe_epochs(fast + slow) == 100
+    dip = rows("K2", {25: (0.9, 0), 50: (0.95, 0), 100: (0.7, 0), 200: (0.95, 0)})
+    assert recipe_epochs(dip) == 200
+    flagged = rows("K1", {50: (1.0, 1), 100: (1.0, 0), 200: (1.0, 0)})
+    assert recipe_epochs(flagged) == 100
+    never = rows("K4", {50: (0.5, 1), 100: (0.6, 1), 200: (0.6, 1)})
+    assert recipe_epochs(never + fast) == 200
+    assert recipe_epochs(slow, tolerance=0.3) == 50  # a looser tolerance, a shorter recipe
