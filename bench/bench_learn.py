@@ -130,6 +130,10 @@ def plot(rows: list[dict], path) -> None:
             )
             ax.plot(x, [r["S_train"] for r in line], ls="--", color=h.get_color())
         ax.set(xscale="log", ylim=(0, 1.02), xlabel="Stage-1 epochs", title=f"{task}, N = {N}")
+        # The lengths measured as plain integers, not powers of ten.
+        ticks = sorted({r["epochs"] for r in mine})
+        ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
+        ax.minorticks_off()
         ax.set_ylabel("S_mean (solid), S_train (dashed)")
         ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=7)
