@@ -57,21 +57,28 @@ def rollout_policy(
     graph: bool | None = None,
     obs_noise=0.0,
     obs_jitter=0.0,
+    temporal_ensemble: float | None = None,
 ) -> np.ndarray:
     """Runs every world closed loop from its condition; returns (W,) bool success.
     graph: capture the control step on CUDA (ControlStep; None: core.graphs.CONTROL_GRAPH);
     the policy is called once per chunk, outside the step's graphs. seeds, obs_noise and
     obs_jitter: the perception noise of TabletopEnv.reset, one or (W,) each. With cameras the
-    policy also sees the frames (PolicyFn)."""
+    policy also sees the frames (PolicyFn). temporal_ensemble: ACT's temporal ensembling with
+    this coefficient k instead of running chunks open loop (`TemporalEnsembler`): the policy is
+    called every control step and actions_per_chunk is unused."""
     if actions_per_chunk < 1:
         raise ValueError(f"actions_per_chunk: {actions_per_chunk} must be >= 1")
+    if temporal_ensemble is not None and not temporal_ensemble >= 0:
+        raise ValueError(f"temporal_ensemble: {temporal_ensemble} must be >= 0 (ACT: 0.01)")
+    ensembler = TemporalEnsembler(temporal_ensemble) if temporal_ensemble is not None else None
+    every = actions_per_chunk if ensembler is None else 1
     obs = env.reset(conditions, obs_noise=obs_noise, obs_jitter=obs_jitter, seeds=seeds)
     done = torch.zeros(env.nworld, dtype=torch.bool, device=env.device)
     # The chunk's next action goes through one fixed tensor, which a captured step reads.
     action = torch.zeros(env.nworld, 7, device=env.device)
     step = ControlStep(env, lambda: action, graph)
     for t in range(env.max_steps):
-        if t % actions_per_chunk == 0:
+        if t % every == 0:
             chunk = policy(with_frames(env, obs))
             if chunk.ndim != 3 or chunk.shape[0] != env.nworld or chunk.shape[2] != 7:
                 raise ValueError(
@@ -79,13 +86,42 @@ def rollout_policy(
                 )
             if not chunk.is_floating_point():
                 raise ValueError(f"policy: returned dtype {chunk.dtype}, expected floating point")
-        action.copy_(chunk[:, t % actions_per_chunk % chunk.shape[1]])
+        if ensembler is None:
+            action.copy_(chunk[:, t % actions_per_chunk % chunk.shape[1]])
+        else:
+            action.copy_(ensembler(chunk))
         _, r = step()
         obs, done = r.obs, done | r.done
         if env.finished(done, t):
             break
     env.check()
     return r.success.cpu().numpy()
+
+
+class TemporalEnsembler:
+    """ACT's temporal ensembling (Zhao et al. 2023, Algorithm 2; as LeRobot's
+    ACTTemporalEnsembler), fed one chunk per control step: the action for a step is the average
+    of what every chunk still covering it predicted for it, weighted exp(-k i) with i = 0 the
+    oldest prediction, so the oldest counts most and a new observation enters gradually
+    (k = 0: a plain mean; large k: the oldest prediction alone)."""
+
+    def __init__(self, k: float):
+        self.k = k
+        self.recent: torch.Tensor | None = None
+        """(n, W, H, 7): the chunks fed 0..n-1 steps ago, newest first (n <= H)."""
+
+    def __call__(self, chunk: torch.Tensor) -> torch.Tensor:
+        """chunk (W, H, 7), decoded at this step -> the action to run now (W, 7)."""
+        # A chunk H steps old has no action for now. cat copies: the policy's output may be a
+        # captured graph's buffer, overwritten by its next call.
+        older = [] if self.recent is None else [self.recent[: chunk.shape[1] - 1]]
+        self.recent = torch.cat([chunk[None], *older])
+        n = len(self.recent)
+        ago = torch.arange(n, device=chunk.device)
+        actions = self.recent[ago, :, ago]  # (n, W, 7): the chunk fed j steps ago, its j-th
+        # The chunk fed j steps ago is the (n - 1 - j)-th prediction for now, oldest first.
+        w = torch.exp(-self.k * (n - 1 - ago).to(chunk.dtype))
+        return (w[:, None, None] * actions).sum(0) / w.sum()
 
 
 def evaluate(

@@ -7,7 +7,13 @@ import pytest
 
 from orchestrator.cli import _parser
 from orchestrator.engine.cohorts import plan_cohorts
-from orchestrator.engine.cost import MIN_SAMPLES, CostModel, calibrate, default_rate
+from orchestrator.engine.cost import (
+    MIN_SAMPLES,
+    TEMPORAL_EVAL_FACTOR,
+    CostModel,
+    calibrate,
+    default_rate,
+)
 from workers.cost import trial_work
 from workers.spec import TrialSpec
 
@@ -93,3 +99,13 @@ def test_the_cohort_seconds_flag_reaches_the_options():
     assert args.cohort_seconds == 60
     with pytest.raises(SystemExit):
         _parser().parse_args(["sweep", "sweeps/smoke.yaml", "--cohort-seconds", "0"])
+
+
+def test_temporal_ensembling_prices_evaluation_as_decoding_every_step_where_unmeasured():
+    for device in ("cuda", "cpu"):
+        assert default_rate(device, "act+temporal/state", "eval") == pytest.approx(
+            TEMPORAL_EVAL_FACTOR * default_rate(device, "act/state", "eval")
+        )
+        assert default_rate(device, "act+temporal/state", "train") == default_rate(
+            device, "act/state", "train"
+        )

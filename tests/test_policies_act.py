@@ -3,6 +3,7 @@ and off, checkpoints, device-clean steps, and its spec settings through a sweep 
 
 from dataclasses import replace
 
+import numpy as np
 import pytest
 import torch
 
@@ -22,7 +23,7 @@ from tests.test_policies_train import _dataset as toy_dataset
 from tests.test_policies_train import assert_identical_member
 from workers.cohort import run_cohort
 from workers.recipe import policy_config
-from workers.spec import TrialSpec
+from workers.spec import TrialSpec, without_later_defaults
 
 SMALL = {"dim": 16, "heads": 2, "encoder_layers": 1, "decoder_layers": 2, "ff": 32}
 CFG = PolicyConfig(
@@ -185,13 +186,15 @@ def test_the_spec_builds_the_transformer_and_unset_fields_keep_trial_ids():
 @pytest.mark.slow
 def test_a_debug_sized_act_sweep_expands_and_runs_every_stage(tmp_path):
     """A sweep file naming the kind, through `expand` and a franka_debug-sized cohort of a
-    full-fine-tune ACA trial and a diverse one: every stage runs, the gate is reported, and a
-    trial's result does not depend on the trial sharing its cohort."""
+    full-fine-tune ACA trial and a diverse one, evaluated under temporal ensembling: every stage
+    runs, the gate is reported, and a trial's result does not depend on the trial sharing its
+    cohort."""
     path = tmp_path / "act_debug.yaml"
     path.write_text(
         "name: act_debug\nbase: franka_debug\n"
         "set: {N: 10, policy.kind: act, policy.act_dim: 16, policy.act_heads: 2, "
-        "policy.act_ff: 32, policy.act_cvae: true, eval.episodes_per_region: 2}\n"
+        "policy.act_ff: 32, policy.act_cvae: true, eval.episodes_per_region: 2, "
+        "eval.temporal_ensemble: 0.01}\n"
         "zip: [{method: [aca_fullft, diverse], K: [2, 0]}]\n"
     )
     specs = expand(path)
@@ -207,3 +210,71 @@ def test_a_debug_sized_act_sweep_expands_and_runs_every_stage(tmp_path):
     assert len(both[0].curves["stage2_loss"]) > 1 and both[0].timings["stage2_s"] > 0
     alone = run_cohort(specs[:1])[0]
     assert alone.metrics == both[0].metrics and alone.curves == both[0].curves
+
+
+def _algorithm_2(chunks: np.ndarray, k: float) -> np.ndarray:
+    """ACT's temporal ensembling as its paper writes it (Zhao et al. 2023, Algorithm 2): a
+    table of every step's prediction for every later step, the column for now averaged with
+    weights exp(-k i), i = 0 the oldest. chunks (T, W, H, 7) -> actions (T, W, 7)."""
+    T, W, H, A = chunks.shape
+    table = np.full((T, T + H, W, A), np.nan)
+    out = np.zeros((T, W, A))
+    for t in range(T):
+        table[t, t : t + H] = chunks[t].transpose(1, 0, 2)
+        column = table[: t + 1, t]
+        have = column[~np.isnan(column[:, 0, 0])]  # oldest first
+        w = np.exp(-k * np.arange(len(have)))
+        out[t] = (w[:, None, None] * have).sum(0) / w.sum()
+    return out
+
+
+@pytest.mark.parametrize("k", [0.0, 0.01, 0.5])
+def test_temporal_ensembling_is_act_algorithm_2(k):
+    """The rollout's ensembler, fed a chunk each step, runs the actions ACT's Algorithm 2 does;
+    the first step runs the first chunk's first action, and a large k the oldest prediction."""
+    from sim.evaluate import TemporalEnsembler
+
+    chunks = np.random.default_rng(0).normal(size=(12, 3, 4, 7))
+    ens = TemporalEnsembler(k)
+    ran = np.stack([ens(torch.tensor(c)).numpy() for c in chunks])
+    np.testing.assert_allclose(ran, _algorithm_2(chunks, k), rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(ran[0], chunks[0][:, 0])
+    oldest = TemporalEnsembler(50.0)
+    last = [oldest(torch.tensor(c)) for c in chunks][-1]
+    np.testing.assert_allclose(last.numpy(), chunks[-4][:, 3], atol=1e-12)
+
+
+def test_temporal_ensembling_decodes_every_step_and_is_a_later_field():
+    """With eval.temporal_ensemble set, the rollout calls the policy at every control step (not
+    once a chunk); unset, trial ids stay as they were and set, the trial is another, priced as
+    its own cost class."""
+    from sim.env import TabletopEnv
+    from sim.evaluate import rollout_policy
+    from workers.cost import cost_class
+
+    env = TabletopEnv("stack", 2)
+    calls = {"te": 0, "open": 0}
+
+    def policy(name):
+        def fn(obs):
+            calls[name] += 1
+            return torch.zeros(len(obs), 8, 7)
+
+        return fn
+
+    conditions = np.array([[0.5, 0.0], [0.55, 0.05]])
+    rollout_policy(env, policy("open"), conditions, 8, temporal_ensemble=None)
+    rollout_policy(env, policy("te"), conditions, 8, temporal_ensemble=0.01)
+    # Both hold the arm still, so both run the same steps: one decode each, or one a chunk.
+    assert calls["te"] > 8 and calls["open"] == -(-calls["te"] // 8)
+    with pytest.raises(ValueError, match="temporal_ensemble"):
+        rollout_policy(env, policy("te"), conditions, 8, temporal_ensemble=-1.0)
+    plain = TrialSpec(task="stack", method="anchor", N=20, K=4, policy={"kind": "act"})
+    te = plain.model_copy(
+        update={"eval": plain.eval.model_copy(update={"temporal_ensemble": 0.01})}
+    )
+    hashed = without_later_defaults(plain, plain.model_dump(mode="json"))
+    assert "temporal_ensemble" not in hashed["eval"]  # unset: the id as before the field
+    assert "temporal_ensemble" in without_later_defaults(te, te.model_dump(mode="json"))["eval"]
+    assert te.trial_id != plain.trial_id
+    assert cost_class(te) == "act+temporal/state" and cost_class(plain) == "act/state"

@@ -26,8 +26,10 @@ def episodes_per_region(spec: TrialSpec, device: str) -> int:
 
 
 def cost_class(spec: TrialSpec) -> str:
-    """Trials whose units cost alike: the policy kind (Fourier features apart) and what it sees."""
+    """Trials whose units cost alike: the policy kind (Fourier features and temporal ensembling
+    apart: it decodes every control step of evaluation) and what it sees."""
     kind = spec.policy.kind + ("+fourier" if spec.policy.fourier_scale else "")
+    kind += "+temporal" if spec.eval.temporal_ensemble is not None else ""
     return f"{kind}/{spec.observation.mode}"
 
 

@@ -209,6 +209,15 @@ class EvalSettings(Frozen):
         le=256,
         description="actions executed per predicted chunk",
     )
+    temporal_ensemble: float | None = Field(
+        None,
+        ge=0,
+        le=10,
+        description="ACT's temporal ensembling with this coefficient k (ACT: 0.01): a chunk is "
+        "decoded every control step and the action run is the average of every chunk's "
+        "prediction for it, weighted exp(-k i) from the oldest; None: chunks run open loop, "
+        "actions_per_chunk at a time",
+    )
     gate_tolerance: float = Field(
         0.1,
         ge=0,

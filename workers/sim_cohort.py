@@ -123,6 +123,7 @@ def _evaluate(
 
         ok = rollout_policy(
             env, policy, conds[rows], specs[0].eval.actions_per_chunk, seeds=seeds[rows],
+            temporal_ensemble=specs[0].eval.temporal_ensemble,
             **{key: std[rows] for key, std in noise.items()},
         )  # fmt: skip
         success[rows] = ok

@@ -49,7 +49,7 @@ LATER_FIELDS = (
     ("policy", "down_dims"), ("policy", "kernel_size"), ("policy", "diffusion_steps"),
     ("policy", "act_dim"), ("policy", "act_heads"), ("policy", "act_encoder_layers"),
     ("policy", "act_decoder_layers"), ("policy", "act_ff"), ("policy", "act_cvae"),
-    ("policy", "act_kl_weight"),
+    ("policy", "act_kl_weight"), ("eval", "temporal_ensemble"),
     ("difficulty", None), ("pretrain", None), ("observation", None), ("policy", None),
 )  # fmt: skip
 """(settings group, field) of the fields added after trial ids were first issued; field None:

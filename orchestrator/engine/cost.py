@@ -66,15 +66,24 @@ def device_type(device: str) -> str:
     return "cuda" if device.startswith("cuda") else "cpu"
 
 
+TEMPORAL_EVAL_FACTOR = 8.0
+"""A temporal-ensembling class's evaluation rate against its open-loop twin's where it is not
+measured: it decodes every control step instead of every eighth (eval.actions_per_chunk's
+default), so at most 8x when decoding is all an evaluation step costs; an upper bound, so its
+first cohorts end early until its own trials recalibrate it."""
+
+
 def default_rate(device: str, cls: str, phase: str) -> float:
-    """The measured rate of a class, else its state twin's scaled by PIXEL_FACTOR, else the
-    flow policy's (with a Fourier policy priced as the plain one)."""
+    """The measured rate of a class, else its state twin's scaled by PIXEL_FACTOR (and by
+    TEMPORAL_EVAL_FACTOR for evaluation under temporal ensembling), else the flow policy's (with
+    a Fourier policy priced as the plain one)."""
     table = RATES[device_type(device)]
     kind, mode = cls.split("/")
     if cls in table:
         return table[cls][phase]
     base = table.get(f"{kind.split('+')[0]}/state", table["flow/state"])
-    return base[phase] * (PIXEL_FACTOR[phase] if mode != "state" else 1.0)
+    temporal = TEMPORAL_EVAL_FACTOR if "+temporal" in kind and phase == "eval" else 1.0
+    return base[phase] * (PIXEL_FACTOR[phase] if mode != "state" else 1.0) * temporal
 
 
 def calibrate(
